@@ -1,0 +1,41 @@
+"""The one exception hierarchy of ratkf.
+
+Every error caused by bad input or a bad invocation derives from :class:`RatkfError`;
+the CLI turns it into one ``Error: ...`` line and exit status 1. Anything else is a bug
+and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ConfigError",
+    "LogReadError",
+    "LogWriteError",
+    "MissingInputError",
+    "RatkfError",
+    "SyncError",
+]
+
+
+class RatkfError(Exception):
+    """Root of every ratkf error caused by input, configuration or environment."""
+
+
+class ConfigError(RatkfError):
+    """An invalid option value or configuration file."""
+
+
+class LogReadError(RatkfError):
+    """A log that cannot be opened or decoded (missing, empty, corrupt, unknown format)."""
+
+
+class MissingInputError(LogReadError):
+    """A readable log that lacks an input the job needs (images, poses, CameraInfo)."""
+
+
+class LogWriteError(RatkfError):
+    """The output log cannot be written (existing file, unwritable directory, full disk)."""
+
+
+class SyncError(RatkfError):
+    """Streams cannot be related (no transform chain between frames, no pose overlap)."""
