@@ -53,7 +53,9 @@ class CameraModel:
         object.__setattr__(self, "_zero_distortion", not np.any(D))
         fx, fy = K[0, 0], K[1, 1]
         if not (np.isfinite(K).all() and fx > 0 and fy > 0):
-            raise LogReadError(f"camera {self.frame_id!r}: invalid focal length fx={fx!r} fy={fy!r}")
+            raise LogReadError(
+                f"camera {self.frame_id!r}: invalid focal length fx={fx!r} fy={fy!r}"
+            )
         if not np.isfinite(D).all():
             raise LogReadError(f"camera {self.frame_id!r}: non-finite distortion {D.tolist()!r}")
         if self.width <= 0 or self.height <= 0:

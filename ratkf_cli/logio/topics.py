@@ -1,0 +1,125 @@
+"""Choose the camera, CameraInfo and pose topics of a log."""
+
+from __future__ import annotations
+
+import posixpath
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ratkf_cli.errors import MissingInputError
+from ratkf_cli.logio.adapters import CAMERA_INFO_TYPES, IMAGE_TYPES, POSE_TYPES, TF_TYPES
+from ratkf_cli.logio.records import TopicInfo
+
+__all__ = ["TopicSelection", "select_topics"]
+
+
+@dataclass(frozen=True, slots=True)
+class TopicSelection:
+    """The topics a run reads.
+
+    Attributes:
+        image_topic: camera image topic (Image or CompressedImage).
+        camera_info_topic: CameraInfo topic paired with the camera.
+        pose_topic: pose source (Odometry, PoseStamped, PoseWithCovarianceStamped).
+        tf_static_topics: ``/tf_static`` topics, possibly empty.
+    """
+
+    image_topic: str
+    camera_info_topic: str
+    pose_topic: str
+    tf_static_topics: tuple[str, ...]
+
+    @property
+    def all_topics(self) -> tuple[str, ...]:
+        """Every selected topic."""
+        return (self.image_topic, self.camera_info_topic, self.pose_topic, *self.tf_static_topics)
+
+
+def _names(topics: Sequence[TopicInfo]) -> str:
+    return ", ".join(t.topic for t in topics) or "none"
+
+
+def _pick(
+    kind: str,
+    candidates: list[TopicInfo],
+    requested: str | None,
+    flag: str,
+    path: str,
+    all_topics: Sequence[TopicInfo],
+) -> TopicInfo:
+    if requested is not None:
+        for t in candidates:
+            if t.topic == requested:
+                return t
+        present = [t for t in all_topics if t.topic == requested]
+        if present:
+            raise MissingInputError(
+                f"{path}: {flag} {requested!r} has type {present[0].msgtype}, not a {kind} "
+                f"(candidates: {_names(candidates)})"
+            )
+        raise MissingInputError(
+            f"{path}: {flag} {requested!r} is not in the log ({kind} topics: {_names(candidates)})"
+        )
+    if not candidates:
+        raise MissingInputError(
+            f"{path}: no {kind} topic in the log (topics: {_names(all_topics)})"
+        )
+    if len(candidates) > 1:
+        raise MissingInputError(
+            f"{path}: several {kind} topics ({_names(candidates)}); choose one with {flag}"
+        )
+    return candidates[0]
+
+
+def _camera_info_for(image_topic: str, infos: list[TopicInfo]) -> TopicInfo | None:
+    """The CameraInfo topic of the camera namespace nearest to ``image_topic``."""
+    if len(infos) == 1:
+        return infos[0]
+    best: TopicInfo | None = None
+    best_len = -1
+    for info in infos:
+        ns = posixpath.dirname(info.topic).rstrip("/") + "/"
+        if image_topic.startswith(ns) and len(ns) > best_len:
+            best, best_len = info, len(ns)
+    return best
+
+
+def select_topics(
+    topics: Sequence[TopicInfo],
+    path: str,
+    camera_topic: str | None = None,
+    pose_topic: str | None = None,
+) -> TopicSelection:
+    """Pick the topics of a run, automatically when the log has one camera and one pose source.
+
+    Args:
+        topics: the log's topics.
+        path: log path, for messages.
+        camera_topic: image topic chosen by the user (``--camera-topic``), or ``None``.
+        pose_topic: pose topic chosen by the user (``--pose-topic``), or ``None``.
+
+    Raises:
+        MissingInputError: a needed input is absent or ambiguous; the message names the
+            candidates and the flag that chooses.
+    """
+    images = [t for t in topics if t.msgtype in IMAGE_TYPES and t.count > 0]
+    infos = [t for t in topics if t.msgtype in CAMERA_INFO_TYPES and t.count > 0]
+    poses = [t for t in topics if t.msgtype in POSE_TYPES and t.count > 0]
+    image = _pick("camera image", images, camera_topic, "--camera-topic", path, topics)
+    info = _camera_info_for(image.topic, infos)
+    if info is None:
+        if infos:
+            raise MissingInputError(
+                f"{path}: no CameraInfo topic in the namespace of {image.topic} "
+                f"(CameraInfo topics: {_names(infos)})"
+            )
+        raise MissingInputError(
+            f"{path}: no CameraInfo topic for camera {image.topic} (sensor_msgs/msg/CameraInfo)"
+        )
+    pose = _pick("pose", poses, pose_topic, "--pose-topic", path, topics)
+    tf_static = tuple(
+        t.topic
+        for t in topics
+        if t.msgtype in TF_TYPES and t.topic.rstrip("/").endswith("tf_static")
+    )
+    return TopicSelection(image.topic, info.topic, pose.topic, tf_static)

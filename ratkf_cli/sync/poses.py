@@ -1,0 +1,116 @@
+"""Pose buffer with interpolation at image stamps."""
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.logio.records import PoseSample
+
+__all__ = ["LookupStatus", "PoseBuffer", "PoseLookup"]
+
+
+class LookupStatus(enum.Enum):
+    """Outcome of a pose look-up at an image stamp."""
+
+    OK = "ok"
+    BEFORE_RANGE = "before_pose_range"
+    AFTER_RANGE = "after_pose_range"
+    GAP = "pose_gap"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class PoseLookup:
+    """A pose interpolated at a stamp.
+
+    Attributes:
+        status: whether the look-up succeeded.
+        transform: world ``<-`` pose-child transform (``None`` unless OK).
+        covariance: ``(6, 6)`` world-frame covariance (δt m, δθ rad), or ``None``.
+    """
+
+    status: LookupStatus
+    transform: RigidTransform | None = None
+    covariance: NDArray[np.float64] | None = None
+
+
+class PoseBuffer:
+    """Poses in stamp order; interpolates position linearly and rotation by SLERP.
+
+    Args:
+        max_gap_ns: largest stamp gap between two poses that may be interpolated across, ns.
+    """
+
+    def __init__(self, max_gap_ns: int) -> None:
+        self.max_gap_ns = max_gap_ns
+        self._poses: deque[PoseSample] = deque()
+        self.first_ns: int | None = None
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    @property
+    def latest_ns(self) -> int | None:
+        """Stamp of the newest pose, ns."""
+        return self._poses[-1].stamp_ns if self._poses else None
+
+    def add(self, pose: PoseSample) -> str | None:
+        """Append a pose; returns a skip reason (``pose_out_of_order``, ``pose_duplicate``) or None."""
+        if self._poses:
+            last = self._poses[-1].stamp_ns
+            if pose.stamp_ns < last:
+                return "pose_out_of_order"
+            if pose.stamp_ns == last:
+                return "pose_duplicate"
+        if self.first_ns is None:
+            self.first_ns = pose.stamp_ns
+        self._poses.append(pose)
+        return None
+
+    def trim_before(self, stamp_ns: int) -> None:
+        """Drop poses no longer needed for stamps at or after ``stamp_ns`` (keeps one before)."""
+        while len(self._poses) >= 2 and self._poses[1].stamp_ns <= stamp_ns:
+            self._poses.popleft()
+
+    def lookup(self, stamp_ns: int) -> PoseLookup:
+        """Interpolate the pose at ``stamp_ns``; never extrapolates."""
+        poses = self._poses
+        if not poses or stamp_ns < poses[0].stamp_ns:
+            return PoseLookup(LookupStatus.BEFORE_RANGE)
+        if stamp_ns > poses[-1].stamp_ns:
+            return PoseLookup(LookupStatus.AFTER_RANGE)
+        i = 0
+        while i + 1 < len(poses) and poses[i + 1].stamp_ns < stamp_ns:
+            i += 1
+        a = poses[i]
+        if a.stamp_ns == stamp_ns or i + 1 == len(poses):
+            return PoseLookup(LookupStatus.OK, _transform(a), a.covariance)
+        b = poses[i + 1]
+        if b.stamp_ns == stamp_ns:
+            return PoseLookup(LookupStatus.OK, _transform(b), b.covariance)
+        if b.stamp_ns - a.stamp_ns > self.max_gap_ns:
+            return PoseLookup(LookupStatus.GAP)
+        w = (stamp_ns - a.stamp_ns) / (b.stamp_ns - a.stamp_ns)
+        position = (1.0 - w) * a.position + w * b.position
+        slerp = Slerp([0.0, 1.0], Rotation.from_quat(np.stack([a.quat_xyzw, b.quat_xyzw])))
+        rotation = slerp([w])[0]
+        cov = _blend(a.covariance, b.covariance, w)
+        return PoseLookup(LookupStatus.OK, RigidTransform(rotation, position), cov)
+
+
+def _transform(p: PoseSample) -> RigidTransform:
+    return RigidTransform.from_xyz_quat(p.position, p.quat_xyzw)
+
+
+def _blend(
+    a: NDArray[np.float64] | None, b: NDArray[np.float64] | None, w: float
+) -> NDArray[np.float64] | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return (1.0 - w) * a + w * b

@@ -1,0 +1,74 @@
+"""A tree of static transforms with chain look-ups (``/tf_static``)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+from ratkf_cli.errors import SyncError
+from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.logio.records import StaticTransform
+
+__all__ = ["StaticTfTree"]
+
+
+class StaticTfTree:
+    """Static links ``parent <- child`` and look-ups along chains of any length."""
+
+    def __init__(self) -> None:
+        self._links: dict[tuple[str, str], RigidTransform] = {}
+        self._neighbours: dict[str, set[str]] = {}
+
+    def add(self, link: StaticTransform) -> None:
+        """Add or replace one link."""
+        tf = RigidTransform.from_xyz_quat(link.translation, link.quat_xyzw)
+        self._links[(link.parent, link.child)] = tf
+        self._neighbours.setdefault(link.parent, set()).add(link.child)
+        self._neighbours.setdefault(link.child, set()).add(link.parent)
+
+    @property
+    def frames(self) -> list[str]:
+        """Every frame id seen, sorted."""
+        return sorted(self._neighbours)
+
+    def _edge(self, a: str, b: str) -> RigidTransform:
+        """Transform ``a <- b`` for neighbouring frames."""
+        if (a, b) in self._links:
+            return self._links[(a, b)]
+        return self._links[(b, a)].inverse()
+
+    def lookup(self, target: str, source: str) -> RigidTransform:
+        """Transform ``target <- source`` composed along the chain of static links.
+
+        Raises:
+            SyncError: the frames are not connected.
+        """
+        target, source = target.lstrip("/"), source.lstrip("/")
+        if target == source:
+            return RigidTransform.identity()
+        if target not in self._neighbours or source not in self._neighbours:
+            raise SyncError(
+                f"no /tf_static chain from {target!r} to {source!r} "
+                f"(frames known: {', '.join(self.frames) or 'none'}); pass --extrinsics"
+            )
+        previous: dict[str, str] = {target: target}
+        queue = deque([target])
+        while queue:
+            frame = queue.popleft()
+            if frame == source:
+                break
+            for nxt in sorted(self._neighbours[frame]):
+                if nxt not in previous:
+                    previous[nxt] = frame
+                    queue.append(nxt)
+        if source not in previous:
+            raise SyncError(
+                f"no /tf_static chain from {target!r} to {source!r} "
+                f"(frames known: {', '.join(self.frames)}); pass --extrinsics"
+            )
+        result = RigidTransform.identity()
+        frame = source
+        while frame != target:
+            parent = previous[frame]
+            result = self._edge(parent, frame) @ result
+            frame = parent
+        return result

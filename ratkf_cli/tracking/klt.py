@@ -1,0 +1,234 @@
+"""Pyramidal Lucas-Kanade tracking with a forward-backward check and grid replenishment."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.errors import ConfigError
+from ratkf_cli.geometry.camera import CameraModel
+
+__all__ = ["FeatureTracker", "TrackFrame", "TrackerParams"]
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerParams:
+    """Tracker settings.
+
+    Attributes:
+        max_features: tracks kept at most (``--max-features``).
+        grid_cols: replenishment grid columns.
+        grid_rows: replenishment grid rows.
+        win_size_px: KLT window side, pixels.
+        pyramid_levels: KLT pyramid levels above the base image.
+        fb_threshold_px: largest forward-backward error accepted, pixels.
+        min_distance_px: smallest distance between a new corner and any track, pixels.
+        quality_level: ``goodFeaturesToTrack`` quality relative to the best corner.
+        border_px: tracks closer than this to the image border are dropped, pixels.
+        tail_length: raw pixels kept per track for the overlay tails.
+    """
+
+    max_features: int = 300
+    grid_cols: int = 8
+    grid_rows: int = 6
+    win_size_px: int = 21
+    pyramid_levels: int = 3
+    fb_threshold_px: float = 1.0
+    min_distance_px: int = 10
+    quality_level: float = 0.01
+    border_px: int = 4
+    tail_length: int = 10
+
+    def __post_init__(self) -> None:
+        if self.max_features < 1:
+            raise ConfigError(f"--max-features must be at least 1, got {self.max_features!r}")
+        if self.grid_cols < 1 or self.grid_rows < 1:
+            raise ConfigError(
+                f"tracker grid must be at least 1x1, got {self.grid_cols}x{self.grid_rows}"
+            )
+        if not self.fb_threshold_px > 0:
+            raise ConfigError(
+                f"forward-backward threshold must be > 0, got {self.fb_threshold_px!r}"
+            )
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrackFrame:
+    """Tracks of one image.
+
+    Attributes:
+        ids: ``(M,)`` uint64 track ids, unique in the run, increasing with creation.
+        raw_px: ``(M, 2)`` float32 raw (distorted) pixel positions.
+        undistorted_px: ``(M, 2)`` float64 ideal pinhole pixels (same ``K``).
+        is_new: ``(M,)`` bool, True at a track's first sighting.
+        tails_px: ``(M, K, 2)`` float32 recent raw positions, oldest first, NaN padded.
+        lost_ids: ``(L,)`` uint64 tracks that ended at this image.
+    """
+
+    ids: NDArray[np.uint64]
+    raw_px: NDArray[np.float32]
+    undistorted_px: NDArray[np.float64]
+    is_new: NDArray[np.bool_]
+    tails_px: NDArray[np.float32]
+    lost_ids: NDArray[np.uint64]
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+class FeatureTracker:
+    """Tracks corners from image to image; one instance per camera stream.
+
+    Args:
+        camera: the camera model (image size and distortion for undistortion).
+        params: tracker settings.
+    """
+
+    def __init__(self, camera: CameraModel, params: TrackerParams | None = None) -> None:
+        self.camera = camera
+        self.params = params or TrackerParams()
+        p = self.params
+        self._lk = {
+            "winSize": (p.win_size_px, p.win_size_px),
+            "maxLevel": p.pyramid_levels,
+            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+        }
+        self._prev: NDArray[np.uint8] | None = None
+        self._ids = np.zeros(0, dtype=np.uint64)
+        self._pts = np.zeros((0, 2), dtype=np.float32)
+        self._tails = np.full((0, p.tail_length, 2), np.nan, dtype=np.float32)
+        self._next_id = 0
+
+    def track(self, gray: NDArray[np.uint8]) -> TrackFrame:
+        """Track the current tracks into ``gray`` and add new ones where the grid is sparse.
+
+        Args:
+            gray: ``(H, W)`` uint8 image of the camera's size.
+
+        Returns:
+            The tracks of this image, new ones flagged.
+        """
+        lost = np.zeros(0, dtype=np.uint64)
+        if self._prev is not None and self._pts.shape[0]:
+            good, new_pts = self._flow(self._prev, gray, self._pts)
+            lost = self._ids[~good]
+            self._ids = self._ids[good]
+            self._pts = new_pts[good]
+            self._tails = np.roll(self._tails[good], -1, axis=1)
+            self._tails[:, -1] = self._pts
+        n_old = self._ids.shape[0]
+        self._replenish(gray)
+        self._prev = gray
+        is_new = np.zeros(self._ids.shape[0], dtype=bool)
+        is_new[n_old:] = True
+        return TrackFrame(
+            ids=self._ids.copy(),
+            raw_px=self._pts.copy(),
+            undistorted_px=self.camera.undistort_pixels(self._pts.astype(np.float64)),
+            is_new=is_new,
+            tails_px=self._tails.copy(),
+            lost_ids=lost,
+        )
+
+    def _flow(
+        self, prev: NDArray[np.uint8], cur: NDArray[np.uint8], pts: NDArray[np.float32]
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
+        p0 = pts.reshape(-1, 1, 2)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **self._lk)
+        if p1 is None:
+            return np.zeros(pts.shape[0], dtype=bool), pts
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **self._lk)
+        if p0b is None:
+            return np.zeros(pts.shape[0], dtype=bool), pts
+        fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+        new = p1.reshape(-1, 2).astype(np.float32)
+        h, w = cur.shape[:2]
+        m = self.params.border_px
+        inside = (
+            (new[:, 0] >= m)
+            & (new[:, 0] <= w - 1 - m)
+            & (new[:, 1] >= m)
+            & (new[:, 1] <= h - 1 - m)
+        )
+        good = (
+            (st1.ravel() == 1)
+            & (st2.ravel() == 1)
+            & (fb < self.params.fb_threshold_px)
+            & inside
+            & np.isfinite(new).all(axis=1)
+        )
+        return good, new
+
+    def _cell_index(self, pts: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.intp]:
+        h, w = shape
+        p = self.params
+        col = np.clip((pts[:, 0] * p.grid_cols / w).astype(np.intp), 0, p.grid_cols - 1)
+        row = np.clip((pts[:, 1] * p.grid_rows / h).astype(np.intp), 0, p.grid_rows - 1)
+        return row * p.grid_cols + col
+
+    def _replenish(self, gray: NDArray[np.uint8]) -> None:
+        p = self.params
+        need = p.max_features - self._ids.shape[0]
+        if need <= 0:
+            return
+        h, w = gray.shape[:2]
+        mask = self._free_mask((h, w))
+        corners = cv2.goodFeaturesToTrack(
+            gray,
+            maxCorners=min(4 * p.max_features, 4096),
+            qualityLevel=p.quality_level,
+            minDistance=p.min_distance_px,
+            mask=mask,
+            blockSize=7,
+        )
+        if corners is None:
+            return
+        cand = corners.reshape(-1, 2).astype(np.float32)
+        n_cells = p.grid_cols * p.grid_rows
+        quota = max(1, -(-p.max_features // n_cells))
+        existing = np.bincount(self._cell_index(self._pts, (h, w)), minlength=n_cells)
+        cells = self._cell_index(cand, (h, w))
+        # rank of each candidate within its cell, keeping OpenCV's quality order
+        order = np.argsort(cells, kind="stable")
+        sorted_cells = cells[order]
+        starts = np.searchsorted(sorted_cells, sorted_cells, side="left")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.shape[0]) - starts
+        keep = rank < np.maximum(quota - existing[cells], 0)
+        chosen = cand[keep][:need]
+        if chosen.shape[0] == 0:
+            return
+        new_ids = np.arange(self._next_id, self._next_id + chosen.shape[0], dtype=np.uint64)
+        self._next_id += chosen.shape[0]
+        tails = np.full((chosen.shape[0], p.tail_length, 2), np.nan, dtype=np.float32)
+        tails[:, -1] = chosen
+        self._ids = np.concatenate([self._ids, new_ids])
+        self._pts = np.concatenate([self._pts, chosen])
+        self._tails = np.concatenate([self._tails, tails])
+
+    def _free_mask(self, shape: tuple[int, int]) -> NDArray[np.uint8]:
+        """255 where a new corner may go: inside the border and away from every track."""
+        h, w = shape
+        p = self.params
+        d = max(1, p.min_distance_px)
+        gh, gw = -(-h // d), -(-w // d)
+        occupied = np.zeros((gh + 2, gw + 2), dtype=bool)
+        if self._pts.shape[0]:
+            gx = (self._pts[:, 0] // d).astype(np.intp) + 1
+            gy = (self._pts[:, 1] // d).astype(np.intp) + 1
+            gx = np.clip(gx, 1, gw)
+            gy = np.clip(gy, 1, gh)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    occupied[gy + dy, gx + dx] = True
+        free = (~occupied[1:-1, 1:-1]).astype(np.uint8) * 255
+        mask = np.repeat(np.repeat(free, d, axis=0), d, axis=1)[:h, :w].copy()
+        b = p.border_px + p.win_size_px // 2
+        mask[:b] = 0
+        mask[-b:] = 0
+        mask[:, :b] = 0
+        mask[:, -b:] = 0
+        return mask
