@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ImageFrame", "PoseSample", "RawMessage", "StaticTransform", "TopicInfo"]
+__all__ = ["PoseSample", "RawMessage", "StaticTransform", "TopicInfo"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,23 +44,6 @@ class RawMessage:
     log_time_ns: int
     data: bytes
     serialization: str
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class ImageFrame:
-    """A decoded camera image, converted to 8-bit grey for tracking.
-
-    Attributes:
-        stamp_ns: header stamp, nanoseconds.
-        topic: source topic.
-        frame_id: header frame id.
-        gray: ``(H, W)`` uint8 image.
-    """
-
-    stamp_ns: int
-    topic: str
-    frame_id: str
-    gray: NDArray[np.uint8]
 
 
 @dataclass(frozen=True, slots=True, eq=False)

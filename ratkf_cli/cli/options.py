@@ -1,0 +1,47 @@
+"""Option helpers shared by commands (config files, parameter types)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["POSITIVE", "load_config_file"]
+
+#: A strictly positive float.
+POSITIVE = click.FloatRange(min=0.0, min_open=True)
+
+
+def load_config_file(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+    """Eager ``--config FILE`` callback: a TOML table of option defaults.
+
+    Keys are flag names without dashes (``init-depth = 10`` or ``init_depth = 10``);
+    flags on the command line win over the file.
+    """
+    if value is None:
+        return
+    path = Path(value)
+    try:
+        data: dict[str, Any] = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise click.BadParameter(f"{path}: no such file", ctx=ctx, param=param) from err
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise click.BadParameter(f"{path}: {err}", ctx=ctx, param=param) from err
+    table = data.get("run", data)
+    known = {p.name for p in ctx.command.params if p.name}
+    defaults: dict[str, Any] = {}
+    for key, val in table.items():
+        name = key.replace("-", "_")
+        if name not in known or name == "config":
+            raise click.BadParameter(f"{path}: unknown option {key!r}", ctx=ctx, param=param)
+        if name == "method" and isinstance(val, str):
+            val = [val]
+        defaults[name] = val
+    ctx.default_map = {**(ctx.default_map or {}), **defaults}

@@ -1,0 +1,201 @@
+"""``ratkf run``: estimate landmarks from a log and write an MCAP."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from ratkf_cli.cli.options import POSITIVE, load_config_file
+from ratkf_cli.cli.table import format_table
+from ratkf_cli.config import RunConfig, parse_extrinsics
+from ratkf_cli.estimation import METHODS, FilterParams
+from ratkf_cli.pipeline import RunSummary
+from ratkf_cli.pipeline import run as run_pipeline
+from ratkf_cli.tracking.klt import TrackerParams
+
+__all__ = ["run", "summary_text"]
+
+
+@click.command(
+    epilog="""\b
+Examples:
+  ratkf run sample_logs/corridor.mcap -o out.mcap
+  ratkf run bag_dir -o out.mcap --method ekf --method rational --init-depth 10
+  ratkf run log.mcap -o out.mcap --camera-topic /cam0/image_raw --pose-topic /odom \\
+      --extrinsics "0.1 0 0.2 -0.5 0.5 -0.5 0.5" --json
+"""
+)
+@click.argument("log", type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    "output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Output MCAP file (written to OUT.partial, then renamed).",
+)
+@click.option(
+    "--method",
+    "methods",
+    multiple=True,
+    type=click.Choice(METHODS),
+    help="Filter method; repeat to run several side by side. [default: rational]",
+)
+@click.option(
+    "--init-depth",
+    type=POSITIVE,
+    default=3.0,
+    show_default=True,
+    help="Depth (m) at which a new landmark is put on its viewing ray.",
+)
+@click.option(
+    "--init-depth-sigma",
+    type=POSITIVE,
+    default=None,
+    help="Initial std dev along the ray (m). [default: half the init depth]",
+)
+@click.option(
+    "--pixel-sigma",
+    type=POSITIVE,
+    default=1.0,
+    show_default=True,
+    help="Pixel noise std dev of a tracked point (px).",
+)
+@click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
+@click.option(
+    "--pose-topic",
+    default=None,
+    help="Pose topic: Odometry, PoseStamped, PoseWithCovarianceStamped (auto when there is one).",
+)
+@click.option(
+    "--extrinsics",
+    default=None,
+    metavar='"X Y Z QX QY QZ QW"',
+    help="Camera optical frame in the pose's child frame (m, quaternion), "
+    "instead of the /tf_static chain.",
+)
+@click.option(
+    "--max-features",
+    type=click.IntRange(min=1),
+    default=300,
+    show_default=True,
+    help="Tracked features kept at most.",
+)
+@click.option(
+    "--map-every",
+    type=click.IntRange(min=1),
+    default=10,
+    show_default=True,
+    help="Write the full map every N images (and always after the last).",
+)
+@click.option(
+    "--max-pose-gap",
+    type=POSITIVE,
+    default=0.5,
+    show_default=True,
+    help="Largest gap (s) between two poses to interpolate across.",
+)
+@click.option("--no-copy-input", is_flag=True, help="Do not copy the input topics.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
+@click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
+@click.option(
+    "--config",
+    type=click.Path(dir_okay=False),
+    is_eager=True,
+    expose_value=False,
+    callback=load_config_file,
+    help="TOML file of option defaults (keys are flag names, e.g. init-depth = 10).",
+)
+def run(
+    log: Path,
+    output: Path,
+    methods: tuple[str, ...],
+    init_depth: float,
+    init_depth_sigma: float | None,
+    pixel_sigma: float,
+    camera_topic: str | None,
+    pose_topic: str | None,
+    extrinsics: str | None,
+    max_features: int,
+    map_every: int,
+    max_pose_gap: float,
+    no_copy_input: bool,
+    force: bool,
+    quiet: bool,
+    as_json: bool,
+) -> None:
+    """Track features in LOG, estimate their 3-D positions, write an MCAP.
+
+    LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
+    ROS 1 .bag with camera images, CameraInfo and a pose source.
+    """
+    config = RunConfig(
+        input_path=log,
+        output_path=output,
+        methods=tuple(methods) or ("rational",),
+        filter=FilterParams(
+            init_depth_m=init_depth,
+            init_depth_sigma_m=init_depth_sigma if init_depth_sigma is not None else init_depth / 2,
+            pixel_sigma_px=pixel_sigma,
+        ),
+        tracker=TrackerParams(max_features=max_features),
+        camera_topic=camera_topic,
+        pose_topic=pose_topic,
+        extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
+        map_every=map_every,
+        copy_input=not no_copy_input,
+        force=force,
+        max_pose_gap_s=max_pose_gap,
+    )
+    show_progress = not quiet and not as_json and sys.stderr.isatty()
+    if show_progress:
+        with click.progressbar(length=1000, label="ratkf run", file=sys.stderr) as bar:
+            done = [0]
+
+            def progress(done_ns: int, total_ns: int) -> None:
+                pos = min(1000, int(1000 * done_ns / total_ns))
+                if pos > done[0]:
+                    bar.update(pos - done[0])
+                    done[0] = pos
+
+            summary = run_pipeline(config, progress)
+    else:
+        summary = run_pipeline(config)
+    if as_json:
+        click.echo(json.dumps(summary.to_dict(), indent=2))
+    elif not quiet:
+        click.echo(summary_text(summary))
+
+
+def summary_text(summary: RunSummary) -> str:
+    """The end-of-run report: inputs, the per-method table, skipped messages."""
+    lines = [f"{summary.input_path} -> {summary.output_path}"]
+    if summary.topics is not None:
+        t = summary.topics
+        lines.append(f"camera {t.image_topic}  info {t.camera_info_topic}  pose {t.pose_topic}")
+    lines.append(
+        f"images {summary.images_processed}/{summary.images_total} processed, "
+        f"{summary.messages_copied} messages copied, {summary.elapsed_s:.1f} s"
+    )
+    rows = [
+        (m.method, m.landmarks, m.updates, m.corrected, m.rejected, m.diverged, m.mean_r)
+        for m in summary.methods.values()
+    ]
+    lines.append("")
+    lines.append(
+        format_table(
+            ("method", "landmarks", "updates", "corrected", "rejected", "diverged", "mean r"), rows
+        )
+    )
+    if summary.skipped:
+        lines.append("")
+        lines.append("skipped:")
+        for reason, count in sorted(summary.skipped.items()):
+            lines.append(f"  {reason}: {count} (first: {summary.first_skip.get(reason, '')})")
+    for w in summary.warnings:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)

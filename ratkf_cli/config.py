@@ -1,0 +1,102 @@
+"""The frozen configuration of one ``ratkf run``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ratkf_cli.errors import ConfigError
+from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.tracking.klt import TrackerParams
+
+__all__ = ["RunConfig", "parse_extrinsics"]
+
+
+def parse_extrinsics(text: str) -> tuple[float, ...]:
+    """Parse ``"x y z qx qy qz qw"`` (metres, unit quaternion) into 7 floats.
+
+    Raises:
+        ConfigError: not 7 finite numbers, or a zero quaternion.
+    """
+    parts = text.replace(",", " ").split()
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError as err:
+        raise ConfigError(
+            f"--extrinsics must be 7 numbers 'x y z qx qy qz qw', got {text!r}"
+        ) from err
+    if len(values) != 7 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(
+            f"--extrinsics must be 7 finite numbers 'x y z qx qy qz qw', got {text!r}"
+        )
+    if math.sqrt(sum(v * v for v in values[3:])) < 1e-9:
+        raise ConfigError(f"--extrinsics has a zero quaternion: {text!r}")
+    return values
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    """Everything one run needs; built by the CLI from flags and ``--config``.
+
+    Attributes:
+        input_path: the log to read.
+        output_path: the MCAP to write.
+        methods: filter methods to run side by side.
+        filter: filter parameters shared by every method.
+        tracker: tracker parameters.
+        camera_topic: image topic, or ``None`` to auto-detect.
+        pose_topic: pose topic, or ``None`` to auto-detect.
+        extrinsics: ``(x, y, z, qx, qy, qz, qw)`` pose-child ``<-`` camera optical frame,
+            or ``None`` to use ``/tf_static``.
+        map_every: write the full map every this many processed images (and after the last).
+        copy_input: copy every input topic into the output.
+        force: overwrite an existing output.
+        max_pose_gap_s: largest gap between poses to interpolate across, seconds.
+    """
+
+    input_path: Path
+    output_path: Path
+    methods: tuple[str, ...] = ("rational",)
+    filter: FilterParams = field(default_factory=FilterParams)
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+    camera_topic: str | None = None
+    pose_topic: str | None = None
+    extrinsics: tuple[float, ...] | None = None
+    map_every: int = 10
+    copy_input: bool = True
+    force: bool = False
+    max_pose_gap_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ConfigError("at least one --method is needed")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"--method given twice: {list(self.methods)!r}")
+        if self.map_every < 1:
+            raise ConfigError(f"--map-every must be at least 1, got {self.map_every!r}")
+        if not (math.isfinite(self.max_pose_gap_s) and self.max_pose_gap_s > 0):
+            raise ConfigError(f"--max-pose-gap must be > 0 seconds, got {self.max_pose_gap_s!r}")
+        if self.extrinsics is not None and len(self.extrinsics) != 7:
+            raise ConfigError(f"extrinsics must have 7 values, got {self.extrinsics!r}")
+        if self.output_path.resolve() == self.input_path.resolve():
+            raise ConfigError(f"{self.output_path}: output would overwrite the input log")
+
+    @property
+    def extrinsic_transform(self) -> RigidTransform | None:
+        """``--extrinsics`` as a transform pose-child ``<-`` camera, or ``None``."""
+        if self.extrinsics is None:
+            return None
+        e = np.asarray(self.extrinsics, dtype=np.float64)
+        return RigidTransform.from_xyz_quat(e[:3], e[3:] / np.linalg.norm(e[3:]))
+
+    def to_metadata(self) -> dict[str, Any]:
+        """A JSON-ready description of the configuration (paths as strings)."""
+        d = asdict(self)
+        d["input_path"] = str(self.input_path)
+        d["output_path"] = str(self.output_path)
+        return d

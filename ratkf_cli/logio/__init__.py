@@ -1,0 +1,16 @@
+"""Reading logs: one entry point, :func:`open_log`, over every supported container."""
+
+from __future__ import annotations
+
+from ratkf_cli.logio.reader import Log, open_log
+from ratkf_cli.logio.records import PoseSample, RawMessage, StaticTransform, TopicInfo
+
+__all__ = [
+    "ImageFrame",
+    "Log",
+    "PoseSample",
+    "RawMessage",
+    "StaticTransform",
+    "TopicInfo",
+    "open_log",
+]

@@ -1,0 +1,421 @@
+"""``ratkf run`` as a library call: read, synchronise, track, estimate, write.
+
+One streaming pass over the log in log-time order with bounded memory: images wait in a
+short queue until a pose after their stamp has arrived, then are decoded, tracked and fed
+to every filter method, and the results are written as they are produced.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli import __version__
+from ratkf_cli.config import RunConfig
+from ratkf_cli.errors import MissingInputError, RatkfError, SyncError
+from ratkf_cli.estimation import LandmarkFilterBank, make_filter
+from ratkf_cli.estimation.records import FLAG_CORRECTED, FLAG_GATED
+from ratkf_cli.geometry.camera import CameraModel
+from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.logio import adapters
+from ratkf_cli.logio.reader import Log, open_log
+from ratkf_cli.logio.records import RawMessage
+from ratkf_cli.logio.topics import TopicSelection, select_topics
+from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, TrackOverlay
+from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
+from ratkf_cli.sync.tf_tree import StaticTfTree
+from ratkf_cli.tracking.klt import FeatureTracker
+
+__all__ = ["MethodSummary", "ProgressCallback", "RunSummary", "run"]
+
+#: ``progress(done_ns, total_ns)``: log time covered so far and the log's duration, ns.
+ProgressCallback = Callable[[int, int], None]
+
+#: Images waiting for a later pose; older ones are dropped as ``after_pose_range``.
+MAX_PENDING_IMAGES = 256
+
+
+@dataclass(slots=True)
+class MethodSummary:
+    """Totals of one method over a run."""
+
+    method: str
+    landmarks: int = 0
+    updates: int = 0
+    corrected: int = 0
+    rejected: int = 0
+    diverged: int = 0
+    r_sum: float = 0.0
+
+    @property
+    def mean_r(self) -> float:
+        """Mean correction coefficient over applied updates (1.0 when none)."""
+        return self.r_sum / self.updates if self.updates else 1.0
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready figures."""
+        return {
+            "method": self.method,
+            "landmarks": self.landmarks,
+            "updates": self.updates,
+            "corrected": self.corrected,
+            "rejected": self.rejected,
+            "diverged": self.diverged,
+            "mean_r": self.mean_r,
+        }
+
+
+@dataclass(slots=True)
+class RunSummary:
+    """What a run did; printed as a table by the CLI and as ``--json``."""
+
+    input_path: str
+    output_path: str
+    topics: TopicSelection | None = None
+    images_total: int = 0
+    images_processed: int = 0
+    messages_copied: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    first_skip: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    methods: dict[str, MethodSummary] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    def skip(self, reason: str, detail: str) -> None:
+        """Count one skipped message; the first of each reason keeps its detail."""
+        self.skipped[reason] += 1
+        self.first_skip.setdefault(reason, detail)
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready summary (stable keys)."""
+        return {
+            "input": self.input_path,
+            "output": self.output_path,
+            "topics": dataclasses.asdict(self.topics) if self.topics else None,
+            "images_total": self.images_total,
+            "images_processed": self.images_processed,
+            "messages_copied": self.messages_copied,
+            "skipped": dict(sorted(self.skipped.items())),
+            "first_skip": dict(sorted(self.first_skip.items())),
+            "warnings": list(self.warnings),
+            "methods": [m.to_dict() for m in self.methods.values()],
+            "elapsed_s": self.elapsed_s,
+        }
+
+
+class _Run:
+    """State of one run (kept out of the public API)."""
+
+    def __init__(self, config: RunConfig, log: Log, writer: OutputWriter, summary: RunSummary):
+        self.config = config
+        self.log = log
+        self.writer = writer
+        self.summary = summary
+        self.camera: CameraModel | None = None
+        self.tracker: FeatureTracker | None = None
+        self.poses = PoseBuffer(int(config.max_pose_gap_s * 1e9))
+        self.tf = StaticTfTree()
+        self.extrinsic: RigidTransform | None = config.extrinsic_transform
+        self.world_frame = ""
+        self.pending: deque[_PendingImage] = deque()
+        self.last_image_ns: int | None = None
+        self.banks: list[LandmarkFilterBank] = [
+            make_filter(m, config.filter) for m in config.methods
+        ]
+        self.held: FrameOutput | None = None
+        self.schemas: dict[str, str] = {}
+        for m in config.methods:
+            summary.methods[m] = MethodSummary(m)
+
+    # -- input messages -------------------------------------------------------------------
+    def on_camera_info(self, raw: RawMessage) -> None:
+        if self.camera is not None:
+            return
+        try:
+            self.camera = adapters.camera_model_from_info(self.log.decode(raw))
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            return
+        self.tracker = FeatureTracker(self.camera, self.config.tracker)
+
+    def on_tf_static(self, raw: RawMessage) -> None:
+        try:
+            for link in adapters.transforms_from_tf(self.log.decode(raw)):
+                self.tf.add(link)
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+
+    def on_pose(self, raw: RawMessage) -> None:
+        try:
+            pose = adapters.pose_from_message(self.log.decode(raw))
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            return
+        reason = self.poses.add(pose)
+        if reason is not None:
+            self.summary.skip(reason, f"{raw.topic} at {pose.stamp_ns} ns: stamp not increasing")
+            return
+        if not self.world_frame:
+            self.world_frame = pose.frame_id.lstrip("/") or "world"
+        self._resolve_extrinsic_once(pose.child_frame_id)
+        self.drain(final=False)
+
+    def on_image(self, raw: RawMessage) -> None:
+        self.summary.images_total += 1
+        try:
+            msg = self.log.decode(raw)
+            stamp = adapters.stamp_ns(msg)
+        except RatkfError as err:  # one undecodable message is counted, not fatal
+            self.summary.skip("bad_image", str(err))
+            return
+        self.pending.append(_PendingImage(raw.topic, stamp, msg))
+        while len(self.pending) > MAX_PENDING_IMAGES:
+            old = self.pending.popleft()
+            self.summary.skip("after_pose_range", f"{old.topic} at {old.stamp_ns} ns: no pose")
+        self.drain(final=False)
+
+    # -- synchronisation ------------------------------------------------------------------
+    def _resolve_extrinsic_once(self, child_frame: str) -> None:
+        if self.extrinsic is not None or self.camera is None:
+            return
+        camera_frame = self.camera.frame_id.lstrip("/")
+        if not child_frame:
+            self.extrinsic = RigidTransform.identity()
+            self.summary.warnings.append(
+                "pose source names no child frame: poses are taken as the camera optical "
+                "frame (pass --extrinsics to set the camera mount)"
+            )
+            return
+        try:
+            self.extrinsic = self.tf.lookup(child_frame, camera_frame)
+        except SyncError:
+            self.extrinsic = None
+
+    def drain(self, final: bool) -> None:
+        """Process the pending images whose pose bracket is complete (all of them if final)."""
+        latest = self.poses.latest_ns
+        while self.pending:
+            image = self.pending[0]
+            if not final and (latest is None or image.stamp_ns > latest):
+                return
+            self.pending.popleft()
+            self.process_image(image)
+
+    def process_image(self, image: _PendingImage) -> None:
+        msg, stamp = image.msg, image.stamp_ns
+        where = f"{image.topic} at {stamp} ns"
+        if self.camera is None or self.tracker is None:
+            self.summary.skip("before_camera_info", f"{where}: no CameraInfo yet")
+            return
+        if self.last_image_ns is not None and stamp <= self.last_image_ns:
+            reason = "image_duplicate" if stamp == self.last_image_ns else "image_out_of_order"
+            self.summary.skip(reason, f"{where}: stamp not after {self.last_image_ns} ns")
+            return
+        lookup = self.poses.lookup(stamp)
+        if lookup.status is not LookupStatus.OK or lookup.transform is None:
+            self.summary.skip(lookup.status.value, f"{where}: no pose to interpolate")
+            return
+        if self.extrinsic is None:
+            self._resolve_extrinsic_once(self._pose_child_frame())
+            if self.extrinsic is None:
+                self.summary.skip("no_extrinsic", f"{where}: {self._extrinsic_problem()}")
+                return
+        try:
+            gray = adapters.gray_from_image(msg)
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{where}: {err}")
+            return
+        if gray.shape != (self.camera.height, self.camera.width):
+            self.summary.skip(
+                "image_size_mismatch",
+                f"{where}: image {gray.shape[1]}x{gray.shape[0]} but CameraInfo "
+                f"{self.camera.width}x{self.camera.height}",
+            )
+            return
+        self.last_image_ns = stamp
+        self.poses.trim_before(stamp)
+        base = lookup.transform
+        cam = base @ self.extrinsic
+        pose = CameraPose(
+            stamp_ns=stamp,
+            rotation_wc=cam.matrix,
+            center_w=cam.translation.copy(),
+            covariance=lookup.covariance,
+            pivot_w=base.translation.copy(),
+        )
+        self.step(image.topic, gray, pose, self.camera)
+
+    def _pose_child_frame(self) -> str:
+        return "" if not self.poses._poses else self.poses._poses[-1].child_frame_id
+
+    def _extrinsic_problem(self) -> str:
+        camera_frame = self.camera.frame_id if self.camera is not None else ""
+        try:
+            self.tf.lookup(self._pose_child_frame(), camera_frame)
+        except SyncError as err:
+            return str(err)
+        return "no extrinsic"
+
+    # -- estimation -----------------------------------------------------------------------
+    def step(
+        self, image_topic: str, gray: NDArray[np.uint8], pose: CameraPose, camera: CameraModel
+    ) -> None:
+        assert self.tracker is not None  # created together with the camera model
+        tracks = self.tracker.track(gray)
+        K = camera.K
+        self.summary.images_processed += 1
+        map_due = self.summary.images_processed % self.config.map_every == 0
+        old = ~tracks.is_new
+        frames = []
+        for bank in self.banks:
+            bank.mark_lost(tracks.lost_ids)
+            batch = bank.update(tracks.ids[old], tracks.undistorted_px[old], K, pose)
+            n_new = bank.initialize(
+                tracks.ids[tracks.is_new],
+                tracks.undistorted_px[tracks.is_new],
+                tracks.raw_px[tracks.is_new],
+                K,
+                pose,
+            )
+            applied = (batch.flags & FLAG_GATED) == 0
+            changed = np.concatenate([batch.landmark_ids[applied], tracks.ids[tracks.is_new]])
+            counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
+            totals = self.summary.methods[bank.method]
+            totals.updates += int(applied.sum())
+            totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
+            totals.rejected += int((~applied).sum())
+            totals.r_sum += float(batch.r[applied].sum())
+            frames.append(
+                MethodFrame(
+                    method=bank.method,
+                    updated=bank.table(np.sort(changed)),
+                    batch=batch,
+                    counts=counts,
+                    map=bank.table() if map_due else None,
+                )
+            )
+        frame = FrameOutput(
+            stamp_ns=pose.stamp_ns,
+            world_frame=self.world_frame,
+            camera_frame=camera.frame_id.lstrip("/") or "camera",
+            image_topic=image_topic,
+            pose=pose,
+            tracks=TrackOverlay(
+                ids=tracks.ids,
+                raw_px=tracks.raw_px,
+                tails_px=tracks.tails_px,
+                is_new=tracks.is_new,
+            ),
+            methods=frames,
+        )
+        self._hold(frame)
+
+    def _hold(self, frame: FrameOutput) -> None:
+        """Write frames one behind, so the last one can carry the final map."""
+        if self.held is not None:
+            self.writer.write_frame(self.held)
+        self.held = frame
+
+    def finish(self) -> None:
+        self.drain(final=True)
+        if self.held is not None:
+            methods = [
+                dataclasses.replace(mf, map=bank.table())
+                for mf, bank in zip(self.held.methods, self.banks, strict=True)
+            ]
+            self.writer.write_frame(dataclasses.replace(self.held, methods=methods))
+            self.held = None
+        for bank in self.banks:
+            totals = self.summary.methods[bank.method]
+            totals.landmarks = len(bank)
+            totals.diverged = bank.diverged_total
+
+    # -- copying --------------------------------------------------------------------------
+    def copy(self, raw: RawMessage) -> None:
+        schema = self.schemas.get(raw.msgtype)
+        if schema is None:
+            schema = self.schemas[raw.msgtype] = self.log.schema_text(raw.msgtype)
+        self.writer.copy_message(
+            raw.topic, raw.msgtype, schema, self.log.to_cdr(raw), raw.log_time_ns
+        )
+        self.summary.messages_copied += 1
+
+
+@dataclass(frozen=True, slots=True)
+class _PendingImage:
+    """An image waiting for the pose after its stamp (decoded message, not yet converted)."""
+
+    topic: str
+    stamp_ns: int
+    msg: Any
+
+
+def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSummary:
+    """Run the whole job: read ``config.input_path``, write ``config.output_path``.
+
+    Args:
+        config: the run configuration.
+        progress: called after each message with the log time covered and the total, ns.
+
+    Returns:
+        The run summary (counts per method, skipped messages per reason).
+
+    Raises:
+        LogReadError: unreadable or corrupt log; MissingInputError: no images, poses or
+        CameraInfo; LogWriteError: output cannot be written; SyncError: no usable image.
+        The output path is never left half-written.
+    """
+    started = time.perf_counter()
+    summary = RunSummary(str(config.input_path), str(config.output_path))
+    with open_log(config.input_path) as log:
+        topics = select_topics(
+            log.topics(), str(config.input_path), config.camera_topic, config.pose_topic
+        )
+        summary.topics = topics
+        metadata = {
+            "ratkf_version": __version__,
+            "input": str(config.input_path),
+            "config": json.dumps(config.to_metadata(), sort_keys=True),
+        }
+        with OutputWriter(config.output_path, metadata=metadata, force=config.force) as writer:
+            state = _Run(config, log, writer, summary)
+            handlers = {
+                topics.image_topic: state.on_image,
+                topics.camera_info_topic: state.on_camera_info,
+                topics.pose_topic: state.on_pose,
+                **{t: state.on_tf_static for t in topics.tf_static_topics},
+            }
+            start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
+            wanted = None if config.copy_input else topics.all_topics
+            for raw in log.messages(wanted):
+                if config.copy_input:
+                    state.copy(raw)
+                handler = handlers.get(raw.topic)
+                if handler is not None:
+                    handler(raw)
+                if progress is not None:
+                    progress(raw.log_time_ns - start, total)
+            state.finish()
+            if summary.images_processed == 0:
+                raise _nothing_processed(config, summary)
+    summary.elapsed_s = time.perf_counter() - started
+    return summary
+
+
+def _nothing_processed(config: RunConfig, summary: RunSummary) -> Exception:
+    """The error for a run in which no image could be used, with the first reason."""
+    path = config.input_path
+    if summary.images_total == 0:
+        return MissingInputError(f"{path}: no image messages on the camera topic")
+    reason, count = summary.skipped.most_common(1)[0] if summary.skipped else ("unknown", 0)
+    detail = summary.first_skip.get(reason, "")
+    return SyncError(f"{path}: no image could be used ({count} skipped as {reason}: {detail})")
