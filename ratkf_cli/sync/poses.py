@@ -61,7 +61,7 @@ class PoseBuffer:
         return self._poses[-1].stamp_ns if self._poses else None
 
     def add(self, pose: PoseSample) -> str | None:
-        """Append a pose; returns a skip reason (``pose_out_of_order``, ``pose_duplicate``) or None."""
+        """Append a pose; give a skip reason (``pose_out_of_order``/``pose_duplicate``) or None."""
         if self._poses:
             last = self._poses[-1].stamp_ns
             if pose.stamp_ns < last:
