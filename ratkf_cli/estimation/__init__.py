@@ -1,0 +1,42 @@
+"""Landmark estimation: batched EKF and rational-corrected Kalman filters (numpy/scipy only).
+
+The rational correction is Féraud, Chapuis, Aufrère and Checchin, "Improving results of
+rational non-linear observation functions using a Kalman filter correction" (FUSION 2011).
+"""
+
+from __future__ import annotations
+
+from ratkf_cli.estimation.bank import METHODS, LandmarkFilterBank, make_filter
+from ratkf_cli.estimation.params import DEFAULT_GATE_NIS, FilterParams
+from ratkf_cli.estimation.rational import rational_coefficients
+from ratkf_cli.estimation.records import (
+    FLAG_CHEIRALITY_GUARD,
+    FLAG_CORRECTED,
+    FLAG_GATED,
+    FLAG_NEGATIVE_DEPTH,
+    STATUS_DIVERGED,
+    STATUS_LOST,
+    STATUS_TRACKED,
+    FrameCounts,
+    LandmarkTable,
+    UpdateBatch,
+)
+
+__all__ = [
+    "DEFAULT_GATE_NIS",
+    "FLAG_CHEIRALITY_GUARD",
+    "FLAG_CORRECTED",
+    "FLAG_GATED",
+    "FLAG_NEGATIVE_DEPTH",
+    "METHODS",
+    "STATUS_DIVERGED",
+    "STATUS_LOST",
+    "STATUS_TRACKED",
+    "FilterParams",
+    "FrameCounts",
+    "LandmarkFilterBank",
+    "LandmarkTable",
+    "UpdateBatch",
+    "make_filter",
+    "rational_coefficients",
+]

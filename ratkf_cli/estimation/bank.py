@@ -1,0 +1,392 @@
+"""A bank of independent Cartesian landmark filters held as a structure of arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.errors import ConfigError
+from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.records import (
+    FLAG_CORRECTED,
+    FLAG_GATED,
+    STATUS_DIVERGED,
+    STATUS_LOST,
+    STATUS_TRACKED,
+    FrameCounts,
+    LandmarkTable,
+    UpdateBatch,
+)
+from ratkf_cli.estimation.update import batch_update
+from ratkf_cli.geometry.pose import CameraPose
+
+__all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
+
+#: Estimation methods known to :func:`make_filter`.
+METHODS: tuple[str, ...] = ("ekf", "rational")
+
+_INITIAL_CAPACITY = 256
+
+
+def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:
+    """Create an empty filter bank for ``method`` (one of :data:`METHODS`).
+
+    Raises:
+        ConfigError: for an unknown method (the message lists the known ones).
+    """
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    if not isinstance(params, FilterParams):
+        raise ConfigError(f"params must be a FilterParams, got {type(params).__name__!r}")
+    return LandmarkFilterBank(method, params)
+
+
+def _as_ids(ids: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    return np.asarray(ids, dtype=np.uint64).reshape(-1)
+
+
+def _as_px(name: str, px: NDArray[np.floating], m: int) -> NDArray[np.float64]:
+    a = np.asarray(px, dtype=np.float64)
+    if a.shape != (m, 2):
+        raise ValueError(f"{name} must have shape ({m}, 2), got {a.shape!r}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} contains non-finite pixels")
+    return a
+
+
+def _first_occurrences(ids: NDArray[np.uint64]) -> NDArray[np.intp]:
+    """Indices of the first occurrence of each id, in input order."""
+    if ids.shape[0] < 2 or bool(np.all(ids[1:] > ids[:-1])):
+        return np.arange(ids.shape[0])
+    _, first = np.unique(ids, return_index=True)
+    return np.sort(first)
+
+
+class LandmarkFilterBank:
+    """Independent 3-D point filters, one per track id, updated in vectorised batches.
+
+    Each landmark is a Cartesian world point with a 3×3 covariance, initialised undelayed
+    on the viewing ray of its first sighting (paper Section II) and updated with the plain
+    EKF (``method="ekf"``) or the rational gain correction (``method="rational"``, paper
+    eq. 11–15, plus a cheirality guard). State lives in a structure of arrays with
+    capacity doubling; a sorted id index maps track ids to rows.
+
+    Attributes:
+        method: ``"ekf"`` or ``"rational"``.
+        params: the :class:`FilterParams`.
+    """
+
+    def __init__(self, method: str, params: FilterParams) -> None:
+        """Empty bank; prefer :func:`make_filter`, which validates ``method``."""
+        if method not in METHODS:
+            raise ConfigError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+        self.method = method
+        self.params = params
+        self._rational = method == "rational"
+        self._n = 0
+        self._diverged_total = 0
+        self._sorted_ids = np.empty(0, dtype=np.uint64)
+        self._sorted_rows = np.empty(0, dtype=np.intp)
+        self._allocate(_INITIAL_CAPACITY)
+
+    # -- storage ---------------------------------------------------------------------
+
+    def _allocate(self, capacity: int) -> None:
+        n = self._n
+        old = getattr(self, "_ids", None)
+        fields: dict[str, tuple[tuple[int, ...], type]] = {
+            "_ids": ((), np.uint64),
+            "_x": ((3,), np.float64),
+            "_P": ((3, 3), np.float64),
+            "_status": ((), np.uint8),
+            "_sightings": ((), np.uint32),
+            "_updates": ((), np.uint32),
+            "_first_stamp_ns": ((), np.int64),
+            "_first_uv": ((2,), np.float32),
+            "_last_r": ((), np.float64),
+            "_nis": ((), np.float64),
+            "_anchor_center": ((3,), np.float64),
+            "_anchor_axis": ((3,), np.float64),
+        }
+        for name, (shape, dtype) in fields.items():
+            arr = np.zeros((capacity, *shape), dtype=dtype)
+            if old is not None:
+                arr[:n] = getattr(self, name)[:n]
+            setattr(self, name, arr)
+
+    def _reserve(self, extra: int) -> None:
+        need = self._n + extra
+        capacity = self._ids.shape[0]
+        if need > capacity:
+            while capacity < need:
+                capacity *= 2
+            self._allocate(capacity)
+
+    def _lookup(self, ids: NDArray[np.uint64]) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
+        """``(known (M,) bool, rows (M,))``; ``rows`` is meaningless where not known."""
+        n = self._n
+        if n == 0:
+            return np.zeros(ids.shape[0], dtype=bool), np.zeros(ids.shape[0], dtype=np.intp)
+        pos = np.minimum(np.searchsorted(self._sorted_ids, ids), n - 1)
+        known = self._sorted_ids[pos] == ids
+        return known, self._sorted_rows[pos]
+
+    # -- public API ------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        """Number of landmarks ever initialised (every status)."""
+        return self._n
+
+    @property
+    def diverged_total(self) -> int:
+        """Number of landmarks with ``STATUS_DIVERGED`` (a diverged landmark stays so)."""
+        return self._diverged_total
+
+    def initialize(
+        self,
+        ids: NDArray[np.uint64],
+        z_px: NDArray[np.float64],
+        raw_px: NDArray[np.floating],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> int:
+        """Create landmarks at their first sighting (undelayed initialisation).
+
+        Each new landmark is put on the viewing ray of its undistorted pixel at depth
+        (optical ``z``) ``init_depth_m`` = ``d0``, with a flat covariance:
+        ``init_depth_sigma_m`` along the (unit) ray, ``pixel_sigma_px · d0 / f`` across it
+        (``f = mean(fx, fy)``). ``sightings = 1``, ``updates = 0``, ``last_r = 1``,
+        ``nis = 0``, ``first_stamp_ns = pose.stamp_ns``. The camera centre and optical
+        axis are kept as the anchor for the "behind a camera that saw it" test.
+
+        Args:
+            ids: ``(M,)`` uint64 track ids; ids already present (or repeated in ``ids``)
+                are ignored.
+            z_px: ``(M, 2)`` undistorted pixels (ideal pinhole of ``K``).
+            raw_px: ``(M, 2)`` raw (distorted) pixels, stored as ``first_uv``.
+            K: ``(3, 3)`` intrinsics, pixels.
+            pose: camera pose at the image.
+
+        Returns:
+            The number of landmarks created.
+
+        Raises:
+            ValueError: for mis-shaped or non-finite inputs.
+        """
+        ids_a = _as_ids(ids)
+        m = ids_a.shape[0]
+        z = _as_px("z_px", z_px, m)
+        raw = np.asarray(raw_px)
+        if raw.shape != (m, 2):
+            raise ValueError(f"raw_px must have shape ({m}, 2), got {raw.shape!r}")
+        Kc = check_intrinsics(K)
+        R, t, _, _ = check_pose(pose)
+        keep = _first_occurrences(ids_a)
+        known, _ = self._lookup(ids_a[keep])
+        keep = keep[~known]
+        k = keep.shape[0]
+        if k == 0:
+            return 0
+        new_ids = ids_a[keep]
+        p = self.params
+        d0 = float(p.init_depth_m)
+        # Viewing ray in the camera, scaled to optical z = 1: K⁻¹ (u, v, 1) / z.
+        ray_c = np.column_stack([z[keep], np.ones(k)]) @ np.linalg.inv(Kc).T
+        ray_c /= ray_c[:, 2:3]
+        ray_w = ray_c @ R.T
+        x0 = t + d0 * ray_w
+        e = ray_w / np.linalg.norm(ray_w, axis=1, keepdims=True)
+        f = 0.5 * (Kc[0, 0] + Kc[1, 1])
+        var_along = float(p.init_depth_sigma_m) ** 2
+        var_across = (float(p.pixel_sigma_px) * d0 / f) ** 2
+        eet = e[:, :, None] * e[:, None, :]
+        # P₀ = σ_d² e eᵀ + σ_⊥² (I − e eᵀ)
+        P0 = var_across * np.eye(3)[None] + (var_along - var_across) * eet
+
+        self._reserve(k)
+        rows = np.arange(self._n, self._n + k)
+        self._ids[rows] = new_ids
+        self._x[rows] = x0
+        self._P[rows] = 0.5 * (P0 + P0.transpose(0, 2, 1))
+        self._status[rows] = STATUS_TRACKED
+        self._sightings[rows] = 1
+        self._updates[rows] = 0
+        self._first_stamp_ns[rows] = int(pose.stamp_ns)
+        self._first_uv[rows] = raw[keep]
+        self._last_r[rows] = 1.0
+        self._nis[rows] = 0.0
+        self._anchor_center[rows] = t
+        self._anchor_axis[rows] = R[:, 2]
+        self._n += k
+
+        order = np.argsort(new_ids, kind="stable")
+        sorted_new = new_ids[order]
+        if self._sorted_ids.shape[0] == 0 or sorted_new[0] > self._sorted_ids[-1]:
+            self._sorted_ids = np.concatenate([self._sorted_ids, sorted_new])
+            self._sorted_rows = np.concatenate([self._sorted_rows, rows[order]])
+        else:
+            at = np.searchsorted(self._sorted_ids, sorted_new)
+            self._sorted_ids = np.insert(self._sorted_ids, at, sorted_new)
+            self._sorted_rows = np.insert(self._sorted_rows, at, rows[order])
+        return k
+
+    def update(
+        self,
+        ids: NDArray[np.uint64],
+        z_px: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> UpdateBatch:
+        """Update every observed landmark with status ``TRACKED`` in one vectorised step.
+
+        Unknown ids and landmarks that are ``DIVERGED`` or ``LOST`` are ignored (a repeated
+        id counts once). ``sightings`` grows by one for every known, non-diverged observed
+        id. Landmarks whose update diverges (non-finite, behind the current camera or the
+        anchor camera) become ``STATUS_DIVERGED`` and are never updated again.
+
+        Args:
+            ids: ``(M,)`` uint64 track ids.
+            z_px: ``(M, 2)`` undistorted observed pixels.
+            K: ``(3, 3)`` intrinsics, pixels.
+            pose: camera pose at the image (``pose.covariance`` feeds the observation
+                noise when present).
+
+        Returns:
+            One :class:`UpdateBatch` row per observed ``TRACKED`` landmark (applied, gated
+            or diverged), in the order of ``ids``.
+
+        Raises:
+            ValueError: for mis-shaped or non-finite inputs.
+        """
+        ids_a = _as_ids(ids)
+        m = ids_a.shape[0]
+        z = _as_px("z_px", z_px, m)
+        keep = _first_occurrences(ids_a)
+        known, rows = self._lookup(ids_a[keep])
+        keep, rows = keep[known], rows[known]
+        status = self._status[rows]
+        self._sightings[rows[status != STATUS_DIVERGED]] += 1
+        tracked = status == STATUS_TRACKED
+        keep, rows = keep[tracked], rows[tracked]
+        if rows.shape[0] == 0:
+            check_intrinsics(K)
+            check_pose(pose)
+            return _empty_batch()
+
+        res = batch_update(
+            self._x[rows],
+            self._P[rows],
+            z[keep],
+            K,
+            pose,
+            self.params,
+            rational=self._rational,
+            n_updates=self._updates[rows],
+            anchor_center_w=self._anchor_center[rows],
+            anchor_axis_w=self._anchor_axis[rows],
+        )
+        self._x[rows] = res.positions_xyz
+        self._P[rows] = res.covariances
+        applied_rows = rows[res.applied]
+        self._updates[applied_rows] += 1
+        self._last_r[applied_rows] = res.r[res.applied]
+        self._nis[applied_rows] = res.nis[res.applied]
+        self._status[rows[res.diverged]] = STATUS_DIVERGED
+        self._diverged_total += int(np.count_nonzero(res.diverged))
+        return UpdateBatch(
+            landmark_ids=self._ids[rows],
+            innovation=res.innovation,
+            nis=res.nis,
+            r_dims=res.r_dims,
+            r=res.r,
+            depth_before=res.depth_before,
+            depth_after=res.depth_after,
+            sigma_depth=res.sigma_depth,
+            flags=res.flags,
+        )
+
+    def mark_lost(self, ids: NDArray[np.uint64]) -> None:
+        """The tracker dropped these tracks: ``TRACKED`` → ``LOST`` (others unchanged).
+
+        Args:
+            ids: ``(M,)`` uint64 track ids; unknown ids are ignored.
+        """
+        known, rows = self._lookup(_as_ids(ids))
+        rows = rows[known]
+        rows = rows[self._status[rows] == STATUS_TRACKED]
+        self._status[rows] = STATUS_LOST
+
+    def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
+        """A copy of the landmarks' state.
+
+        Args:
+            ids: ``(M,)`` uint64 track ids, rows returned in this order; ``None`` = every
+                landmark, ordered by id.
+
+        Returns:
+            A :class:`LandmarkTable` of copied arrays.
+
+        Raises:
+            KeyError: when an id is unknown.
+        """
+        if ids is None:
+            rows = self._sorted_rows
+        else:
+            ids_a = _as_ids(ids)
+            known, rows = self._lookup(ids_a)
+            if not known.all():
+                missing = ids_a[~known][:5].tolist()
+                raise KeyError(f"unknown landmark ids {missing!r}")
+        return LandmarkTable(
+            ids=self._ids[rows],
+            positions_xyz=self._x[rows],
+            covariances=self._P[rows],
+            status=self._status[rows],
+            sightings=self._sightings[rows],
+            updates=self._updates[rows],
+            first_stamp_ns=self._first_stamp_ns[rows],
+            first_uv=self._first_uv[rows],
+            last_r=self._last_r[rows],
+            nis=self._nis[rows],
+        )
+
+    def frame_counts(self, batch: UpdateBatch, tracked: int, initialized: int) -> FrameCounts:
+        """Per-image counts for ``FrameDiagnostics``.
+
+        Args:
+            batch: the :class:`UpdateBatch` returned by :meth:`update` for the image.
+            tracked: number of tracks observed in the image.
+            initialized: number of landmarks created at the image.
+
+        Returns:
+            :class:`FrameCounts`; ``updated`` counts applied updates (``r > 0``), ``mean_nis``
+            and ``mean_r`` are over applied updates (0 and 1 when there are none).
+        """
+        applied = batch.r > 0.0
+        n_applied = int(np.count_nonzero(applied))
+        return FrameCounts(
+            tracked=int(tracked),
+            initialized=int(initialized),
+            updated=n_applied,
+            corrected=int(np.count_nonzero(batch.flags & FLAG_CORRECTED)),
+            rejected=int(np.count_nonzero(batch.flags & FLAG_GATED)),
+            diverged_total=self._diverged_total,
+            mean_nis=float(batch.nis[applied].mean()) if n_applied else 0.0,
+            mean_r=float(batch.r[applied].mean()) if n_applied else 1.0,
+        )
+
+
+def _empty_batch() -> UpdateBatch:
+    return UpdateBatch(
+        landmark_ids=np.empty(0, dtype=np.uint64),
+        innovation=np.empty((0, 2)),
+        nis=np.empty(0),
+        r_dims=np.empty((0, 2)),
+        r=np.empty(0),
+        depth_before=np.empty(0),
+        depth_after=np.empty(0),
+        sigma_depth=np.empty(0),
+        flags=np.empty(0, dtype=np.uint8),
+    )
+

@@ -1,0 +1,62 @@
+"""The rational gain correction of Féraud et al. (FUSION 2011), as a pure function."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["rational_coefficients"]
+
+
+def rational_coefficients(
+    z: ArrayLike,
+    numer: ArrayLike,
+    denom: ArrayLike,
+    step_numer: ArrayLike,
+    step_denom: ArrayLike,
+) -> NDArray[np.float64]:
+    """Correction coefficient ``r_i = min(1, τ_i)`` of one observed coordinate (eq. 12, 15).
+
+    The coordinate is a quotient of two functions linear in the state,
+    ``h_i(X) = N_i(X) / D(X)``. Along the Kalman step ``X(τ) = X + τ s`` (``s = G Δ``) the
+    residual ``z_i D(X(τ)) − N_i(X(τ))`` is linear in ``τ`` and vanishes at::
+
+        τ_i = (z_i D − N_i) / (dN_i − z_i dD)        # paper eq. 12 / 15
+
+    where ``dN_i`` and ``dD`` are the changes of the numerator and the denominator along
+    the full step (for a camera ``dN_i = K_i Rᵀ s``, ``dD = K3 Rᵀ s``; for the paper's
+    ``h = y/x`` example ``dN = s_y``, ``dD = s_x``). ``τ_i`` is the step at which the
+    prediction of coordinate ``i`` equals its observation; a full Kalman step (``τ = 1``)
+    beyond it overshoots. The paper's rule: ``r_i = min(1, τ_i)`` when ``τ_i`` is a finite
+    positive number, else ``r_i = 1`` (no positive root: the step never reaches the
+    observation in that coordinate). The gain is scaled by ``r = min_i r_i`` (the caller
+    takes the minimum over the coordinates: "the smallest value is chosen").
+
+    Known behaviour of the rule (kept as in the paper): when one coordinate already
+    matches its observation (``|Δ_i|`` of the order of the noise) while the step, driven
+    by the other coordinate, moves it (correlated coordinates, e.g. a camera moving
+    along its optical axis), ``τ_i`` is small and so is ``r``; that update then barely
+    moves the state nor shrinks its covariance. It is consistent, only less informative.
+
+    The function is element-wise: all arguments broadcast together.
+
+    Args:
+        z: observed coordinate (pixels for a camera).
+        numer: numerator ``N_i`` at the prior state (pixel·metre for a camera).
+        denom: denominator ``D`` at the prior state (metres for a camera: the depth).
+        step_numer: change of the numerator along the full step ``s``.
+        step_denom: change of the denominator along the full step ``s``.
+
+    Returns:
+        float64 coefficients in ``(0, 1]``, broadcast shape of the arguments.
+    """
+    z_a = np.asarray(z, dtype=np.float64)
+    d = np.asarray(denom, dtype=np.float64)
+    dd = np.asarray(step_denom, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # τ_i = (z_i D − N_i) / (dN_i − z_i dD)
+        tau = (z_a * d - np.asarray(numer, dtype=np.float64)) / (
+            np.asarray(step_numer, dtype=np.float64) - z_a * dd
+        )
+    # r_i = min(1, τ_i) if τ_i > 0 (finite) else 1; NaN compares False.
+    return np.where((tau > 0.0) & (tau < 1.0), tau, 1.0)

@@ -1,0 +1,291 @@
+"""One vectorised EKF / rational-corrected update of ``M`` Cartesian landmarks.
+
+This is the numerical core of :class:`~ratkf_cli.estimation.bank.LandmarkFilterBank`, kept
+as a pure function of arrays so tests can call it row by row and in a batch. Every
+quantity is computed for all ``M`` landmarks at once with element-wise 2×2 / 3×3
+arithmetic (no per-landmark Python loop, no ``np.linalg`` on stacks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.rational import rational_coefficients
+from ratkf_cli.estimation.records import (
+    FLAG_CHEIRALITY_GUARD,
+    FLAG_CORRECTED,
+    FLAG_GATED,
+    FLAG_NEGATIVE_DEPTH,
+)
+from ratkf_cli.geometry.pose import CameraPose
+
+__all__ = ["StepResult", "batch_update"]
+
+#: Flat indices of the upper triangle of a 3×3 matrix: P00 P01 P02 P11 P12 P22.
+_UPPER = np.array([0, 1, 2, 4, 5, 8])
+#: For each of the 9 flat entries of a symmetric 3×3 matrix, its index in ``_UPPER``.
+_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class StepResult:
+    """Result of :func:`batch_update` for ``M`` landmarks.
+
+    Attributes:
+        positions_xyz: ``(M, 3)`` state to store, world frame, metres: the updated state
+            where the update was applied and finite, the prior state otherwise.
+        covariances: ``(M, 3, 3)`` covariance to store, m² (same rule).
+        applied: ``(M,)`` bool, the update was applied (not gated, well-posed). An applied
+            update can still diverge (then ``diverged`` is set too).
+        diverged: ``(M,)`` bool, the landmark must become ``STATUS_DIVERGED``: non-finite
+            result, behind the current or the anchor camera after the update, or (not
+            applied) too close to / behind the current camera or singular ``S`` before it.
+        innovation: ``(M, 2)`` ``z − h`` before the update, pixels (0 when not defined).
+        nis: ``(M,)`` ``Δᵀ S⁻¹ Δ`` (0 when not defined).
+        r_dims: ``(M, 2)`` per-coordinate ``min(1, τ_i)`` (ones for the EKF).
+        r: ``(M,)`` applied coefficient after the guard (0 when not applied).
+        depth_before: ``(M,)`` optical ``z`` in the current camera before the update, m.
+        depth_after: ``(M,)`` optical ``z`` of the stored state in the current camera, m.
+        sigma_depth: ``(M,)`` ``sqrt(aᵀ P a)`` of the stored covariance, ``a`` the optical
+            axis, metres.
+        flags: ``(M,)`` uint8 ``FLAG_*`` bits.
+    """
+
+    positions_xyz: NDArray[np.float64]
+    covariances: NDArray[np.float64]
+    applied: NDArray[np.bool_]
+    diverged: NDArray[np.bool_]
+    innovation: NDArray[np.float64]
+    nis: NDArray[np.float64]
+    r_dims: NDArray[np.float64]
+    r: NDArray[np.float64]
+    depth_before: NDArray[np.float64]
+    depth_after: NDArray[np.float64]
+    sigma_depth: NDArray[np.float64]
+    flags: NDArray[np.uint8]
+
+
+def batch_update(
+    positions_xyz: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    z_px: NDArray[np.float64],
+    K: NDArray[np.float64],
+    pose: CameraPose,
+    params: FilterParams,
+    *,
+    rational: bool,
+    n_updates: NDArray[np.integer] | None = None,
+    anchor_center_w: NDArray[np.float64] | None = None,
+    anchor_axis_w: NDArray[np.float64] | None = None,
+) -> StepResult:
+    """Update ``M`` independent landmarks with one image (paper eq. 1–4 and 11).
+
+    ``rational=False`` is the plain EKF (``r = 1``, no guard). ``rational=True`` scales the
+    gain by ``r = min_i min(1, τ_i)`` (:func:`rational_coefficients`) and then applies the
+    cheirality guard: when ``X + r s`` would be closer to the current image plane than
+    ``max(min_depth_m, guard_depth_fraction · depth_before)``, ``r`` is shortened so that
+    the point stops at that depth (``FLAG_CHEIRALITY_GUARD``).
+
+    Landmarks with at least ``params.gate_min_updates`` previous updates whose NIS exceeds
+    ``params.gate_nis`` are not updated (``FLAG_GATED``).
+
+    Args:
+        positions_xyz: ``(M, 3)`` prior means, world frame, metres.
+        covariances: ``(M, 3, 3)`` prior covariances, m² (symmetric PSD, finite).
+        z_px: ``(M, 2)`` undistorted observed pixels.
+        K: ``(3, 3)`` intrinsics, pixels.
+        pose: camera pose at the image (its covariance, if any, is added to the
+            observation noise through :func:`pose_jacobian`).
+        params: filter parameters.
+        rational: apply the paper's correction and the cheirality guard.
+        n_updates: ``(M,)`` updates applied so far (for the gate); ``None`` = all zero.
+        anchor_center_w: ``(M, 3)`` centre of the camera that first saw each landmark; with
+            ``anchor_axis_w`` (``(M, 3)`` its optical axis) enables the "behind the anchor
+            camera" divergence test.
+        anchor_axis_w: see ``anchor_center_w``.
+
+    Returns:
+        A :class:`StepResult`; never contains NaN or inf in the state to store.
+    """
+    x = np.asarray(positions_xyz, dtype=np.float64)
+    P = np.asarray(covariances, dtype=np.float64)
+    z = np.asarray(z_px, dtype=np.float64)
+    M = x.shape[0]
+    if x.shape != (M, 3) or P.shape != (M, 3, 3) or z.shape != (M, 2):
+        raise ValueError(
+            f"expected (M, 3), (M, 3, 3), (M, 2) arrays, got {x.shape!r}, {P.shape!r}, {z.shape!r}"
+        )
+    Kc = check_intrinsics(K)
+    R, t, cov, pivot = check_pose(pose)
+    var_px = float(params.pixel_sigma_px) ** 2
+    # Scalars of K Rᵀ (rows K_i Rᵀ), the optical axis a and the centre t.
+    KR = Kc @ R.T
+    (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = KR.tolist()
+    a0, a1, a2 = R[:, 2].tolist()
+    t0, t1, t2 = t.tolist()
+
+    # Element-wise closed forms on contiguous (M,) component arrays.
+    xc = np.ascontiguousarray(x.T)  # (3, M)
+    Pc = np.ascontiguousarray(P.reshape(M, 9)[:, _UPPER].T)  # (6, M): P00 P01 P02 P11 P12 P22
+    p00, p01, p02, p11, p12, p22 = Pc
+    zu, zv = np.ascontiguousarray(z.T)
+    d0 = xc[0] - t0
+    d1 = xc[1] - t1
+    d2 = xc[2] - t2
+    Nu = k00 * d0 + k01 * d1 + k02 * d2  # N_i = K_i Rᵀ (X − t)
+    Nv = k10 * d0 + k11 * d1 + k12 * d2
+    D = k20 * d0 + k21 * d1 + k22 * d2  # D = K3 Rᵀ (X − t)
+    depth = a0 * d0 + a1 * d1 + a2 * d2  # optical z in the current camera
+    # A point at (or behind) the image plane has no usable projection: not updated.
+    ok = (depth > params.min_depth_m) & (D > 0.0)
+    inv_D = 1.0 / np.where(ok, D, 1.0)
+    hu = Nu * inv_D  # h = (N1/D, N2/D)
+    hv = Nv * inv_D
+    # H = (1/D) [K1 − h_u K3; K2 − h_v K3] Rᵀ
+    Hu0 = (k00 - hu * k20) * inv_D
+    Hu1 = (k01 - hu * k21) * inv_D
+    Hu2 = (k02 - hu * k22) * inv_D
+    Hv0 = (k10 - hv * k20) * inv_D
+    Hv1 = (k11 - hv * k21) * inv_D
+    Hv2 = (k12 - hv * k22) * inv_D
+    # P Hᵀ: columns pu (for u) and pv (for v)
+    pu0 = p00 * Hu0 + p01 * Hu1 + p02 * Hu2
+    pu1 = p01 * Hu0 + p11 * Hu1 + p12 * Hu2
+    pu2 = p02 * Hu0 + p12 * Hu1 + p22 * Hu2
+    pv0 = p00 * Hv0 + p01 * Hv1 + p02 * Hv2
+    pv1 = p01 * Hv0 + p11 * Hv1 + p12 * Hv2
+    pv2 = p02 * Hv0 + p12 * Hv1 + p22 * Hv2
+    # S = H P Hᵀ + Rz,  Rz = σ² I + (H B) Σ (H B)ᵀ   (paper eq. 1)
+    s00 = Hu0 * pu0 + Hu1 * pu1 + Hu2 * pu2 + var_px
+    s01 = Hu0 * pv0 + Hu1 * pv1 + Hu2 * pv2
+    s11 = Hv0 * pv0 + Hv1 * pv1 + Hv2 * pv2 + var_px
+    if cov is not None:
+        e0 = xc[0] - pivot[0]
+        e1 = xc[1] - pivot[1]
+        e2 = xc[2] - pivot[2]
+        Jt = np.empty((6, 2 * M))  # (H B)ᵀ, columns u rows then v rows; see pose_jacobian
+        Jt[0, :M], Jt[1, :M], Jt[2, :M] = -Hu0, -Hu1, -Hu2  # ∂h/∂δt = −H
+        Jt[3, :M] = Hu1 * e2 - Hu2 * e1  # ∂h/∂δθ = H skew(X − pivot): rows H_i × (X − pivot)
+        Jt[4, :M] = Hu2 * e0 - Hu0 * e2
+        Jt[5, :M] = Hu0 * e1 - Hu1 * e0
+        Jt[0, M:], Jt[1, M:], Jt[2, M:] = -Hv0, -Hv1, -Hv2
+        Jt[3, M:] = Hv1 * e2 - Hv2 * e1
+        Jt[4, M:] = Hv2 * e0 - Hv0 * e2
+        Jt[5, M:] = Hv0 * e1 - Hv1 * e0
+        SJt = cov @ Jt  # Σ (H B)ᵀ
+        s00 = s00 + (Jt[:, :M] * SJt[:, :M]).sum(axis=0)
+        s01 = s01 + (Jt[:, :M] * SJt[:, M:]).sum(axis=0)
+        s11 = s11 + (Jt[:, M:] * SJt[:, M:]).sum(axis=0)
+    det = s00 * s11 - s01 * s01
+    ok &= np.isfinite(det) & (det > 0.0)
+    inv_det = 1.0 / np.where(ok, det, 1.0)
+    i00 = s11 * inv_det  # S⁻¹ (closed form, symmetric)
+    i11 = s00 * inv_det
+    i01 = -s01 * inv_det
+
+    du = np.where(ok, zu - hu, 0.0)  # Δ = z − h
+    dv = np.where(ok, zv - hv, 0.0)
+    w0 = i00 * du + i01 * dv  # S⁻¹ Δ
+    w1 = i01 * du + i11 * dv
+    nis = du * w0 + dv * w1  # NIS = Δᵀ S⁻¹ Δ
+    sx0 = pu0 * w0 + pv0 * w1  # s = G Δ = P Hᵀ S⁻¹ Δ
+    sx1 = pu1 * w0 + pv1 * w1
+    sx2 = pu2 * w0 + pv2 * w1
+    ds = a0 * sx0 + a1 * sx1 + a2 * sx2  # depth change along the full step
+
+    flags = np.zeros(M, dtype=np.uint8)
+    if rational:
+        dD = k20 * sx0 + k21 * sx1 + k22 * sx2  # K3 Rᵀ s
+        ru = rational_coefficients(zu, Nu, D, k00 * sx0 + k01 * sx1 + k02 * sx2, dD)
+        rv = rational_coefficients(zv, Nv, D, k10 * sx0 + k11 * sx1 + k12 * sx2, dD)
+        ru = np.where(ok, ru, 1.0)
+        rv = np.where(ok, rv, 1.0)
+        r = np.minimum(ru, rv)  # r = min_i min(1, τ_i)      (paper eq. 10, Algorithm 1)
+        # Cheirality guard: keep depth(X + r s) ≥ floor, with 0 < floor < depth_before.
+        floor = np.maximum(params.min_depth_m, params.guard_depth_fraction * depth)
+        guarded = ok & (depth + r * ds < floor)
+        r = np.where(guarded, (floor - depth) / np.where(guarded, ds, -1.0), r)
+        r_dims = np.column_stack((ru, rv))
+    else:
+        guarded = np.zeros(M, dtype=bool)
+        r = np.ones(M)
+        r_dims = np.ones((M, 2))
+
+    gated = np.zeros(M, dtype=bool)
+    if params.gate_nis is not None:
+        if n_updates is None:
+            eligible = params.gate_min_updates == 0
+        else:
+            eligible = np.asarray(n_updates) >= params.gate_min_updates
+        gated = ok & eligible & ~(nis <= params.gate_nis)
+    applied = ok & ~gated
+    r = np.where(applied, r, 0.0)
+    flags[applied & (r < 1.0)] |= FLAG_CORRECTED
+    flags[applied & guarded] |= FLAG_CHEIRALITY_GUARD
+    flags[gated] |= FLAG_GATED
+
+    # Ω = r G,  X⁺ = X + Ω Δ = X + r s                       (paper eq. 11)
+    xn0 = xc[0] + r * sx0
+    xn1 = xc[1] + r * sx1
+    xn2 = xc[2] + r * sx2
+    # G = P Hᵀ S⁻¹ (columns gu, gv);  G H P = gu puᵀ + gv pvᵀ  (symmetric)
+    gu0 = pu0 * i00 + pv0 * i01
+    gu1 = pu1 * i00 + pv1 * i01
+    gu2 = pu2 * i00 + pv2 * i01
+    gv0 = pu0 * i01 + pv0 * i11
+    gv1 = pu1 * i01 + pv1 * i11
+    gv2 = pu2 * i01 + pv2 * i11
+    # P⁺ = P − Ω H P   (paper eq. 11); upper triangle, mirrored: symmetric by construction
+    q00 = p00 - r * (gu0 * pu0 + gv0 * pv0)
+    q01 = p01 - r * (gu0 * pu1 + gv0 * pv1)
+    q02 = p02 - r * (gu0 * pu2 + gv0 * pv2)
+    q11 = p11 - r * (gu1 * pu1 + gv1 * pv1)
+    q12 = p12 - r * (gu1 * pu2 + gv1 * pv2)
+    q22 = p22 - r * (gu2 * pu2 + gv2 * pv2)
+
+    finite = np.isfinite(xn0 + xn1 + xn2 + q00 + q01 + q02 + q11 + q12 + q22)
+    store = applied & finite
+    x_out = np.empty((M, 3))
+    x_out[:, 0] = np.where(store, xn0, xc[0])
+    x_out[:, 1] = np.where(store, xn1, xc[1])
+    x_out[:, 2] = np.where(store, xn2, xc[2])
+    Pu = np.empty((6, M))
+    for k, (new, old) in enumerate(zip((q00, q01, q02, q11, q12, q22), Pc, strict=True)):
+        Pu[k] = np.where(store, new, old)  # 6 components, not a per-landmark loop
+    P_out = Pu[_FULL].T.reshape(M, 3, 3)
+    depth_after = a0 * (x_out[:, 0] - t0) + a1 * (x_out[:, 1] - t1) + a2 * (x_out[:, 2] - t2)
+    behind = store & ~(depth_after > 0.0)
+    diverged = ~ok | (applied & ~finite) | behind
+    if anchor_center_w is not None and anchor_axis_w is not None:
+        ac = np.asarray(anchor_center_w, dtype=np.float64)
+        aa = np.asarray(anchor_axis_w, dtype=np.float64)
+        anchor_depth = ((x_out - ac) * aa).sum(axis=1)
+        diverged |= store & ~(anchor_depth > 0.0)
+    flags[behind | (~ok & ~(depth > 0.0))] |= FLAG_NEGATIVE_DEPTH
+
+    # aᵀ P⁺ a
+    var_depth = (
+        a0 * a0 * Pu[0]
+        + a1 * a1 * Pu[3]
+        + a2 * a2 * Pu[5]
+        + 2.0 * (a0 * a1 * Pu[1] + a0 * a2 * Pu[2] + a1 * a2 * Pu[4])
+    )
+    return StepResult(
+        positions_xyz=x_out,
+        covariances=P_out,
+        applied=applied,
+        diverged=diverged,
+        innovation=np.column_stack((du, dv)),
+        nis=nis,
+        r_dims=r_dims,
+        r=r,
+        depth_before=depth,
+        depth_after=depth_after,
+        sigma_depth=np.sqrt(np.maximum(var_depth, 0.0)),
+        flags=flags,
+    )
