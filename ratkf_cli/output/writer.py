@@ -1,0 +1,576 @@
+"""The output log: a ROS 2 MCAP (``ros2msg`` schemas, CDR messages, zstd chunks).
+
+The writer writes to ``OUT.partial`` and renames it to ``OUT`` in :meth:`OutputWriter.close`;
+on any error (or :meth:`OutputWriter.abort`) the partial file is removed, so a failed
+run never leaves a half-written ``OUT``. The topics and messages are the output contract
+of ``DESIGN.md`` and are documented field by field in ``formats/README.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import mcap
+import numpy as np
+from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
+
+from ratkf_cli import __version__
+from ratkf_cli.errors import LogWriteError
+from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
+from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.output import messages
+from ratkf_cli.output.typestore import output_typestore, schema_text
+
+__all__ = [
+    "CAMERA_POSE_TOPIC",
+    "DIAGNOSTICS_TOPIC",
+    "METADATA_NAME",
+    "OUTPUT_NAMESPACE",
+    "TF_TOPIC",
+    "TRACKS_TOPIC",
+    "FrameOutput",
+    "MethodFrame",
+    "OutputWriter",
+    "TrackOverlay",
+    "is_output_topic",
+    "method_topic",
+]
+
+#: Prefix of every topic the writer owns (copied input topics may not use it).
+OUTPUT_NAMESPACE = "/ratkf/"
+TRACKS_TOPIC = "/ratkf/tracks"
+CAMERA_POSE_TOPIC = "/ratkf/camera_pose"
+#: Shared with copied input topics of the same name (each keeps its own schema record).
+TF_TOPIC = "/tf"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+#: Name of the MCAP metadata record holding the run configuration.
+METADATA_NAME = "ratkf"
+
+_CHUNK_SIZE = 4 * 1024 * 1024  # bytes of uncompressed messages per zstd chunk
+
+_LANDMARKS = "ratkf_msgs/msg/LandmarkArray"
+_FRAME_DIAGNOSTICS = "ratkf_msgs/msg/FrameDiagnostics"
+_CLOUD = "sensor_msgs/msg/PointCloud2"
+_MARKERS = "visualization_msgs/msg/MarkerArray"
+_ANNOTATIONS = "foxglove_msgs/msg/ImageAnnotations"
+_POSE = "geometry_msgs/msg/PoseStamped"
+_TF = "tf2_msgs/msg/TFMessage"
+_DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def method_topic(method: str, leaf: str) -> str:
+    """The topic ``/ratkf/<method>/<leaf>``.
+
+    Args:
+        method: estimation method name, e.g. ``"rational"``.
+        leaf: ``"landmarks"``, ``"map"``, ``"diagnostics"``, ``"cloud"`` or ``"ellipsoids"``.
+
+    Returns:
+        The topic name.
+
+    Raises:
+        ValueError: ``method`` cannot name a topic (see
+            :func:`ratkf_cli.output.messages.validate_method_name`).
+    """
+    return f"{OUTPUT_NAMESPACE}{messages.validate_method_name(method)}/{leaf}"
+
+
+def is_output_topic(topic: str) -> bool:
+    """Whether ``topic`` lies in the writer's own namespace ``/ratkf/``.
+
+    Such an input topic (e.g. from replaying an earlier ratkf output) cannot be copied:
+    it would mix with this run's results.
+
+    Args:
+        topic: a topic name.
+
+    Returns:
+        ``True`` for ``/ratkf`` and every topic below it.
+    """
+    return topic == OUTPUT_NAMESPACE.rstrip("/") or topic.startswith(OUTPUT_NAMESPACE)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TrackOverlay:
+    """The tracker's features at one image, drawn on ``/ratkf/tracks``.
+
+    Attributes:
+        ids: ``(M,)`` uint64 track ids.
+        raw_px: ``(M, 2)`` float32 current raw (distorted) pixels ``u, v``; OpenCV
+            convention (centre of the top-left pixel = ``(0, 0)``).
+        tails_px: ``(M, K, 2)`` float32 recent raw pixels of each track, oldest → newest,
+            NaN-padded at the start; the drawn tail ends at ``raw_px`` (a last entry equal
+            to it is not repeated).
+        is_new: ``(M,)`` bool, the track was born at this image.
+    """
+
+    ids: NDArray[np.uint64]
+    raw_px: NDArray[np.float32]
+    tails_px: NDArray[np.float32]
+    is_new: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MethodFrame:
+    """One method's results at one image.
+
+    Attributes:
+        method: method name (``ekf``, ``rational``, …): the ``<m>`` of the topics.
+        updated: landmarks created or updated at this image → ``/ratkf/<m>/landmarks``.
+        batch: this image's updates → ``FrameDiagnostics.updates``.
+        counts: this image's counts → ``/ratkf/<m>/diagnostics`` and ``/diagnostics``.
+        map: every landmark so far when a map is due (the caller decides), else ``None``
+            → ``/ratkf/<m>/map``, ``/ratkf/<m>/cloud``, ``/ratkf/<m>/ellipsoids``.
+    """
+
+    method: str
+    updated: LandmarkTable
+    batch: UpdateBatch
+    counts: FrameCounts
+    map: LandmarkTable | None
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FrameOutput:
+    """Everything written for one image.
+
+    Attributes:
+        stamp_ns: image header stamp, ns: header stamp and ``log_time`` (and
+            ``publish_time``) of every message written for the image.
+        world_frame: frame of positions, e.g. ``"odom"``.
+        camera_frame: camera optical frame id, e.g. ``"camera_optical_frame"``.
+        image_topic: the input image topic (reported in ``/diagnostics``).
+        pose: camera pose used for the image.
+        tracks: the tracked features.
+        methods: one entry per method, names unique.
+    """
+
+    stamp_ns: int
+    world_frame: str
+    camera_frame: str
+    image_topic: str
+    pose: CameraPose
+    tracks: TrackOverlay
+    methods: Sequence[MethodFrame]
+
+
+class OutputWriter:
+    """Writer of the output MCAP; a context manager (an exception inside aborts).
+
+    Example::
+
+        with OutputWriter(Path("out.mcap"), metadata={"input": "in.bag"}) as out:
+            out.copy_message("/camera/image_raw", msgtype, schema, cdr, log_time_ns)
+            out.write_frame(frame)
+        # out.mcap now exists; on an exception neither it nor out.mcap.partial does.
+    """
+
+    def __init__(self, path: Path, *, metadata: Mapping[str, str], force: bool = False) -> None:
+        """Create ``f"{path}.partial"`` and write the MCAP header and metadata record.
+
+        Args:
+            path: final output file.
+            metadata: run configuration (version, input path, options …) written as the MCAP
+                metadata record named :data:`METADATA_NAME`; keys and values are strings.
+            force: replace an existing ``path`` (at :meth:`close`).
+
+        Raises:
+            LogWriteError: ``path`` exists and ``force`` is false, ``path`` is a directory,
+                its directory is missing, or the partial file cannot be created.
+            TypeError: a metadata key or value is not a ``str``.
+        """
+        self._path = Path(path)
+        self._partial = Path(f"{self._path}.partial")
+        self._force = force
+        self._file: IO[bytes] | None = None
+        self._mcap: Writer | None = None
+        self._closed = False
+        self._typestore = output_typestore()
+        self._schemas: dict[tuple[str, str], int] = {}
+        self._channels: dict[tuple[str, int], int] = {}
+        self._sequence: dict[int, int] = {}
+        self._own_schemas: dict[str, str] = {}
+        self._landmarks_total: dict[str, int] = {}
+        self._dropped: dict[str, int] = {}
+
+        record = dict(metadata)
+        for key, value in record.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise TypeError(f"metadata must map str to str, got {key!r}: {value!r}")
+
+        if self._path.is_dir():
+            raise LogWriteError(f"{self._path}: output is a directory")
+        if os.path.lexists(self._path) and not force:
+            raise LogWriteError(f"{self._path}: output exists (use --force to overwrite)")
+        parent = self._path.parent
+        if not parent.exists():
+            raise LogWriteError(f"{self._path}: output directory {str(parent)!r} does not exist")
+        if not parent.is_dir():
+            raise LogWriteError(f"{self._path}: {str(parent)!r} is not a directory")
+        try:
+            self._file = open(self._partial, "wb")  # noqa: SIM115 (closed in close/abort)
+        except OSError as err:
+            raise LogWriteError(
+                f"{self._path}: cannot create {self._partial.name!r}: {_reason(err)}"
+            ) from err
+        self._mcap = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        with self._writing("header"):
+            self._mcap.start(
+                profile="ros2", library=f"ratkf {__version__} (mcap-python {mcap.__version__})"
+            )
+            self._mcap.add_metadata(METADATA_NAME, record)
+
+    # -- context manager -------------------------------------------------------------
+
+    def __enter__(self) -> OutputWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    # -- properties ------------------------------------------------------------------
+
+    @property
+    def path(self) -> Path:
+        """The final output path."""
+        return self._path
+
+    @property
+    def partial_path(self) -> Path:
+        """The file written until :meth:`close` renames it to :attr:`path`."""
+        return self._partial
+
+    @property
+    def nonfinite_dropped(self) -> Mapping[str, int]:
+        """Rows left out so far because a value was not finite, per topic.
+
+        Landmarks (``landmarks``, ``map``, ``cloud``, ``ellipsoids``), updates and replaced
+        means (``diagnostics``), tracks (``/ratkf/tracks``) and whole messages
+        (``/ratkf/camera_pose``, ``/tf``); topics with none are absent.
+        """
+        return dict(self._dropped)
+
+    # -- writing ---------------------------------------------------------------------
+
+    def copy_message(
+        self,
+        topic: str,
+        msgtype: str,
+        schema_text: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
+        """Copy one input message, its CDR bytes unchanged.
+
+        One channel per topic and schema; one schema record per ``(msgtype, schema_text)``
+        (a copied ``/tf`` whose definition text differs from the writer's own therefore
+        gets its own channel on the same topic, each decodable with its schema).
+
+        Args:
+            topic: input topic, not in :data:`OUTPUT_NAMESPACE`.
+            msgtype: ROS 2 type name, e.g. ``"sensor_msgs/msg/Image"``.
+            schema_text: its ``ros2msg`` definition (ROS 1 inputs: convert with rosbags and
+                :func:`ratkf_cli.output.typestore.schema_text`).
+            data: the CDR-encoded message (with its 4-byte encapsulation header).
+            log_time_ns: MCAP log time, ns since the epoch.
+            publish_time_ns: MCAP publish time, ns; defaults to ``log_time_ns``.
+
+        Raises:
+            LogWriteError: the topic is reserved, a time is out of ``uint64`` range, or the
+                write fails (the output is then aborted).
+        """
+        if is_output_topic(topic):
+            raise LogWriteError(
+                f"{self._path}: input topic {topic!r} is in the output namespace "
+                f"{OUTPUT_NAMESPACE!r} and cannot be copied"
+            )
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        for name, value in (("log_time", log_time_ns), ("publish_time", publish)):
+            if not 0 <= int(value) < 2**64:
+                raise LogWriteError(f"{self._path}: {topic}: {name} {value!r} ns out of range")
+        with self._writing(topic):
+            channel_id = self._channel(topic, msgtype, schema_text)
+            self._add(channel_id, int(log_time_ns), bytes(data), int(publish))
+
+    def write_frame(self, frame: FrameOutput) -> None:
+        """Write every output message of one image (see ``formats/README.md``).
+
+        All messages are built and serialised first, then written, so a bad value leaves
+        the file without any message of the frame.
+
+        Args:
+            frame: the image's pose, tracks and per-method results.
+
+        Raises:
+            LogWriteError: a stamp does not fit ``builtin_interfaces/Time``, or the write
+                fails (the output is then aborted).
+            ValueError: a programming error: empty frame ids, invalid or repeated method
+                names, arrays of inconsistent lengths.
+        """
+        self._check_open()
+        if not frame.world_frame or not frame.camera_frame:
+            raise ValueError(
+                f"empty frame id: world {frame.world_frame!r}, camera {frame.camera_frame!r}"
+            )
+        names = [messages.validate_method_name(m.method) for m in frame.methods]
+        if len(set(names)) != len(names):
+            raise ValueError(f"repeated method names in {names!r}")
+        try:
+            pending = self._build_frame(frame)
+        except messages.StampRangeError as err:
+            raise LogWriteError(f"{self._path}: image at {frame.stamp_ns} ns: {err}") from err
+        serialize = self._typestore.serialize_cdr
+        encoded = [
+            (topic, msgtype, bytes(serialize(msg, msgtype))) for topic, msgtype, msg in pending
+        ]
+        stamp = int(frame.stamp_ns)
+        with self._writing(f"image at {stamp} ns"):
+            for topic, msgtype, data in encoded:
+                channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
+                self._add(channel_id, stamp, data, stamp)
+
+    def close(self) -> None:
+        """Finish the MCAP (summary, footer), fsync it and rename it to :attr:`path`.
+
+        Calling it again does nothing.
+
+        Raises:
+            LogWriteError: finishing or renaming fails, or ``path`` appeared meanwhile and
+                ``force`` is false; the partial file is removed.
+        """
+        if self._closed:
+            return
+        writer, file = self._open_parts()
+        with self._writing("finishing"):
+            writer.finish()
+            file.flush()
+            os.fsync(file.fileno())
+            file.close()
+            if not self._force and os.path.lexists(self._path):
+                self._discard()
+                raise LogWriteError(f"{self._path}: output exists (use --force to overwrite)")
+            os.replace(self._partial, self._path)
+        self._closed = True
+        self._file = None
+        self._mcap = None
+        _fsync_directory(self._path.parent)
+
+    def abort(self) -> None:
+        """Stop writing and remove the partial file; :attr:`path` is left untouched.
+
+        Calling it again, or after :meth:`close`, does nothing.
+
+        Raises:
+            LogWriteError: the partial file cannot be removed.
+        """
+        if self._closed:
+            return
+        err = self._discard()
+        if err is not None:
+            raise LogWriteError(
+                f"{self._path}: cannot remove {self._partial.name!r}: {_reason(err)}"
+            ) from err
+
+    # -- internals -------------------------------------------------------------------
+
+    def _open_parts(self) -> tuple[Writer, IO[bytes]]:
+        """The MCAP writer and its file; ``RuntimeError`` (a bug) once closed or aborted."""
+        if self._closed or self._mcap is None or self._file is None:
+            raise RuntimeError(f"{self._path}: output writer is closed")
+        return self._mcap, self._file
+
+    def _check_open(self) -> None:
+        self._open_parts()
+
+    @contextlib.contextmanager
+    def _writing(self, what: str) -> Iterator[None]:
+        """Turn an ``OSError`` into a :class:`LogWriteError` and discard the partial file."""
+        try:
+            yield
+        except OSError as err:
+            self._discard()
+            raise LogWriteError(f"{self._path}: write failed ({what}): {_reason(err)}") from err
+
+    def _discard(self) -> OSError | None:
+        """Close and delete the partial file; return the deletion error, if any."""
+        self._closed = True
+        self._mcap = None
+        file, self._file = self._file, None
+        if file is not None:
+            # Closing flushes the buffer, which fails again on a full disk: the file is
+            # being thrown away, so that error carries no information.
+            with contextlib.suppress(OSError):
+                file.close()
+        try:
+            self._partial.unlink()
+        except FileNotFoundError:
+            return None
+        except OSError as err:
+            return err
+        return None
+
+    def _own_schema(self, msgtype: str) -> str:
+        text = self._own_schemas.get(msgtype)
+        if text is None:
+            text = self._own_schemas[msgtype] = schema_text(self._typestore, msgtype)
+        return text
+
+    def _channel(self, topic: str, msgtype: str, text: str) -> int:
+        writer, _file = self._open_parts()
+        schema_id = self._schemas.get((msgtype, text))
+        if schema_id is None:
+            schema_id = writer.register_schema(
+                name=msgtype, encoding="ros2msg", data=text.encode("utf-8")
+            )
+            self._schemas[(msgtype, text)] = schema_id
+        channel_id = self._channels.get((topic, schema_id))
+        if channel_id is None:
+            channel_id = writer.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=schema_id
+            )
+            self._channels[(topic, schema_id)] = channel_id
+        return channel_id
+
+    def _add(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
+        writer, _file = self._open_parts()
+        sequence = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = sequence + 1
+        writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=publish_time_ns,
+            sequence=sequence,
+        )
+
+    def _count(self, topic: str, dropped: int) -> None:
+        if dropped:
+            self._dropped[topic] = self._dropped.get(topic, 0) + dropped
+
+    def _build_frame(self, frame: FrameOutput) -> list[tuple[str, str, Any]]:
+        """Build ``(topic, msgtype, message)`` for every message of ``frame``."""
+        ts = self._typestore
+        stamp = int(frame.stamp_ns)
+        messages.split_stamp_ns(stamp)  # range check before anything is built
+        world = frame.world_frame
+        pending: list[tuple[str, str, Any]] = []
+
+        pose = messages.camera_pose_stamped(ts, stamp, world, frame.pose)
+        tf = messages.tf_message(ts, stamp, world, frame.camera_frame, frame.pose)
+        if pose is None or tf is None:
+            self._count(CAMERA_POSE_TOPIC, 1)
+            self._count(TF_TOPIC, 1)
+        else:
+            pending.append((TF_TOPIC, _TF, tf))
+            pending.append((CAMERA_POSE_TOPIC, _POSE, pose))
+
+        tracks = frame.tracks
+        annotations, dropped = messages.track_annotations(
+            ts, stamp, tracks.ids, tracks.raw_px, tracks.tails_px, tracks.is_new
+        )
+        self._count(TRACKS_TOPIC, dropped)
+        pending.append((TRACKS_TOPIC, _ANNOTATIONS, annotations))
+
+        status_entries: list[tuple[str, FrameCounts, int, int]] = []
+        for result in frame.methods:
+            method = result.method
+            topic = {
+                leaf: method_topic(method, leaf)
+                for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
+            }
+            msg, dropped = messages.landmark_array(ts, stamp, world, method, result.updated)
+            self._count(topic["landmarks"], dropped)
+            pending.append((topic["landmarks"], _LANDMARKS, msg))
+
+            msg, dropped = messages.frame_diagnostics(
+                ts, stamp, frame.camera_frame, method, result.counts, result.batch
+            )
+            self._count(topic["diagnostics"], dropped)
+            pending.append((topic["diagnostics"], _FRAME_DIAGNOSTICS, msg))
+
+            if result.map is not None:
+                pending.extend(self._build_map(stamp, world, method, result.map, topic))
+
+            # Landmarks so far: the running sum of `initialized`, raised to the size of the
+            # latest map and to `diverged_total` so the diverged fraction stays in [0, 1].
+            total = self._landmarks_total.get(method, 0) + int(result.counts.initialized)
+            if result.map is not None:
+                total = max(total, len(result.map))
+            total = max(total, int(result.counts.diverged_total))
+            self._landmarks_total[method] = total
+            method_dropped = sum(self._dropped.get(t, 0) for t in topic.values())
+            status_entries.append((method, result.counts, total, method_dropped))
+
+        pending.append(
+            (
+                DIAGNOSTICS_TOPIC,
+                _DIAGNOSTICS,
+                messages.diagnostics_array(ts, stamp, frame.image_topic, status_entries),
+            )
+        )
+        return pending
+
+    def _build_map(
+        self, stamp: int, world: str, method: str, table: LandmarkTable, topic: dict[str, str]
+    ) -> list[tuple[str, str, Any]]:
+        """Build the map, cloud and ellipsoid messages of one method's map."""
+        ts = self._typestore
+        n = len(table)
+        keep = messages.finite_landmark_mask(table)
+        map_msg, dropped = messages.landmark_array(ts, stamp, world, method, table, keep)
+        self._count(topic["map"], dropped)
+
+        # Eigen-decompose the finite rows only; the others stay zero and are never read.
+        eigenvalues = np.zeros((n, 3))
+        quat_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        sigma_max = np.zeros(n)
+        idx = np.flatnonzero(keep)
+        eigenvalues[idx], quat_xyzw[idx], sigma_max[idx] = messages.ellipsoid_geometry(
+            table.covariances[idx]
+        )
+        cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
+        self._count(topic["cloud"], dropped + cloud_dropped)
+        markers = messages.ellipsoid_markers(
+            ts, stamp, world, method, table, keep, eigenvalues, quat_xyzw
+        )
+        self._count(topic["ellipsoids"], dropped)
+        return [
+            (topic["map"], _LANDMARKS, map_msg),
+            (topic["cloud"], _CLOUD, cloud_msg),
+            (topic["ellipsoids"], _MARKERS, markers),
+        ]
+
+
+def _reason(err: OSError) -> str:
+    """The human part of an ``OSError`` (``"No space left on device"``)."""
+    return err.strerror or str(err)
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make the rename durable (best effort: some file systems refuse fsync on a directory)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # EINVAL on file systems without directory fsync; the data itself is synced
+    finally:
+        os.close(fd)
