@@ -1,0 +1,106 @@
+"""``ratkf simulate``: write a synthetic log with exact ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ratkf_cli.simulate import FORMATS, SCENARIOS, SimulateConfig
+from ratkf_cli.simulate import simulate as run_simulation
+
+__all__ = ["simulate"]
+
+
+@click.command(
+    "simulate",
+    epilog="""\b
+Example:
+  ratkf simulate corridor.mcap --seconds 10 --fps 10 --seed 0
+  ratkf simulate corridor_bag --format rosbag2-mcap --raw-images
+
+\b
+Writes OUT and OUT.truth.json (scene rectangles, camera model, true
+camera pose at every image stamp, true base pose at every odometry stamp).
+Topics: /camera/image_raw/compressed (JPEG; /camera/image_raw mono8 with
+--raw-images), /camera/camera_info, /odom, /tf_static.""",
+)
+@click.argument("out", type=click.Path(dir_okay=True, path_type=Path))
+@click.option(
+    "--scenario",
+    type=click.Choice(sorted(SCENARIOS)),
+    default="corridor",
+    show_default=True,
+    help="Scenario to simulate.",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(list(FORMATS)),
+    default="mcap",
+    show_default=True,
+    help="mcap: one MCAP file; rosbag2-mcap / db3: a rosbag2 directory.",
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="Duration of the run, s.",
+)
+@click.option(
+    "--fps",
+    type=click.FloatRange(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="Camera rate, Hz (odometry runs at 50 Hz).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of textures, image noise and odometry noise.",
+)
+@click.option(
+    "--raw-images",
+    is_flag=True,
+    help="Write sensor_msgs/Image mono8 instead of JPEG CompressedImage.",
+)
+@click.option(
+    "--jpeg-quality",
+    type=click.IntRange(1, 100),
+    default=90,
+    show_default=True,
+    help="JPEG quality of compressed images.",
+)
+@click.option("--force", is_flag=True, help="Overwrite OUT and its truth file if they exist.")
+def simulate(
+    out: Path,
+    scenario: str,
+    fmt: str,
+    seconds: float,
+    fps: float,
+    seed: int,
+    raw_images: bool,
+    jpeg_quality: int,
+    force: bool,
+) -> None:
+    """Simulate a robot log (images + odometry) with ground truth into OUT.
+
+    The same options always give byte-identical files.
+    """
+    config = SimulateConfig(
+        out=out,
+        scenario=SCENARIOS[scenario](seconds=seconds, fps=fps, seed=seed),
+        format=fmt,
+        raw_images=raw_images,
+        jpeg_quality=jpeg_quality,
+        overwrite=force,
+    )
+    s = run_simulation(config)
+    click.echo(
+        f"wrote {s.out} ({s.format}): {s.frames} frames, {s.odometry} odometry, "
+        f"{s.duration_s:.2f} s, {s.size_bytes / 1e6:.2f} MB, render {s.render_ms:.0f} ms/frame; "
+        f"truth {s.truth_path}"
+    )
