@@ -97,9 +97,9 @@ class TextureAtlas:
             ox, oy = int(offsets[k, 0]) - g, int(offsets[k, 1]) - g
             padded = cv2.copyMakeBorder(tex, g, g, g, g, cv2.BORDER_REFLECT_101)
             atlas[oy : oy + padded.shape[0], ox : ox + padded.shape[1]] = padded
-        levels = [atlas]
+        levels: list[NDArray[np.uint8]] = [atlas]
         for _ in range(1, _MIP_LEVELS):
-            levels.append(cv2.pyrDown(levels[-1]))
+            levels.append(np.asarray(cv2.pyrDown(levels[-1]), dtype=np.uint8))
         return TextureAtlas(tuple(levels), offsets, scene.px_per_m)
 
 
@@ -298,7 +298,7 @@ class Renderer:
         img = self.render_clean(rotation_wc, center_w)
         st = self.settings
         if st.blur_sigma_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), st.blur_sigma_px)
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), st.blur_sigma_px), dtype=np.float32)
         if st.noise_sigma > 0:
             rng = np.random.default_rng(np.random.SeedSequence([st.seed, 2, frame_index]))
             img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(st.noise_sigma)
