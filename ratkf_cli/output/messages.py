@@ -232,9 +232,9 @@ def landmark_array(
         that hold a non-finite value.
     """
     types = typestore.types
-    landmark_cls = types["ratkf_msgs/msg/Landmark"]
-    point_cls = types["geometry_msgs/msg/Point"]
-    time_cls = types["builtin_interfaces/msg/Time"]
+    landmark_cls: Any = types["ratkf_msgs/msg/Landmark"]
+    point_cls: Any = types["geometry_msgs/msg/Point"]
+    time_cls: Any = types["builtin_interfaces/msg/Time"]
 
     if keep is None:
         keep = finite_landmark_mask(table)
@@ -304,7 +304,7 @@ def frame_diagnostics(
         non-finite value plus the replaced means.
     """
     types = typestore.types
-    update_cls = types["ratkf_msgs/msg/UpdateDiagnostics"]
+    update_cls: Any = types["ratkf_msgs/msg/UpdateDiagnostics"]
     m = len(batch)
     _check_lengths(
         "UpdateBatch",
@@ -441,7 +441,7 @@ def cloud(
         values are also finite in float32; ``is_dense`` is therefore always true.
     """
     types = typestore.types
-    field_cls = types["sensor_msgs/msg/PointField"]
+    field_cls: Any = types["sensor_msgs/msg/PointField"]
     with np.errstate(over="ignore", invalid="ignore"):  # overflow to inf is detected below
         positions32 = table.positions_xyz.astype(np.float32)
         sigma32 = np.where(keep, sigma_max, 0.0).astype(np.float32)
@@ -511,12 +511,12 @@ def ellipsoid_markers(
         The message (``1 + keep.sum()`` markers).
     """
     types = typestore.types
-    marker_cls = types["visualization_msgs/msg/Marker"]
-    pose_cls = types["geometry_msgs/msg/Pose"]
-    point_cls = types["geometry_msgs/msg/Point"]
-    quat_cls = types["geometry_msgs/msg/Quaternion"]
-    vector_cls = types["geometry_msgs/msg/Vector3"]
-    rgba_cls = types["std_msgs/msg/ColorRGBA"]
+    marker_cls: Any = types["visualization_msgs/msg/Marker"]
+    pose_cls: Any = types["geometry_msgs/msg/Pose"]
+    point_cls: Any = types["geometry_msgs/msg/Point"]
+    quat_cls: Any = types["geometry_msgs/msg/Quaternion"]
+    vector_cls: Any = types["geometry_msgs/msg/Vector3"]
+    rgba_cls: Any = types["std_msgs/msg/ColorRGBA"]
     header = _header(typestore, stamp_ns, world_frame)
     # Sub-messages every marker shares; the serialiser only reads them.
     lifetime = types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0)
@@ -623,9 +623,9 @@ def track_annotations(
         ``(message, dropped)``: ``dropped`` counts tracks without a finite current pixel.
     """
     types = typestore.types
-    points_cls = types["foxglove_msgs/msg/PointsAnnotation"]
-    point2_cls = types["foxglove_msgs/msg/Point2"]
-    color_cls = types["foxglove_msgs/msg/Color"]
+    points_cls: Any = types["foxglove_msgs/msg/PointsAnnotation"]
+    point2_cls: Any = types["foxglove_msgs/msg/Point2"]
+    color_cls: Any = types["foxglove_msgs/msg/Color"]
     m = int(np.asarray(ids).shape[0])
     raw = np.asarray(raw_px, dtype=np.float64).reshape(m, 2)
     tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
@@ -639,7 +639,7 @@ def track_annotations(
     keep = np.isfinite(raw).all(axis=1)
     idx = np.flatnonzero(keep)
     current = raw[idx] + _PIXEL_CORNER_OFFSET
-    tails_finite = np.isfinite(tails).all(axis=2)
+    tails_finite = np.all(np.isfinite(tails), axis=2, keepdims=False).reshape(tails.shape[:2])
     tails = tails + _PIXEL_CORNER_OFFSET
     annotations = [
         points_cls(
@@ -783,8 +783,8 @@ def diagnostics_array(
         level by :func:`diagnostic_status_level`, hardware_id ``ratkf``.
     """
     types = typestore.types
-    status_cls = types["diagnostic_msgs/msg/DiagnosticStatus"]
-    kv_cls = types["diagnostic_msgs/msg/KeyValue"]
+    status_cls: Any = types["diagnostic_msgs/msg/DiagnosticStatus"]
+    kv_cls: Any = types["diagnostic_msgs/msg/KeyValue"]
     statuses = []
     for method, counts, total, dropped in entries:
         diverged = int(counts.diverged_total)

@@ -358,7 +358,7 @@ class OutputWriter:
             return
         writer, file = self._open_parts()
         with self._writing("finishing"):
-            writer.finish()
+            writer.finish()  # type: ignore[no-untyped-call]
             file.flush()
             os.fsync(file.fileno())
             file.close()
