@@ -301,7 +301,7 @@ def frame_diagnostics(
 
     Returns:
         ``(message, dropped)``: ``dropped`` counts the update rows left out for a
-        non-finite value plus the replaced means.
+        non-finite value plus the means replaced although ``counts.updated > 0``.
     """
     types = typestore.types
     update_cls: Any = types["ratkf_msgs/msg/UpdateDiagnostics"]
@@ -359,7 +359,8 @@ def frame_diagnostics(
     dropped = m - int(idx.size)
     mean_nis = _finite_or(counts.mean_nis, 0.0)
     mean_r = _finite_or(counts.mean_r, 1.0)
-    dropped += int(not np.isfinite(counts.mean_nis)) + int(not np.isfinite(counts.mean_r))
+    if int(counts.updated) > 0:  # with no update a NaN mean is expected, not an anomaly
+        dropped += int(not np.isfinite(counts.mean_nis)) + int(not np.isfinite(counts.mean_r))
     msg = types["ratkf_msgs/msg/FrameDiagnostics"](
         header=_header(typestore, stamp_ns, camera_frame),
         method=method,

@@ -380,8 +380,9 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
     table.covariances[2, 0, 1] = np.inf
     table.nis[3] = np.nan
     table.positions_xyz[4, 0] = 1e39  # finite in float64, infinite in the float32 cloud
-    frame = make_frame(rng, methods=("ekf",), n_map=8, n_updated=0)
+    frame = make_frame(rng, methods=("ekf",), n_map=8, n_updated=4)
     result = frame.methods[0]
+    result.batch.depth_after[1] = np.nan
     frame = FrameOutput(
         stamp_ns=frame.stamp_ns,
         world_frame=frame.world_frame,
@@ -394,7 +395,7 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
                 method="ekf",
                 updated=table,
                 batch=result.batch,
-                counts=FrameCounts(8, 8, 0, 0, 0, 1, float("nan"), float("nan")),
+                counts=FrameCounts(8, 8, 4, 0, 0, 1, float("nan"), float("nan")),
                 map=table,
             )
         ],
@@ -409,7 +410,7 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
         "/ratkf/ekf/map": 3,
         "/ratkf/ekf/cloud": 4,
         "/ratkf/ekf/ellipsoids": 3,
-        "/ratkf/ekf/diagnostics": 2,  # mean_nis and mean_r of an image without updates
+        "/ratkf/ekf/diagnostics": 3,  # the NaN update row, mean_nis and mean_r
         "/ratkf/tracks": 1,
     }
     topics = read_all(path)
@@ -423,8 +424,9 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
     assert len(topics["/ratkf/ekf/ellipsoids"][0][3].markers) == 1 + 5
     diag = topics["/ratkf/ekf/diagnostics"][0][3]
     assert (diag.mean_nis, diag.mean_r) == (0.0, 1.0)
+    assert [u.landmark_id for u in diag.updates] == result.batch.landmark_ids[[0, 2, 3]].tolist()
     (status,) = topics["/diagnostics"][0][3].status
-    assert {kv.key: kv.value for kv in status.values}["nonfinite_dropped"] == "15"
+    assert {kv.key: kv.value for kv in status.values}["nonfinite_dropped"] == "16"
 
 
 @pytest.mark.parametrize(
@@ -508,6 +510,7 @@ def test_empty_frame_and_empty_tables(tmp_path: Path, rng: np.random.Generator) 
     path = tmp_path / "out.mcap"
     with OutputWriter(path, metadata={}) as writer:
         writer.write_frame(frame)
+        assert writer.nonfinite_dropped == {}  # NaN means without updates are expected
     topics = read_all(path)
     assert topics["/ratkf/ekf/map"][0][3].landmarks == []
     cloud = topics["/ratkf/ekf/cloud"][0][3]
