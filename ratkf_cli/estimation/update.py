@@ -160,10 +160,10 @@ def batch_update(
     pv0 = p00 * Hv0 + p01 * Hv1 + p02 * Hv2
     pv1 = p01 * Hv0 + p11 * Hv1 + p12 * Hv2
     pv2 = p02 * Hv0 + p12 * Hv1 + p22 * Hv2
-    # S = H P Hᵀ + Rz,  Rz = σ² I + (H B) Σ (H B)ᵀ   (paper eq. 1)
-    s00 = Hu0 * pu0 + Hu1 * pu1 + Hu2 * pu2 + var_px
-    s01 = Hu0 * pv0 + Hu1 * pv1 + Hu2 * pv2
-    s11 = Hv0 * pv0 + Hv1 * pv1 + Hv2 * pv2 + var_px
+    # Rz = σ² I + (H B) Σ (H B)ᵀ: pixel noise plus the pose covariance through B
+    rz00: NDArray[np.float64] | float = var_px
+    rz01: NDArray[np.float64] | float = 0.0
+    rz11: NDArray[np.float64] | float = var_px
     if cov is not None:
         e0 = xc[0] - pivot[0]
         e1 = xc[1] - pivot[1]
@@ -178,9 +178,13 @@ def batch_update(
         Jt[4, M:] = Hv2 * e0 - Hv0 * e2
         Jt[5, M:] = Hv0 * e1 - Hv1 * e0
         SJt = cov @ Jt  # Σ (H B)ᵀ
-        s00 = s00 + (Jt[:, :M] * SJt[:, :M]).sum(axis=0)
-        s01 = s01 + (Jt[:, :M] * SJt[:, M:]).sum(axis=0)
-        s11 = s11 + (Jt[:, M:] * SJt[:, M:]).sum(axis=0)
+        rz00 = var_px + (Jt[:, :M] * SJt[:, :M]).sum(axis=0)
+        rz01 = (Jt[:, :M] * SJt[:, M:]).sum(axis=0)
+        rz11 = var_px + (Jt[:, M:] * SJt[:, M:]).sum(axis=0)
+    # S = H P Hᵀ + Rz   (paper eq. 1)
+    s00 = Hu0 * pu0 + Hu1 * pu1 + Hu2 * pu2 + rz00
+    s01 = Hu0 * pv0 + Hu1 * pv1 + Hu2 * pv2 + rz01
+    s11 = Hv0 * pv0 + Hv1 * pv1 + Hv2 * pv2 + rz11
     det = s00 * s11 - s01 * s01
     ok &= np.isfinite(det) & (det > 0.0)
     inv_det = 1.0 / np.where(ok, det, 1.0)
@@ -233,20 +237,32 @@ def batch_update(
     xn0 = xc[0] + r * sx0
     xn1 = xc[1] + r * sx1
     xn2 = xc[2] + r * sx2
-    # G = P Hᵀ S⁻¹ (columns gu, gv);  G H P = gu puᵀ + gv pvᵀ  (symmetric)
-    gu0 = pu0 * i00 + pv0 * i01
-    gu1 = pu1 * i00 + pv1 * i01
-    gu2 = pu2 * i00 + pv2 * i01
-    gv0 = pu0 * i01 + pv0 * i11
-    gv1 = pu1 * i01 + pv1 * i11
-    gv2 = pu2 * i01 + pv2 * i11
-    # P⁺ = P − Ω H P   (paper eq. 11); upper triangle, mirrored: symmetric by construction
-    q00 = p00 - r * (gu0 * pu0 + gv0 * pv0)
-    q01 = p01 - r * (gu0 * pu1 + gv0 * pv1)
-    q02 = p02 - r * (gu0 * pu2 + gv0 * pv2)
-    q11 = p11 - r * (gu1 * pu1 + gv1 * pv1)
-    q12 = p12 - r * (gu1 * pu2 + gv1 * pv2)
-    q22 = p22 - r * (gu2 * pu2 + gv2 * pv2)
+    # G = P Hᵀ S⁻¹ (columns gu, gv)
+    gu = (pu0 * i00 + pv0 * i01, pu1 * i00 + pv1 * i01, pu2 * i00 + pv2 * i01)
+    gv = (pu0 * i01 + pv0 * i11, pu1 * i01 + pv1 * i11, pu2 * i01 + pv2 * i11)
+    pu = (pu0, pu1, pu2)
+    pv = (pv0, pv1, pv2)
+    Pm = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
+    # P⁺ = P − Ω H P = P − r G H P                                    (paper eq. 11)
+    # is evaluated as (1 − r) P + r P_J, where P_J is the Joseph form of P − G H P:
+    #   P_J = (I − G H) P (I − G H)ᵀ + G Rz Gᵀ = A P + (G Rz − A P Hᵀ) Gᵀ,  A P = P − G (P Hᵀ)ᵀ
+    # For the optimal G both are the same matrix (G Rz − A P Hᵀ = 0 exactly), but P_J is
+    # first-order insensitive to rounding in G = P Hᵀ S⁻¹, whose relative error grows with
+    # cond(S); the plain P − G H P loses positive semi-definiteness when ‖H P Hᵀ‖ ≫ Rz
+    # (measured: 1e-3 px noise). Loops run over the 3×3 entries, not over landmarks.
+    AP = [[Pm[i][j] - gu[i] * pu[j] - gv[i] * pv[j] for j in range(3)] for i in range(3)]
+    Hu = (Hu0, Hu1, Hu2)
+    Hv = (Hv0, Hv1, Hv2)
+    # α = (G Rz − A P Hᵀ)[:, 0], β = (G Rz − A P Hᵀ)[:, 1]  (rounding-level residues)
+    alpha = [rz00 * gu[i] + rz01 * gv[i] - (AP[i][0] * Hu[0] + AP[i][1] * Hu[1] + AP[i][2] * Hu[2])
+             for i in range(3)]
+    beta = [rz01 * gu[i] + rz11 * gv[i] - (AP[i][0] * Hv[0] + AP[i][1] * Hv[1] + AP[i][2] * Hv[2])
+            for i in range(3)]
+    one_minus_r = 1.0 - r
+    q00, q01, q02, q11, q12, q22 = (
+        one_minus_r * Pm[i][j] + r * (AP[i][j] + alpha[i] * gu[j] + beta[i] * gv[j])
+        for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    )  # (1 − r) P + r P_J; upper triangle, mirrored below: symmetric by construction
 
     finite = np.isfinite(xn0 + xn1 + xn2 + q00 + q01 + q02 + q11 + q12 + q22)
     store = applied & finite
