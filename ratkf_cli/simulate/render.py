@@ -158,9 +158,6 @@ class Renderer:
         #: normalised-coordinate bounding box of the image ``(xmin, xmax, ymin, ymax)``.
         self._norm_box = (float(xn.min()), float(xn.max()), float(yn.min()), float(yn.max()))
         rects = scene.geometry.rectangles
-        self._tex_size = np.array(
-            [[t.shape[1], t.shape[0]] for t in scene.textures], dtype=np.float64
-        )
         self._scale = np.array(
             [[r.size_m[0] * scene.px_per_m, r.size_m[1] * scene.px_per_m] for r in rects]
         )

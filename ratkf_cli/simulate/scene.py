@@ -311,8 +311,9 @@ def make_texture(
         cv2.circle(img, (int(x), int(y)), int(r), float(g), -1, cv2.LINE_AA)
     # Fine speckle.
     img += rng.normal(0.0, 7.0, size=img.shape).astype(np.float32)
-    img = cv2.GaussianBlur(img, (0, 0), 0.6)
-    return np.clip(img * shade, 0, 255).round().astype(np.uint8)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), 0.6), dtype=np.float32)
+    out: NDArray[np.uint8] = np.clip(img * shade, 0, 255).round().astype(np.uint8)
+    return out
 
 
 @dataclass(frozen=True, slots=True, eq=False)

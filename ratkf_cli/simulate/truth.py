@@ -304,4 +304,5 @@ class SceneTruth:
         dist = np.linalg.norm(d, axis=1)
         _, depth, _ = self.intersect(np.broadcast_to(pose.translation, p.shape), d)
         zc = pose.inverse().apply(p).reshape(-1, 3)[:, 2]
-        return (zc > 0) & (depth >= dist - tol_m)
+        seen: NDArray[np.bool_] = (zc > 0) & (depth >= dist - tol_m)
+        return seen

@@ -154,7 +154,7 @@ class McapSink:
 
     def close(self) -> None:
         """See :meth:`LogSink.close`."""
-        self._writer.finish()
+        self._writer.finish()  # type: ignore[no-untyped-call]
         self._stream.close()
 
     def abort(self) -> None:
