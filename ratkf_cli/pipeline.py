@@ -30,7 +30,13 @@ from ratkf_cli.logio import adapters
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.logio.topics import TopicSelection, select_topics
-from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, TrackOverlay
+from ratkf_cli.output.writer import (
+    FrameOutput,
+    MethodFrame,
+    OutputWriter,
+    TrackOverlay,
+    is_output_topic,
+)
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_tree import StaticTfTree
 from ratkf_cli.tracking.klt import FeatureTracker
@@ -341,6 +347,10 @@ class _Run:
 
     # -- copying --------------------------------------------------------------------------
     def copy(self, raw: RawMessage) -> None:
+        if is_output_topic(raw.topic):
+            # an earlier ratkf output as input: its results would mix with this run's
+            self.summary.skip("not_copied_ratkf_topic", f"{raw.topic}: input holds ratkf output")
+            return
         schema = self.schemas.get(raw.msgtype)
         if schema is None:
             schema = self.schemas[raw.msgtype] = self.log.schema_text(raw.msgtype)

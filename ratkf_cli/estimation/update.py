@@ -122,6 +122,29 @@ def batch_update(
         )
     Kc = check_intrinsics(K)
     R, t, cov, pivot = check_pose(pose)
+    # Non-finite intermediate values (overflow for absurd covariances) are detected and
+    # handled below (the landmark is flagged, its last finite state kept): no warnings.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _update(x, P, z, Kc, R, t, cov, pivot, params, rational, n_updates,
+                       anchor_center_w, anchor_axis_w)
+
+
+def _update(
+    x: NDArray[np.float64],
+    P: NDArray[np.float64],
+    z: NDArray[np.float64],
+    Kc: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    cov: NDArray[np.float64] | None,
+    pivot: NDArray[np.float64],
+    params: FilterParams,
+    rational: bool,
+    n_updates: NDArray[np.integer] | None,
+    anchor_center_w: NDArray[np.float64] | None,
+    anchor_axis_w: NDArray[np.float64] | None,
+) -> StepResult:
+    M = x.shape[0]
     var_px = float(params.pixel_sigma_px) ** 2
     # Scalars of K Rᵀ (rows K_i Rᵀ), the optical axis a and the centre t.
     KR = Kc @ R.T

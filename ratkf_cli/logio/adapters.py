@@ -61,12 +61,25 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
     Raises:
         MessageError: unknown encoding, wrong data length, or undecodable JPEG/PNG.
     """
+    if not hasattr(msg, "format"):
+        expected = int(msg.height) * int(msg.step)
+        if len(msg.data) != expected or int(msg.step) < int(msg.width):
+            raise MessageError(
+                "bad_image_size",
+                f"image data has {len(msg.data)} bytes, expected height*step = "
+                f"{msg.height}*{msg.step} = {expected} ({msg.width}x{msg.height} {msg.encoding})",
+            )
     try:
-        try:
-            img = message_to_cvimage(msg, "mono8")
-        except ImageConversionError:
-            # generic encodings (8UC3, 8UC4) have no colour space: decode as stored
+        if hasattr(msg, "format"):
+            # CompressedImage: decoded as stored (grey or BGR), converted below; asking
+            # rosbags-image for mono8 fails on grey JPEGs
             img = message_to_cvimage(msg)
+        else:
+            try:
+                img = message_to_cvimage(msg, "mono8")
+            except ImageConversionError:
+                # generic encodings (8UC3, 8UC4) have no colour space: decode as stored
+                img = message_to_cvimage(msg)
     except ImageError as err:
         raise MessageError("bad_image", f"cannot decode image: {err}") from err
     except (ValueError, AssertionError, cv2.error) as err:

@@ -10,7 +10,10 @@ from ratkf_cli.errors import MissingInputError
 from ratkf_cli.logio.adapters import CAMERA_INFO_TYPES, IMAGE_TYPES, POSE_TYPES, TF_TYPES
 from ratkf_cli.logio.records import TopicInfo
 
-__all__ = ["TopicSelection", "select_topics"]
+__all__ = ["RATKF_NAMESPACE", "TopicSelection", "select_topics"]
+
+#: Namespace of the topics ratkf writes.
+RATKF_NAMESPACE = "/ratkf/"
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,9 +105,11 @@ def select_topics(
         MissingInputError: a needed input is absent or ambiguous; the message names the
             candidates and the flag that chooses.
     """
-    images = [t for t in topics if t.msgtype in IMAGE_TYPES and t.count > 0]
-    infos = [t for t in topics if t.msgtype in CAMERA_INFO_TYPES and t.count > 0]
-    poses = [t for t in topics if t.msgtype in POSE_TYPES and t.count > 0]
+    # topics that ratkf itself wrote (an output replayed as input) are never candidates
+    usable = [t for t in topics if t.count > 0 and not t.topic.startswith(RATKF_NAMESPACE)]
+    images = [t for t in usable if t.msgtype in IMAGE_TYPES]
+    infos = [t for t in usable if t.msgtype in CAMERA_INFO_TYPES]
+    poses = [t for t in usable if t.msgtype in POSE_TYPES]
     image = _pick("camera image", images, camera_topic, "--camera-topic", path, topics)
     info = _camera_info_for(image.topic, infos)
     if info is None:

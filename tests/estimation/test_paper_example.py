@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from estimation_helpers import make_pose
 
 from ratkf_cli.estimation import (
     FLAG_CHEIRALITY_GUARD,
@@ -28,8 +29,6 @@ from ratkf_cli.estimation import (
     make_filter,
     rational_coefficients,
 )
-
-from estimation_helpers import make_pose
 
 TRUE = np.array([4.0, 1.0])  # (x = depth, y = lateral)
 INIT_DEPTH = 10.0

@@ -3,12 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
-
-from ratkf_cli.estimation import FilterParams, make_filter
-from ratkf_cli.estimation.update import batch_update
-
 from estimation_helpers import (
     generic_problem,
     make_pose,
@@ -17,9 +11,14 @@ from estimation_helpers import (
     random_pose_covariance,
     reference_update,
 )
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-PROPS = settings(max_examples=60, deadline=None, derandomize=True)
+from ratkf_cli.estimation import FilterParams, make_filter
+from ratkf_cli.estimation.update import batch_update
+
+PROPS = settings(max_examples=150, deadline=None, derandomize=True)
 SIGMAS = [1e-3, 0.1, 0.5, 1.0, 3.0]
 seeds = st.integers(min_value=0, max_value=2**32 - 1)
 params_st = st.builds(
@@ -165,7 +164,7 @@ def test_batch_matches_np_linalg_reference(seed, m, params, with_cov, innovation
         assert np.abs(res.covariances[i] - ref.P[i]).max() <= tol * ps
 
 
-@settings(max_examples=25, deadline=None, derandomize=True)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(seed=seeds, params=params_st, with_cov=st.booleans())
 def test_bank_multi_frame_properties(seed, params, with_cov) -> None:
     """Undelayed landmarks through several frames: invariants hold at every update."""

@@ -91,10 +91,29 @@ def test_fiducials_bag_without_pose_says_pose(tmp_path: Path) -> None:
     assert result.output.startswith("Error: ") and "no pose topic" in result.output
 
 
-def test_real_images_decode_to_grey() -> None:
+def test_synthetic_images_with_short_data_are_counted_skips() -> None:
+    from ratkf_cli.logio.adapters import MessageError
+
     with open_log(EXTERNAL / "rosbags-rs_test_bag_mcap") as log:
-        shapes = {
-            m.topic: gray_from_image(log.decode(m)).shape
-            for m in log.messages(["/test/sensor_msgs/image", "/test/sensor_msgs/compressed_image"])
-        }
-    assert shapes["/test/sensor_msgs/image"] == (480, 640)
+        images = [log.decode(m) for m in log.messages(["/test/sensor_msgs/image"])]
+        jpegs = [log.decode(m) for m in log.messages(["/test/sensor_msgs/compressed_image"])]
+    # the file's Image holds 30 bytes for 640x480 rgb8, its CompressedImage a 10-byte header
+    reasons = []
+    for msg in images + jpegs:
+        with pytest.raises(MessageError) as err:
+            gray_from_image(msg)
+        reasons.append(err.value.reason)
+    assert reasons == ["bad_image_size", "bad_image_size", "bad_image", "bad_image"]
+
+
+def test_real_jpeg_decodes_to_grey() -> None:
+    with open_log(EXTERNAL / "fiducials_aruco_images.bag") as log:
+        (msg,) = [log.decode(m) for m in log.messages(["/raspicam_node/image/compressed"])]
+    gray = gray_from_image(msg)
+    assert gray.shape == (960, 1280) and gray.dtype.name == "uint8" and gray.std() > 10
+
+
+def test_ros1_mono8_images_decode() -> None:
+    with open_log(EXTERNAL / "roboto_tiny_images.bag") as log:
+        shapes = {gray_from_image(log.decode(m)).shape for m in log.messages(["/dvs/image_raw"])}
+    assert shapes == {(260, 346)}
