@@ -12,6 +12,7 @@ from scipy.stats import chi2
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.estimation import (
+    FLAG_CHEIRALITY_GUARD,
     FLAG_CORRECTED,
     FLAG_GATED,
     FLAG_NEGATIVE_DEPTH,
@@ -317,3 +318,27 @@ def test_update_rejects_bad_inputs() -> None:
     with pytest.raises(ValueError, match="not finite"):
         bank.update(ids, project(X, K_VGA, p1), K_VGA,
                     make_pose(IDENTITY, [np.nan, 0, 0]))
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.1, 0.5])
+def test_cheirality_guard_keeps_a_depth_margin(fraction: float) -> None:
+    """Init at 10 m, true point at 0.5 m: the paper's r lands on it; the guard keeps 10 %."""
+    params = FilterParams(init_depth_m=10.0, init_depth_sigma_m=5.0, pixel_sigma_px=1e-3,
+                          guard_depth_fraction=fraction)
+    bank = make_filter("rational", params)
+    X = np.array([[0.05, 0.0, 0.5]])
+    ids = _ids(1)
+    p0 = make_pose(IDENTITY, np.zeros(3))
+    bank.initialize(ids, project(X, K_VGA, p0), project(X, K_VGA, p0), K_VGA, p0)
+    p1 = make_pose(IDENTITY, [0.05, 0.0, 0.0])
+    batch = bank.update(ids, project(X, K_VGA, p1), K_VGA, p1)
+    r_paper = batch.r_dims[0].min()
+    assert 0 < r_paper < 1
+    if fraction * 10.0 < 0.5:
+        assert batch.r[0] == r_paper and not batch.flags[0] & FLAG_CHEIRALITY_GUARD
+        np.testing.assert_allclose(bank.table().positions_xyz[0], X[0], atol=1e-4)
+    else:
+        assert batch.flags[0] & FLAG_CHEIRALITY_GUARD and batch.flags[0] & FLAG_CORRECTED
+        assert 0 < batch.r[0] < r_paper
+        assert batch.depth_after[0] == pytest.approx(fraction * 10.0, rel=1e-9)
+    assert bank.table().status[0] == STATUS_TRACKED

@@ -201,3 +201,23 @@ def test_bank_multi_frame_properties(seed, params, with_cov) -> None:
             _assert_sym_psd(after.covariances, before.covariances)
             if b is bank:
                 assert (batch.depth_after[applied] > 0).all()
+
+
+@PROPS
+@given(seed=seeds, m=st.integers(1, 40), sigma=st.sampled_from(SIGMAS),
+       innovation=st.sampled_from([0.5, 3.0, 80.0, 1000.0]))
+def test_paper_rule_alone_never_crosses_the_image_plane(seed, m, sigma, innovation) -> None:
+    """Without the guard margin, the paper's r already keeps the point in front.
+
+    Along ``X + τ s`` each residual is ``(D Δ_i − τ c_i) / D(τ)``, linear over linear. With
+    ``Rz = σ² I`` the first-order change ``−(I − Rz S⁻¹) Δ`` shrinks at least one ``|Δ_i|``
+    (``σ² Δᵀ S⁻¹ Δ < |Δ|²``), and a coordinate whose residual starts shrinking reaches its
+    root ``τ_i`` before the pole ``D(τ) = 0``: ``r ≤ τ_i`` stops in front of the camera.
+    """
+    prob = generic_problem(np.random.default_rng(seed), m, with_cov=False,
+                           innovation_px=innovation)
+    params = FilterParams(pixel_sigma_px=sigma, gate_nis=None, guard_depth_fraction=0.0,
+                          min_depth_m=1e-300)
+    res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=True)
+    assert not (res.flags & 2).any()  # FLAG_CHEIRALITY_GUARD never needed
+    assert (res.depth_after[res.applied] > 0.0).all()
