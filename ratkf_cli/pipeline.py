@@ -22,7 +22,7 @@ from ratkf_cli import __version__
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import MissingInputError, RatkfError, SyncError
 from ratkf_cli.estimation import LandmarkFilterBank, make_filter
-from ratkf_cli.estimation.records import FLAG_CORRECTED, FLAG_GATED
+from ratkf_cli.estimation.records import FLAG_CORRECTED
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.geometry.transforms import RigidTransform
@@ -292,7 +292,7 @@ class _Run:
                 K,
                 pose,
             )
-            applied = (batch.flags & FLAG_GATED) == 0
+            applied = batch.r > 0.0  # gated or too close to the camera: not applied
             changed = np.concatenate([batch.landmark_ids[applied], tracks.ids[tracks.is_new]])
             counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
             totals = self.summary.methods[bank.method]
