@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -16,7 +17,7 @@ from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
 from ratkf_cli.tracking.klt import TrackerParams
 
-__all__ = ["run", "summary_text"]
+__all__ = ["JOB_OPTION_NAMES", "build_run_config", "run", "summary_text"]
 
 
 @click.command(
@@ -110,47 +111,13 @@ Examples:
     callback=load_config_file,
     help="TOML file of option defaults (keys are flag names, e.g. init-depth = 10).",
 )
-def run(
-    log: Path,
-    output: Path,
-    methods: tuple[str, ...],
-    init_depth: float,
-    init_depth_sigma: float | None,
-    pixel_sigma: float,
-    camera_topic: str | None,
-    pose_topic: str | None,
-    extrinsics: str | None,
-    max_features: int,
-    map_every: int,
-    max_pose_gap: float,
-    no_copy_input: bool,
-    force: bool,
-    quiet: bool,
-    as_json: bool,
-) -> None:
+def run(log: Path, output: Path, force: bool, quiet: bool, as_json: bool, **options: Any) -> None:
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
 
     LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
     ROS 1 .bag with camera images, CameraInfo and a pose source.
     """
-    config = RunConfig(
-        input_path=log,
-        output_path=output,
-        methods=tuple(methods) or ("rational",),
-        filter=FilterParams(
-            init_depth_m=init_depth,
-            init_depth_sigma_m=init_depth_sigma if init_depth_sigma is not None else init_depth / 2,
-            pixel_sigma_px=pixel_sigma,
-        ),
-        tracker=TrackerParams(max_features=max_features),
-        camera_topic=camera_topic,
-        pose_topic=pose_topic,
-        extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
-        map_every=map_every,
-        copy_input=not no_copy_input,
-        force=force,
-        max_pose_gap_s=max_pose_gap,
-    )
+    config = build_run_config(log, output, force=force, **options)
     show_progress = not quiet and not as_json and sys.stderr.isatty()
     if show_progress:
         with click.progressbar(length=1000, label="ratkf run", file=sys.stderr) as bar:
@@ -169,6 +136,60 @@ def run(
         click.echo(json.dumps(summary.to_dict(), indent=2))
     elif not quiet:
         click.echo(summary_text(summary))
+
+
+#: Options of ``run`` that describe the job (shared with ``ratkf batch``), not the terminal.
+JOB_OPTION_NAMES = (
+    "methods",
+    "init_depth",
+    "init_depth_sigma",
+    "pixel_sigma",
+    "camera_topic",
+    "pose_topic",
+    "extrinsics",
+    "max_features",
+    "map_every",
+    "max_pose_gap",
+    "no_copy_input",
+)
+
+
+def build_run_config(
+    log: Path,
+    output: Path,
+    *,
+    force: bool,
+    methods: tuple[str, ...],
+    init_depth: float,
+    init_depth_sigma: float | None,
+    pixel_sigma: float,
+    camera_topic: str | None,
+    pose_topic: str | None,
+    extrinsics: str | None,
+    max_features: int,
+    map_every: int,
+    max_pose_gap: float,
+    no_copy_input: bool,
+) -> RunConfig:
+    """The frozen run configuration from parsed command-line options (see ``ratkf run``)."""
+    return RunConfig(
+        input_path=log,
+        output_path=output,
+        methods=tuple(methods) or ("rational",),
+        filter=FilterParams(
+            init_depth_m=init_depth,
+            init_depth_sigma_m=init_depth_sigma if init_depth_sigma is not None else init_depth / 2,
+            pixel_sigma_px=pixel_sigma,
+        ),
+        tracker=TrackerParams(max_features=max_features),
+        camera_topic=camera_topic,
+        pose_topic=pose_topic,
+        extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
+        map_every=map_every,
+        copy_input=not no_copy_input,
+        force=force,
+        max_pose_gap_s=max_pose_gap,
+    )
 
 
 def summary_text(summary: RunSummary) -> str:
