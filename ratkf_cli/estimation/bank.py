@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -93,27 +95,33 @@ class LandmarkFilterBank:
     # -- storage ---------------------------------------------------------------------
 
     def _allocate(self, capacity: int) -> None:
+        """(Re)allocate every per-landmark array with ``capacity`` rows, keeping the data."""
         n = self._n
-        old = getattr(self, "_ids", None)
-        fields: dict[str, tuple[tuple[int, ...], type]] = {
-            "_ids": ((), np.uint64),
-            "_x": ((3,), np.float64),
-            "_P": ((3, 3), np.float64),
-            "_status": ((), np.uint8),
-            "_sightings": ((), np.uint32),
-            "_updates": ((), np.uint32),
-            "_first_stamp_ns": ((), np.int64),
-            "_first_uv": ((2,), np.float32),
-            "_last_r": ((), np.float64),
-            "_nis": ((), np.float64),
-            "_anchor_center": ((3,), np.float64),
-            "_anchor_axis": ((3,), np.float64),
-        }
-        for name, (shape, dtype) in fields.items():
-            arr = np.zeros((capacity, *shape), dtype=dtype)
+        first = not hasattr(self, "_ids")
+
+        def grow(old: NDArray[Any] | None, shape: tuple[int, ...], dtype: type) -> NDArray[Any]:
+            arr: NDArray[Any] = np.zeros((capacity, *shape), dtype=dtype)
             if old is not None:
-                arr[:n] = getattr(self, name)[:n]
-            setattr(self, name, arr)
+                arr[:n] = old[:n]
+            return arr
+
+        self._ids: NDArray[np.uint64] = grow(None if first else self._ids, (), np.uint64)
+        self._x: NDArray[np.float64] = grow(None if first else self._x, (3,), np.float64)
+        self._P: NDArray[np.float64] = grow(None if first else self._P, (3, 3), np.float64)
+        self._status: NDArray[np.uint8] = grow(None if first else self._status, (), np.uint8)
+        self._sightings: NDArray[np.uint32] = grow(
+            None if first else self._sightings, (), np.uint32)
+        self._updates: NDArray[np.uint32] = grow(None if first else self._updates, (), np.uint32)
+        self._first_stamp_ns: NDArray[np.int64] = grow(
+            None if first else self._first_stamp_ns, (), np.int64)
+        self._first_uv: NDArray[np.float32] = grow(
+            None if first else self._first_uv, (2,), np.float32)
+        self._last_r: NDArray[np.float64] = grow(None if first else self._last_r, (), np.float64)
+        self._nis: NDArray[np.float64] = grow(None if first else self._nis, (), np.float64)
+        self._anchor_center: NDArray[np.float64] = grow(
+            None if first else self._anchor_center, (3,), np.float64)
+        self._anchor_axis: NDArray[np.float64] = grow(
+            None if first else self._anchor_axis, (3,), np.float64)
 
     def _reserve(self, extra: int) -> None:
         need = self._n + extra
@@ -229,7 +237,7 @@ class LandmarkFilterBank:
             at = np.searchsorted(self._sorted_ids, sorted_new)
             self._sorted_ids = np.insert(self._sorted_ids, at, sorted_new)
             self._sorted_rows = np.insert(self._sorted_rows, at, rows[order])
-        return k
+        return int(k)
 
     def update(
         self,
@@ -274,17 +282,18 @@ class LandmarkFilterBank:
             check_pose(pose)
             return _empty_batch()
 
+        # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
         res = batch_update(
-            self._x[rows],
-            self._P[rows],
-            z[keep],
+            np.take(self._x, rows, axis=0),
+            np.take(self._P, rows, axis=0),
+            z if keep.shape[0] == m else np.take(z, keep, axis=0),
             K,
             pose,
             self.params,
             rational=self._rational,
-            n_updates=self._updates[rows],
-            anchor_center_w=self._anchor_center[rows],
-            anchor_axis_w=self._anchor_axis[rows],
+            n_updates=np.take(self._updates, rows),
+            anchor_center_w=np.take(self._anchor_center, rows, axis=0),
+            anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
         )
         self._x[rows] = res.positions_xyz
         self._P[rows] = res.covariances
@@ -292,10 +301,12 @@ class LandmarkFilterBank:
         self._updates[applied_rows] += 1
         self._last_r[applied_rows] = res.r[res.applied]
         self._nis[applied_rows] = res.nis[res.applied]
-        self._status[rows[res.diverged]] = STATUS_DIVERGED
-        self._diverged_total += int(np.count_nonzero(res.diverged))
+        diverged = int(np.count_nonzero(res.diverged))
+        if diverged:
+            self._status[rows[res.diverged]] = STATUS_DIVERGED
+            self._diverged_total += diverged
         return UpdateBatch(
-            landmark_ids=self._ids[rows],
+            landmark_ids=np.take(self._ids, rows),
             innovation=res.innovation,
             nis=res.nis,
             r_dims=res.r_dims,

@@ -225,7 +225,6 @@ def _update(
     sx2 = pu2 * w0 + pv2 * w1
     ds = a0 * sx0 + a1 * sx1 + a2 * sx2  # depth change along the full step
 
-    flags = np.zeros(M, dtype=np.uint8)
     if rational:
         dD = k20 * sx0 + k21 * sx1 + k22 * sx2  # K3 Rᵀ s
         ru = rational_coefficients(zu, Nu, D, k00 * sx0 + k01 * sx1 + k02 * sx2, dD)
@@ -246,15 +245,18 @@ def _update(
     gated = np.zeros(M, dtype=bool)
     if params.gate_nis is not None:
         if n_updates is None:
-            eligible = params.gate_min_updates == 0
+            eligible = np.full(M, params.gate_min_updates == 0)
         else:
             eligible = np.asarray(n_updates) >= params.gate_min_updates
         gated = ok & eligible & ~(nis <= params.gate_nis)
     applied = ok & ~gated
     r = np.where(applied, r, 0.0)
-    flags[applied & (r < 1.0)] |= FLAG_CORRECTED
-    flags[applied & guarded] |= FLAG_CHEIRALITY_GUARD
-    flags[gated] |= FLAG_GATED
+    # (bit arithmetic on bool arrays: boolean-mask assignment is ~10× slower)
+    flags = (
+        (applied & (r < 1.0)).view(np.uint8) * np.uint8(FLAG_CORRECTED)
+        | (applied & guarded).view(np.uint8) * np.uint8(FLAG_CHEIRALITY_GUARD)
+        | gated.view(np.uint8) * np.uint8(FLAG_GATED)
+    )
 
     # Ω = r G,  X⁺ = X + Ω Δ = X + r s                       (paper eq. 11)
     xn0 = xc[0] + r * sx0
@@ -305,7 +307,7 @@ def _update(
         aa = np.asarray(anchor_axis_w, dtype=np.float64)
         anchor_depth = ((x_out - ac) * aa).sum(axis=1)
         diverged |= store & ~(anchor_depth > 0.0)
-    flags[behind | (~ok & ~(depth > 0.0))] |= FLAG_NEGATIVE_DEPTH
+    flags |= (behind | (~ok & ~(depth > 0.0))).view(np.uint8) * np.uint8(FLAG_NEGATIVE_DEPTH)
 
     # aᵀ P⁺ a
     var_depth = (
