@@ -89,7 +89,19 @@ def batch_update(
     gain by ``r = min_i min(1, τ_i)`` (:func:`rational_coefficients`) and then applies the
     cheirality guard: when ``X + r s`` would be closer to the current image plane than
     ``max(min_depth_m, guard_depth_fraction · depth_before)``, ``r`` is shortened so that
-    the point stops at that depth (``FLAG_CHEIRALITY_GUARD``).
+    the point stops at that depth (``FLAG_CHEIRALITY_GUARD``). With isotropic pixel noise the
+    paper's ``r`` alone never crosses the image plane (the root of a coordinate whose
+    residual starts shrinking precedes the pole ``D = 0``; see the property tests), so in
+    practice the guard only enforces the depth margin.
+
+    The covariance is the paper's ``P⁺ = P − r G H P`` (not the Joseph form of ``Ω = r G``,
+    which would be ``P − r(2 − r) G H P``), evaluated as ``(1 − r) P + r P_J`` with ``P_J``
+    the Joseph form of the optimal-gain update: the same matrix, but it stays PSD in
+    floating point for very informative updates.
+
+    A landmark that is not in front of the current camera by more than ``min_depth_m``
+    before the update, or whose ``S`` is singular or non-finite, is not updated and is
+    reported as diverged.
 
     Landmarks with at least ``params.gate_min_updates`` previous updates whose NIS exceeds
     ``params.gate_nis`` are not updated (``FLAG_GATED``).
