@@ -54,6 +54,7 @@ def main() -> None:
 
 
 def _register() -> None:
+    from ratkf_cli.cli.batch import batch
     from ratkf_cli.cli.info import info
     from ratkf_cli.cli.run import run
     from ratkf_cli.cli.simulate import simulate
@@ -61,6 +62,7 @@ def _register() -> None:
     main.add_command(run)
     main.add_command(info)
     main.add_command(simulate)
+    main.add_command(batch)
 
 
 _register()

@@ -1,0 +1,118 @@
+"""Where batch jobs run: a local process pool, or a Dask distributed cluster."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Protocol, TypeVar
+
+from ratkf_cli.errors import ConfigError
+
+__all__ = ["DaskExecutor", "Executor", "ProcessPoolExecutor", "make_executor"]
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+
+class Executor(Protocol):
+    """Runs a function over jobs, yielding ``(index, result)`` as results complete."""
+
+    description: str
+
+    def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
+        """Yield ``(index into jobs, fn(job))`` in completion order."""
+        ...
+
+
+class ProcessPoolExecutor:
+    """A local pool of ``workers`` processes (spawned, so OpenCV's threads are safe).
+
+    Args:
+        workers: number of worker processes (at least 1).
+    """
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise ConfigError(f"--workers must be at least 1, got {workers!r}")
+        self.workers = workers
+        self.description = f"process pool ({workers} workers)"
+
+    def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
+        """Yield ``(index, fn(job))`` as the pool finishes jobs."""
+        if not jobs:
+            return
+        context = multiprocessing.get_context("spawn")
+        workers = min(self.workers, len(jobs))
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            for future in concurrent.futures.as_completed(futures):
+                yield futures[future], future.result()
+
+
+class DaskExecutor:
+    """Jobs on a Dask distributed cluster (``pip install ratkf[dask]``).
+
+    Args:
+        address: ``tcp://host:port`` of a running scheduler, or ``local`` to start a
+            :class:`distributed.LocalCluster` of ``workers`` processes for this batch.
+        workers: worker processes of the local cluster.
+
+    The workers must have ratkf installed and see the input and output paths (a shared
+    file system on a real cluster).
+    """
+
+    def __init__(self, address: str, workers: int) -> None:
+        try:
+            import distributed  # noqa: F401
+        except ImportError as err:
+            raise ConfigError(
+                "--scheduler needs Dask distributed: pip install 'ratkf[dask]'"
+            ) from err
+        if workers < 1:
+            raise ConfigError(f"--workers must be at least 1, got {workers!r}")
+        self.address = address
+        self.workers = workers
+        where = f"local cluster ({workers} workers)" if address == "local" else address
+        self.description = f"dask {where}"
+
+    def _client(self) -> tuple[Any, Any]:
+        from distributed import Client, LocalCluster
+
+        if self.address == "local":
+            cluster = LocalCluster(
+                n_workers=self.workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            )
+            return Client(cluster), cluster
+        try:
+            return Client(self.address, timeout="20s"), None
+        except (OSError, TimeoutError) as err:
+            raise ConfigError(f"cannot reach Dask scheduler {self.address!r}: {err}") from err
+
+    def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
+        """Submit every job to the cluster; yield ``(index, result)`` as they finish."""
+        if not jobs:
+            return
+        from distributed import as_completed
+
+        client, cluster = self._client()
+        try:
+            futures = [client.submit(fn, job, pure=False) for job in jobs]
+            index = {f.key: i for i, f in enumerate(futures)}
+            for future in as_completed(futures):
+                yield index[future.key], future.result()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def make_executor(workers: int, scheduler: str | None) -> Executor:
+    """The process pool, or a Dask executor when ``scheduler`` is given."""
+    if scheduler is None:
+        return ProcessPoolExecutor(workers)
+    return DaskExecutor(scheduler, workers)
