@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 from ratkf_cli.logio.reader import Log, open_log
-from ratkf_cli.logio.records import PoseSample, RawMessage, StaticTransform, TopicInfo
+from ratkf_cli.logio.records import (
+    ChannelInfo,
+    PoseSample,
+    RawMessage,
+    StaticTransform,
+    TopicInfo,
+)
 
 __all__ = [
-    "ImageFrame",
+    "ChannelInfo",
     "Log",
     "PoseSample",
     "RawMessage",

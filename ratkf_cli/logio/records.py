@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["PoseSample", "RawMessage", "StaticTransform", "TopicInfo"]
+__all__ = ["ChannelInfo", "PoseSample", "RawMessage", "StaticTransform", "TopicInfo"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -18,13 +18,42 @@ class TopicInfo:
         topic: topic name.
         msgtype: ROS 2 style type name, e.g. ``sensor_msgs/msg/Image``.
         count: number of messages.
-        serialization: ``cdr`` or ``ros1``.
+        serialization: message encoding: ``cdr``, ``ros1``, ``protobuf`` or ``json``.
     """
 
     topic: str
     msgtype: str
     count: int
     serialization: str
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelInfo:
+    """One stored channel (connection) of a log, as a lossless copy needs it.
+
+    Attributes:
+        channel_id: backend id, matches :attr:`RawMessage.channel_id`.
+        topic: topic name.
+        msgtype: ROS 2 style type name (``sensor_msgs/msg/Image``) or the schema name of a
+            non-ROS schema (``foxglove.CompressedImage``).
+        schema_name: schema name as stored (``sensor_msgs/Image`` for ROS 1).
+        schema_encoding: ``ros1msg``, ``ros2msg``, ``ros2idl``, ``protobuf`` or ``jsonschema``.
+        schema_data: schema bytes as stored (the message definition text, a
+            FileDescriptorSet, a JSON schema).
+        message_encoding: ``ros1``, ``cdr``, ``protobuf`` or ``json``.
+        metadata: channel metadata (MCAP channel metadata, rosbag2 QoS, ROS 1 callerid).
+        count: number of messages.
+    """
+
+    channel_id: int
+    topic: str
+    msgtype: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+    metadata: dict[str, str]
+    count: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +65,11 @@ class RawMessage:
         msgtype: ROS 2 style type name.
         log_time_ns: log (receive) time, nanoseconds.
         data: serialised bytes as stored in the log.
-        serialization: ``cdr`` or ``ros1``.
+        serialization: ``cdr``, ``ros1``, ``protobuf`` or ``json``.
+        channel_id: the :class:`ChannelInfo` it belongs to.
+        publish_time_ns: publish time where the container stores one (MCAP), else the
+            log time, nanoseconds.
+        sequence: MCAP sequence number, else 0.
     """
 
     topic: str
@@ -44,6 +77,9 @@ class RawMessage:
     log_time_ns: int
     data: bytes
     serialization: str
+    channel_id: int = 0
+    publish_time_ns: int | None = None
+    sequence: int = 0
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -1,0 +1,212 @@
+"""Backend over ``rosbags.highlevel.AnyReader``: ROS 1 bags, rosbag2 directories, bare
+``.db3`` and ros2-profile CDR MCAP files."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from io import StringIO
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRosbag2
+from rosbags.typesys import Stores, get_typestore
+
+from ratkf_cli.errors import LogReadError
+from ratkf_cli.logio.backend import ros1_type_name
+from ratkf_cli.logio.records import ChannelInfo, RawMessage
+
+__all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
+
+#: Typestore used for rosbag2 logs that carry no message definitions (before ROS 2 Iron).
+DEFAULT_TYPESTORE = Stores.ROS2_HUMBLE
+
+
+def _open_error(path: Path, err: Exception) -> LogReadError:
+    text = str(err)
+    if "not indexed" in text:
+        return LogReadError(
+            f"{path}: ROS 1 bag is not indexed (recording interrupted?); "
+            f"run 'rosbag reindex {path.name}' first"
+        )
+    return LogReadError(f"{path}: cannot open log: {text}")
+
+
+class RosbagsBackend:
+    """A log read through rosbags' AnyReader (see :class:`LogBackend`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._warnings: list[str] = []
+        self._reader = AnyReader([path])
+        try:
+            try:
+                self._reader.open()
+            except AnyReaderError as err:
+                if "no type definitions" not in str(err):
+                    raise
+                self._warnings.append(
+                    f"{path}: no message definitions stored (rosbag2 before Iron); using the "
+                    f"default {DEFAULT_TYPESTORE.value} typestore"
+                )
+                self._reader = AnyReader([path], default_typestore=get_typestore(DEFAULT_TYPESTORE))
+                self._reader.open()
+        except (AnyReaderError, OSError, ValueError, KeyError) as err:
+            raise _open_error(path, err) from err
+        self._by_topic: dict[str, list[Connection]] = {}
+        for conn in self._reader.connections:
+            self._by_topic.setdefault(conn.topic, []).append(conn)
+
+    def close(self) -> None:
+        """Release the underlying files."""
+        self._reader.close()
+
+    # -- metadata -------------------------------------------------------------------------
+    @property
+    def container(self) -> str:
+        """``rosbag1``, ``rosbag2`` or ``mcap``/``db3`` (bare file)."""
+        if not self._reader.is2:
+            return "rosbag1"
+        return "rosbag2" if self.path.is_dir() else self.path.suffix.lstrip(".") or "rosbag2"
+
+    @property
+    def profile(self) -> str:
+        """``ros1`` or ``ros2``."""
+        return "ros2" if self._reader.is2 else "ros1"
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """See :attr:`LogBackend.warnings`."""
+        return tuple(self._warnings)
+
+    @property
+    def start_ns(self) -> int:
+        """Log time of the first message, ns (0 for an empty log)."""
+        return int(self._reader.start_time) if self.message_count else 0
+
+    @property
+    def end_ns(self) -> int:
+        """Log time of the last message, ns (0 for an empty log)."""
+        return int(self._reader.end_time) if self.message_count else 0
+
+    @property
+    def message_count(self) -> int:
+        """Number of messages in the log."""
+        return int(self._reader.message_count)
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every connection with its definition as stored (generated when not stored)."""
+        out = []
+        for conn in self._reader.connections:
+            is1 = isinstance(conn.ext, ConnectionExtRosbag1)
+            text = conn.msgdef.data if conn.msgdef is not None else ""
+            encoding = "ros1msg" if is1 else "ros2msg"
+            if not is1 and conn.msgdef is not None and conn.msgdef.format.name == "IDL":
+                encoding = "ros2idl"
+            if not text:
+                text = self.schema_text(conn.msgtype)
+                encoding = "ros2msg"
+            metadata: dict[str, str] = {}
+            if isinstance(conn.ext, ConnectionExtRosbag1):
+                metadata = {
+                    "callerid": str(conn.ext.callerid or ""),
+                    "latching": str(int(conn.ext.latching or 0)),
+                    "md5sum": str(conn.digest),
+                }
+            elif isinstance(conn.ext, ConnectionExtRosbag2) and conn.ext.offered_qos_profiles:
+                metadata = {"offered_qos_profiles": _qos_yaml(conn.ext.offered_qos_profiles)}
+            out.append(
+                ChannelInfo(
+                    channel_id=conn.id,
+                    topic=conn.topic,
+                    msgtype=conn.msgtype,
+                    schema_name=ros1_type_name(conn.msgtype) if is1 else conn.msgtype,
+                    schema_encoding=encoding,
+                    schema_data=text.encode("utf-8"),
+                    message_encoding=_serialization(conn),
+                    metadata=metadata,
+                    count=int(conn.msgcount),
+                )
+            )
+        return out
+
+    def schema_text(self, msgtype: str) -> str:
+        """The ROS 2 ``.msg`` text of ``msgtype`` with its dependencies (ros2msg schema)."""
+        try:
+            return str(self._reader.typestore.generate_msgdef(msgtype, ros_version=2)[0])
+        except Exception as err:  # rosbags raises several types for unknown types
+            raise LogReadError(f"{self.path}: no definition for type {msgtype!r}: {err}") from err
+
+    # -- messages -------------------------------------------------------------------------
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """Stream raw messages in log-time order (``topics``: restrict to these)."""
+        if topics is None:
+            conns = list(self._reader.connections)
+        else:
+            conns = [c for t in topics for c in self._by_topic.get(t, [])]
+        if not conns:
+            return
+        last_ns = 0
+        try:
+            for conn, log_time_ns, data in self._reader.messages(connections=conns):
+                last_ns = int(log_time_ns)
+                yield RawMessage(
+                    topic=conn.topic,
+                    msgtype=conn.msgtype,
+                    log_time_ns=last_ns,
+                    data=bytes(data),
+                    serialization=_serialization(conn),
+                    channel_id=conn.id,
+                )
+        except (AnyReaderError, OSError, ValueError, KeyError, EOFError) as err:
+            raise LogReadError(
+                f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
+            ) from err
+        except Exception as err:
+            if type(err).__module__.startswith(("rosbags", "mcap", "zstandard", "lz4")):
+                raise LogReadError(
+                    f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
+                ) from err
+            raise
+
+    def decode(self, msg: RawMessage) -> Any:
+        """Deserialise a raw message to a rosbags message object.
+
+        Raises:
+            LogReadError: the bytes do not decode as ``msg.msgtype``.
+        """
+        try:
+            return self._reader.deserialize(msg.data, msg.msgtype)
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: topic {msg.topic} at {msg.log_time_ns} ns: cannot decode "
+                f"{msg.msgtype}: {err}"
+            ) from err
+
+    def to_cdr(self, msg: RawMessage) -> bytes:
+        """The message as ROS 2 CDR bytes (converted from ROS 1 when needed)."""
+        if msg.serialization == "cdr":
+            return msg.data
+        try:
+            return bytes(self._reader.typestore.ros1_to_cdr(msg.data, msg.msgtype))
+        except Exception as err:
+            raise LogReadError(
+                f"{self.path}: topic {msg.topic} at {msg.log_time_ns} ns: cannot convert "
+                f"{msg.msgtype} to CDR: {err}"
+            ) from err
+
+
+def _serialization(conn: Connection) -> str:
+    return "ros1" if isinstance(conn.ext, ConnectionExtRosbag1) else "cdr"
+
+
+def _qos_yaml(qos: list[Any]) -> str:
+    """``offered_qos_profiles`` as rosbag2 and MCAP channels store it (YAML)."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+    from ruamel.yaml import YAML
+
+    stream = StringIO()
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    yaml.dump(dump_qos_v9(qos), stream)
+    return stream.getvalue().strip()
