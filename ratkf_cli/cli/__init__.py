@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 import warnings
 from typing import Any
 
@@ -20,10 +21,26 @@ from ratkf_cli.errors import RatkfError
 __all__ = ["main"]
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that partial outputs are cleaned up."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
 class RatkfGroup(click.Group):
-    """A group that turns library errors into one-line ``Error:`` messages."""
+    """A group that turns library errors into one-line ``Error:`` messages.
+
+    Ctrl-C exits with 130 and SIGTERM with 143; in both cases the writers' context
+    managers have removed their ``.partial`` files before the exit.
+    """
 
     def invoke(self, ctx: click.Context) -> Any:
+        previous = signal.getsignal(signal.SIGTERM)
+        in_main_thread = threading.current_thread() is threading.main_thread()
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, _raise_terminated)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -31,8 +48,14 @@ class RatkfGroup(click.Group):
         except RatkfError as err:
             raise click.ClickException(" ".join(str(err).split())) from err
         except KeyboardInterrupt:
-            click.echo("Error: interrupted", err=True)
+            click.echo("Error: interrupted (SIGINT); no output written", err=True)
             ctx.exit(128 + signal.SIGINT)
+        except _Terminated:
+            click.echo("Error: terminated (SIGTERM); no output written", err=True)
+            ctx.exit(128 + signal.SIGTERM)
+        finally:
+            if in_main_thread:
+                signal.signal(signal.SIGTERM, previous)
 
 
 @click.group(cls=RatkfGroup, context_settings={"help_option_names": ["-h", "--help"]})
