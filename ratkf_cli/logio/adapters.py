@@ -1,18 +1,24 @@
-"""Turn decoded ROS messages into ratkf records.
+"""Turn decoded messages into ratkf records.
 
-Each adapter takes a rosbags message object (ROS 1 and ROS 2 decode to the same ROS 2
-shaped objects; ROS 1 ``K/D/P`` spellings are handled) and raises :class:`MessageError`
-for a single bad message, which the pipeline counts and skips.
+Each adapter takes a decoded message and raises :class:`MessageError` for a single bad
+message, which the pipeline counts and skips. Messages are ROS objects from rosbags (ROS 1
+and ROS 2 decode to the same ROS 2 shaped objects; ROS 1 ``K/D/P`` spellings are handled),
+Foxglove protobuf messages, or Foxglove JSON messages
+(:class:`ratkf_cli.logio.mcap_backend.JsonMessage`).
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
+from types import SimpleNamespace
 from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 from rosbags.image import ImageConversionError, ImageError, message_to_cvimage
+from rosbags.image.image import to_cvtype
 
 from ratkf_cli.errors import RatkfError
 from ratkf_cli.geometry.camera import CameraModel
@@ -25,20 +31,33 @@ __all__ = [
     "TF_TYPES",
     "MessageError",
     "camera_model_from_info",
+    "frame_id",
     "gray_from_image",
+    "message_type",
     "pose_from_message",
     "stamp_ns",
+    "stamped_transforms_from_tf",
     "transforms_from_tf",
 ]
 
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
-CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo",)
+IMAGE_TYPES = (
+    "sensor_msgs/msg/Image",
+    "sensor_msgs/msg/CompressedImage",
+    "foxglove.RawImage",
+    "foxglove.CompressedImage",
+)
+CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo", "foxglove.CameraCalibration")
 POSE_TYPES = (
     "nav_msgs/msg/Odometry",
     "geometry_msgs/msg/PoseStamped",
     "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "geometry_msgs/msg/TransformStamped",
+    "foxglove.PoseInFrame",
+    "foxglove.PosesInFrame",
 )
-TF_TYPES = ("tf2_msgs/msg/TFMessage",)
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "foxglove.FrameTransforms", "foxglove.FrameTransform")
+
+_NS = 1_000_000_000
 
 
 class MessageError(RatkfError):
@@ -49,26 +68,110 @@ class MessageError(RatkfError):
         self.reason = reason
 
 
+def message_type(msg: Any) -> str:
+    """Type name of a decoded message: ``sensor_msgs/msg/Image``, ``foxglove.RawImage``."""
+    name = getattr(msg, "__msgtype__", None)
+    if name:
+        return str(name)
+    descriptor = getattr(msg, "DESCRIPTOR", None)  # protobuf
+    if descriptor is not None:
+        return str(descriptor.full_name)
+    return type(msg).__name__
+
+
+def _is_foxglove(msg: Any) -> bool:
+    return message_type(msg).startswith("foxglove.")
+
+
+def _time_ns(t: Any) -> int:
+    """ROS ``Time`` (sec, nanosec), protobuf ``Timestamp`` (seconds, nanos) or Foxglove
+    JSON time (sec, nsec) in nanoseconds."""
+    if hasattr(t, "nanosec"):
+        return int(t.sec) * _NS + int(t.nanosec)
+    if hasattr(t, "nanos"):
+        return int(t.seconds) * _NS + int(t.nanos)
+    return int(getattr(t, "sec", 0)) * _NS + int(getattr(t, "nsec", 0))
+
+
 def stamp_ns(msg: Any) -> int:
-    """Header stamp of a message in nanoseconds."""
-    stamp = msg.header.stamp
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    """Header stamp (Foxglove: ``timestamp``) of a message in nanoseconds."""
+    if _is_foxglove(msg):
+        return _time_ns(msg.timestamp)
+    return _time_ns(msg.header.stamp)
+
+
+def frame_id(msg: Any) -> str:
+    """``header.frame_id`` (Foxglove: ``frame_id``) of a message."""
+    if _is_foxglove(msg):
+        return str(getattr(msg, "frame_id", ""))
+    return str(msg.header.frame_id)
+
+
+def _bytes(data: Any) -> bytes:
+    """Message bytes: ROS arrays and protobuf bytes as they are, JSON base64 text decoded."""
+    if isinstance(data, str):
+        try:
+            return base64.b64decode(data, validate=True)
+        except (binascii.Error, ValueError) as err:
+            raise MessageError("bad_image", f"image data is not base64: {err}") from err
+    if isinstance(data, np.ndarray):
+        return data.tobytes()
+    return bytes(data)
+
+
+def _ros_like_image(msg: Any) -> Any:
+    """A ``sensor_msgs`` shaped image (what rosbags-image reads) with unpadded rows.
+
+    Foxglove images are mapped field by field; an ``Image`` whose ``step`` is larger
+    than ``width`` x bytes per pixel has its row padding removed.
+
+    Raises:
+        MessageError: unknown encoding or data length other than ``height * step``.
+    """
+    mtype = message_type(msg)
+    if hasattr(msg, "format"):  # sensor_msgs/CompressedImage, foxglove.CompressedImage
+        data = np.frombuffer(_bytes(msg.data), dtype=np.uint8)
+        return SimpleNamespace(format=str(msg.format), data=data)
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    encoding = str(msg.encoding)
+    data = _bytes(msg.data)
+    expected = height * step
+    try:
+        _, _, typestr, nchan = to_cvtype(encoding)
+    except ImageError as err:
+        raise MessageError("bad_image", f"cannot decode {mtype} image: {err}") from err
+    row = width * np.dtype(typestr).itemsize * nchan
+    if len(data) != expected or step < row:
+        raise MessageError(
+            "bad_image_size",
+            f"image data has {len(data)} bytes, expected height*step = "
+            f"{height}*{step} = {expected} ({width}x{height} {encoding})",
+        )
+    if step > row:
+        data = np.frombuffer(data, dtype=np.uint8).reshape(height, step)[:, :row].tobytes()
+    return SimpleNamespace(
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=int(getattr(msg, "is_bigendian", 0)),
+        step=row,
+        data=np.frombuffer(data, dtype=np.uint8),
+    )
 
 
 def gray_from_image(msg: Any) -> NDArray[np.uint8]:
-    """Decode ``sensor_msgs/Image`` or ``CompressedImage`` to an 8-bit grey ``(H, W)`` array.
+    """Decode an image message to an 8-bit grey ``(H, W)`` array.
+
+    Accepts ``sensor_msgs/Image`` (every rosbags-image encoding: mono8/16, 8UC1/3,
+    16UC1, 32FC1, rgb8, bgr8, rgba8, bgra8, bayer_*, yuv422/uyvy, yuyv; ``step`` row
+    padding and ``is_bigendian`` honoured), ``CompressedImage`` (JPEG, PNG) and Foxglove
+    ``RawImage`` / ``CompressedImage``. Colour is converted to grey; 16-bit and float
+    images are scaled to 8 bits.
 
     Raises:
         MessageError: unknown encoding, wrong data length, or undecodable JPEG/PNG.
     """
-    if not hasattr(msg, "format"):
-        expected = int(msg.height) * int(msg.step)
-        if len(msg.data) != expected or int(msg.step) < int(msg.width):
-            raise MessageError(
-                "bad_image_size",
-                f"image data has {len(msg.data)} bytes, expected height*step = "
-                f"{msg.height}*{msg.step} = {expected} ({msg.width}x{msg.height} {msg.encoding})",
-            )
+    msg = _ros_like_image(msg)
     try:
         if hasattr(msg, "format"):
             # CompressedImage: decoded as stored (grey or BGR), converted below; asking
@@ -117,13 +220,14 @@ def _field(msg: Any, *names: str) -> Any:
 
 
 def camera_model_from_info(msg: Any) -> CameraModel:
-    """Build a :class:`CameraModel` from ``sensor_msgs/CameraInfo`` (ROS 1 or ROS 2 spelling).
+    """Build a :class:`CameraModel` from ``sensor_msgs/CameraInfo`` (ROS 1 ``K/D`` or
+    ROS 2 ``k/d`` spelling) or ``foxglove.CameraCalibration``.
 
     Raises:
         MessageError: zero/NaN focal length, unknown distortion model, bad sizes.
     """
-    k = np.asarray(_field(msg, "k", "K"), dtype=np.float64)
-    d = np.asarray(_field(msg, "d", "D"), dtype=np.float64)
+    k = np.asarray(list(_field(msg, "k", "K")), dtype=np.float64)
+    d = np.asarray(list(_field(msg, "d", "D")), dtype=np.float64)
     if k.size != 9:
         raise MessageError("bad_camera_info", f"CameraInfo k has {k.size} values, expected 9")
     try:
@@ -133,39 +237,58 @@ def camera_model_from_info(msg: Any) -> CameraModel:
             K=k.reshape(3, 3),
             D=d,
             distortion_model=str(msg.distortion_model),
-            frame_id=str(msg.header.frame_id),
+            frame_id=frame_id(msg),
         )
     except RatkfError as err:
         raise MessageError("bad_camera_info", str(err)) from err
 
 
-def _pose_fields(msg: Any) -> tuple[Any, NDArray[np.float64] | None, str]:
-    msgtype = msg.__msgtype__
+def _xyz(v: Any) -> NDArray[np.float64]:
+    return np.array([v.x, v.y, v.z], dtype=np.float64)
+
+
+def _xyzw(q: Any) -> NDArray[np.float64]:
+    return np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+
+
+def _pose_fields(
+    msg: Any,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, str]:
+    """``(position, quat_xyzw, covariance or None, child frame)`` of a pose message."""
+    msgtype = message_type(msg)
     if msgtype == "nav_msgs/msg/Odometry":
         cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
-        return msg.pose.pose, cov, str(msg.child_frame_id)
+        pose = msg.pose.pose
+        return _xyz(pose.position), _xyzw(pose.orientation), cov, str(msg.child_frame_id)
     if msgtype == "geometry_msgs/msg/PoseWithCovarianceStamped":
         cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
-        return msg.pose.pose, cov, ""
-    if msgtype == "geometry_msgs/msg/PoseStamped":
-        return msg.pose, None, ""
+        pose = msg.pose.pose
+        return _xyz(pose.position), _xyzw(pose.orientation), cov, ""
+    if msgtype in ("geometry_msgs/msg/PoseStamped", "foxglove.PoseInFrame"):
+        return _xyz(msg.pose.position), _xyzw(msg.pose.orientation), None, ""
+    if msgtype == "geometry_msgs/msg/TransformStamped":
+        tf = msg.transform
+        return _xyz(tf.translation), _xyzw(tf.rotation), None, str(msg.child_frame_id)
+    if msgtype == "foxglove.PosesInFrame":
+        if len(msg.poses) == 0:
+            raise MessageError("bad_pose", "PosesInFrame holds no pose")
+        pose = msg.poses[0]
+        return _xyz(pose.position), _xyzw(pose.orientation), None, ""
     raise MessageError("bad_pose", f"unsupported pose type {msgtype!r}")
 
 
 def pose_from_message(msg: Any) -> PoseSample:
-    """Build a :class:`PoseSample` from Odometry, PoseStamped or PoseWithCovarianceStamped.
+    """Build a :class:`PoseSample` from a pose message.
 
-    A covariance that is all zeros (common for drivers that do not fill it) is reported
-    as ``None``.
+    Sources: ``Odometry`` (pose covariance, child frame), ``PoseWithCovarianceStamped``
+    (covariance), ``PoseStamped``, ``TransformStamped`` (child frame), Foxglove
+    ``PoseInFrame`` and ``PosesInFrame`` (its first pose). A covariance that is all zeros
+    (common for drivers that do not fill it) is reported as ``None``.
 
     Raises:
         MessageError: non-finite values, a zero quaternion, a non-PSD covariance.
     """
-    pose, cov, child = _pose_fields(msg)
-    p = pose.position
-    o = pose.orientation
-    position = np.array([p.x, p.y, p.z], dtype=np.float64)
-    quat = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
+    position, quat, cov, child = _pose_fields(msg)
     if not (np.isfinite(position).all() and np.isfinite(quat).all()):
         raise MessageError("bad_pose", f"non-finite pose {position.tolist()!r} {quat.tolist()!r}")
     norm = float(np.linalg.norm(quat))
@@ -183,7 +306,7 @@ def pose_from_message(msg: Any) -> PoseSample:
                 raise MessageError("bad_pose", "pose covariance is not positive semi-definite")
     return PoseSample(
         stamp_ns=stamp_ns(msg),
-        frame_id=str(msg.header.frame_id),
+        frame_id=frame_id(msg),
         child_frame_id=child,
         position=position,
         quat_xyzw=quat,
@@ -191,25 +314,58 @@ def pose_from_message(msg: Any) -> PoseSample:
     )
 
 
-def transforms_from_tf(msg: Any) -> list[StaticTransform]:
-    """Links of a ``tf2_msgs/TFMessage`` (bad links raise :class:`MessageError`)."""
+def _tf_links(msg: Any) -> list[tuple[int, str, str, Any, Any]]:
+    """``(stamp_ns, parent, child, translation, rotation)`` of each link of a tf message."""
+    msgtype = message_type(msg)
+    if msgtype in ("foxglove.FrameTransform", "foxglove.FrameTransforms"):
+        items = [msg] if msgtype == "foxglove.FrameTransform" else list(msg.transforms)
+        return [
+            (
+                _time_ns(tf.timestamp),
+                str(tf.parent_frame_id),
+                str(tf.child_frame_id),
+                tf.translation,
+                tf.rotation,
+            )
+            for tf in items
+        ]
+    return [
+        (
+            _time_ns(tf.header.stamp),
+            str(tf.header.frame_id),
+            str(tf.child_frame_id),
+            tf.transform.translation,
+            tf.transform.rotation,
+        )
+        for tf in msg.transforms
+    ]
+
+
+def stamped_transforms_from_tf(msg: Any) -> list[tuple[int, StaticTransform]]:
+    """``(stamp_ns, link)`` for each link of a ``tf2_msgs/TFMessage`` or Foxglove
+    ``FrameTransform(s)`` (a bad link raises :class:`MessageError`)."""
     out = []
-    for tf in msg.transforms:
-        tr = tf.transform.translation
-        rot = tf.transform.rotation
-        translation = np.array([tr.x, tr.y, tr.z], dtype=np.float64)
-        quat = np.array([rot.x, rot.y, rot.z, rot.w], dtype=np.float64)
+    for stamp, parent, child, tr, rot in _tf_links(msg):
+        translation = _xyz(tr)
+        quat = _xyzw(rot)
         norm = float(np.linalg.norm(quat))
         if not (np.isfinite(translation).all() and np.isfinite(quat).all() and norm > 0.5):
-            raise MessageError(
-                "bad_tf", f"invalid transform {tf.header.frame_id!r} -> {tf.child_frame_id!r}"
-            )
+            raise MessageError("bad_tf", f"invalid transform {parent!r} -> {child!r}")
         out.append(
-            StaticTransform(
-                parent=str(tf.header.frame_id).lstrip("/"),
-                child=str(tf.child_frame_id).lstrip("/"),
-                translation=translation,
-                quat_xyzw=quat / norm,
+            (
+                stamp,
+                StaticTransform(
+                    parent=parent.lstrip("/"),
+                    child=child.lstrip("/"),
+                    translation=translation,
+                    quat_xyzw=quat / norm,
+                ),
             )
         )
     return out
+
+
+def transforms_from_tf(msg: Any) -> list[StaticTransform]:
+    """Links of a ``tf2_msgs/TFMessage`` or Foxglove ``FrameTransform(s)`` (a bad link
+    raises :class:`MessageError`)."""
+    return [link for _, link in stamped_transforms_from_tf(msg)]

@@ -10,7 +10,13 @@ from ratkf_cli.errors import MissingInputError
 from ratkf_cli.logio.adapters import CAMERA_INFO_TYPES, IMAGE_TYPES, POSE_TYPES, TF_TYPES
 from ratkf_cli.logio.records import TopicInfo
 
-__all__ = ["RATKF_NAMESPACE", "TopicSelection", "select_topics"]
+__all__ = [
+    "RATKF_NAMESPACE",
+    "TopicSelection",
+    "dynamic_tf_topics",
+    "is_static_tf_topic",
+    "select_topics",
+]
 
 #: Namespace of the topics ratkf writes.
 RATKF_NAMESPACE = "/ratkf/"
@@ -21,21 +27,38 @@ class TopicSelection:
     """The topics a run reads.
 
     Attributes:
-        image_topic: camera image topic (Image or CompressedImage).
-        camera_info_topic: CameraInfo topic paired with the camera.
-        pose_topic: pose source (Odometry, PoseStamped, PoseWithCovarianceStamped).
+        image_topic: camera image topic (Image, CompressedImage, Foxglove images).
+        camera_info_topic: CameraInfo topic paired with the camera, or ``None`` when the
+            intrinsics come from a file (``--intrinsics``).
+        pose_topic: pose source (Odometry, PoseStamped, PoseWithCovarianceStamped,
+            TransformStamped, Foxglove PoseInFrame), or the dynamic ``/tf`` topic when the
+            pose is a tf frame pair.
         tf_static_topics: ``/tf_static`` topics, possibly empty.
+        pose_tf: ``(parent, child)`` frame pair walked on dynamic ``/tf`` (``--pose-tf``),
+            or ``None`` for a pose topic.
     """
 
     image_topic: str
-    camera_info_topic: str
+    camera_info_topic: str | None
     pose_topic: str
     tf_static_topics: tuple[str, ...]
+    pose_tf: tuple[str, str] | None = None
 
     @property
     def all_topics(self) -> tuple[str, ...]:
         """Every selected topic."""
-        return (self.image_topic, self.camera_info_topic, self.pose_topic, *self.tf_static_topics)
+        info = (self.camera_info_topic,) if self.camera_info_topic else ()
+        return (self.image_topic, *info, self.pose_topic, *self.tf_static_topics)
+
+
+def is_static_tf_topic(topic: TopicInfo) -> bool:
+    """A tf topic whose name ends in ``tf_static``."""
+    return topic.msgtype in TF_TYPES and topic.topic.rstrip("/").endswith("tf_static")
+
+
+def dynamic_tf_topics(topics: Sequence[TopicInfo]) -> list[TopicInfo]:
+    """tf topics (``TFMessage``, Foxglove ``FrameTransform(s)``) that are not static."""
+    return [t for t in topics if t.msgtype in TF_TYPES and not is_static_tf_topic(t)]
 
 
 def _names(topics: Sequence[TopicInfo]) -> str:
@@ -92,6 +115,9 @@ def select_topics(
     path: str,
     camera_topic: str | None = None,
     pose_topic: str | None = None,
+    *,
+    need_camera_info: bool = True,
+    pose_tf: tuple[str, str] | None = None,
 ) -> TopicSelection:
     """Pick the topics of a run, automatically when the log has one camera and one pose source.
 
@@ -99,7 +125,11 @@ def select_topics(
         topics: the log's topics.
         path: log path, for messages.
         camera_topic: image topic chosen by the user (``--camera-topic``), or ``None``.
-        pose_topic: pose topic chosen by the user (``--pose-topic``), or ``None``.
+        pose_topic: pose topic chosen by the user (``--pose-topic``), or ``None``; with
+            ``pose_tf``, the dynamic tf topic to walk (default: the only one).
+        need_camera_info: False when the intrinsics come from a file (``--intrinsics``).
+        pose_tf: ``(parent, child)`` frames on dynamic ``/tf`` (``--pose-tf``) instead of a
+            pose topic.
 
     Raises:
         MissingInputError: a needed input is absent or ambiguous; the message names the
@@ -111,20 +141,34 @@ def select_topics(
     infos = [t for t in usable if t.msgtype in CAMERA_INFO_TYPES]
     poses = [t for t in usable if t.msgtype in POSE_TYPES]
     image = _pick("camera image", images, camera_topic, "--camera-topic", path, topics)
-    info = _camera_info_for(image.topic, infos)
-    if info is None:
+    info = _camera_info_for(image.topic, infos) if need_camera_info else None
+    if info is None and need_camera_info:
         if infos:
             raise MissingInputError(
                 f"{path}: no CameraInfo topic in the namespace of {image.topic} "
                 f"(CameraInfo topics: {_names(infos)})"
             )
         raise MissingInputError(
-            f"{path}: no CameraInfo topic for camera {image.topic} (sensor_msgs/msg/CameraInfo)"
+            f"{path}: no CameraInfo topic for camera {image.topic} (sensor_msgs/msg/CameraInfo; "
+            f"or give the intrinsics with --intrinsics FILE)"
+        )
+    tf_static = tuple(t.topic for t in topics if is_static_tf_topic(t))
+    dynamic = dynamic_tf_topics(usable)
+    if pose_tf is not None:
+        tf_topic = _pick("dynamic tf", dynamic, pose_topic, "--pose-topic", path, topics)
+        return TopicSelection(
+            image.topic, info.topic if info else None, tf_topic.topic, tf_static, pose_tf
+        )
+    if not poses and dynamic:
+        raise MissingInputError(
+            f"{path}: no pose topic in the log (topics: {_names(topics)}); dynamic tf on "
+            f"{_names(dynamic)}: choose a frame pair with --pose-tf PARENT:CHILD "
+            f"(e.g. --pose-tf odom:base_link)"
+        )
+    if pose_topic is None and len(poses) > 1:
+        hint = " or a /tf frame pair with --pose-tf PARENT:CHILD" if dynamic else ""
+        raise MissingInputError(
+            f"{path}: several pose topics ({_names(poses)}); choose one with --pose-topic{hint}"
         )
     pose = _pick("pose", poses, pose_topic, "--pose-topic", path, topics)
-    tf_static = tuple(
-        t.topic
-        for t in topics
-        if t.msgtype in TF_TYPES and t.topic.rstrip("/").endswith("tf_static")
-    )
-    return TopicSelection(image.topic, info.topic, pose.topic, tf_static)
+    return TopicSelection(image.topic, info.topic if info else None, pose.topic, tf_static)
