@@ -27,6 +27,7 @@ from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio import adapters
+from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.logio.topics import TopicSelection, select_topics
@@ -38,6 +39,7 @@ from ratkf_cli.output.writer import (
     is_output_topic,
 )
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
+from ratkf_cli.sync.tf_chain import TfChainPoses
 from ratkf_cli.sync.tf_tree import StaticTfTree
 from ratkf_cli.tracking.klt import FeatureTracker
 
@@ -128,8 +130,15 @@ class _Run:
         self.summary = summary
         self.camera: CameraModel | None = None
         self.tracker: FeatureTracker | None = None
-        self.poses = PoseBuffer(int(config.max_pose_gap_s * 1e9))
         self.tf = StaticTfTree()
+        max_gap_ns = int(config.max_pose_gap_s * 1e9)
+        self.poses: PoseBuffer | TfChainPoses = (
+            TfChainPoses(*config.pose_tf, self.tf, max_gap_ns)
+            if config.pose_tf is not None
+            else PoseBuffer(max_gap_ns)
+        )
+        self.pose_cov = config.pose_sigma_covariance
+        self.intrinsics: CameraModel | None = None
         self.extrinsic: RigidTransform | None = config.extrinsic_transform
         self.world_frame = ""
         self.pending: deque[_PendingImage] = deque()
@@ -152,6 +161,7 @@ class _Run:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
         self.tracker = FeatureTracker(self.camera, self.config.tracker)
+        self.drain(final=False)
 
     def on_tf_static(self, raw: RawMessage) -> None:
         try:
@@ -160,19 +170,41 @@ class _Run:
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
 
+    def on_tf_dynamic(self, raw: RawMessage) -> None:
+        """A dynamic tf message when the pose is a frame pair (``--pose-tf``)."""
+        assert isinstance(self.poses, TfChainPoses)  # handler only registered then
+        try:
+            links = adapters.stamped_transforms_from_tf(self.log.decode(raw))
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            return
+        for stamp, link in links:
+            reason = self.poses.add(stamp, link)
+            if reason is not None:
+                self.summary.skip(
+                    reason, f"{raw.topic} {link.parent} -> {link.child} at {stamp} ns"
+                )
+        if not self.world_frame:
+            self.world_frame = self.poses.parent
+        self.drain(final=False)
+
     def on_pose(self, raw: RawMessage) -> None:
         try:
             pose = adapters.pose_from_message(self.log.decode(raw))
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
+        if self.pose_cov is not None:  # --pose-sigma replaces the source's covariance
+            pose = dataclasses.replace(pose, covariance=self.pose_cov)
+        assert isinstance(self.poses, PoseBuffer)  # handler only registered then
         reason = self.poses.add(pose)
         if reason is not None:
             self.summary.skip(reason, f"{raw.topic} at {pose.stamp_ns} ns: stamp not increasing")
             return
         if not self.world_frame:
             self.world_frame = pose.frame_id.lstrip("/") or "world"
-        self._resolve_extrinsic_once(pose.child_frame_id)
+        if pose.child_frame_id:  # a pose without child frame is resolved at the first image
+            self._resolve_extrinsic_once(pose.child_frame_id)
         self.drain(final=False)
 
     def on_image(self, raw: RawMessage) -> None:
@@ -183,6 +215,13 @@ class _Run:
         except RatkfError as err:  # one undecodable message is counted, not fatal
             self.summary.skip("bad_image", str(err))
             return
+        except (AttributeError, TypeError) as err:  # a message without a usable stamp
+            self.summary.skip("bad_image", f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            return
+        if self.camera is None and self.intrinsics is not None:
+            # --intrinsics: the camera frame is the image's own frame
+            self.camera = dataclasses.replace(self.intrinsics, frame_id=adapters.frame_id(msg))
+            self.tracker = FeatureTracker(self.camera, self.config.tracker)
         self.pending.append(_PendingImage(raw.topic, stamp, msg))
         while len(self.pending) > MAX_PENDING_IMAGES:
             old = self.pending.popleft()
@@ -195,6 +234,15 @@ class _Run:
             return
         camera_frame = self.camera.frame_id.lstrip("/")
         if not child_frame:
+            root = self.tf.root_of(camera_frame)
+            if root != camera_frame:
+                self.extrinsic = self.tf.lookup(root, camera_frame)
+                self.summary.warnings.append(
+                    f"pose source names no child frame: poses are taken as {root!r}, the "
+                    f"root of the /tf_static tree holding the camera frame {camera_frame!r} "
+                    "(pass --extrinsics to set the camera mount)"
+                )
+                return
             self.extrinsic = RigidTransform.identity()
             self.summary.warnings.append(
                 "pose source names no child frame: poses are taken as the camera optical "
@@ -209,6 +257,8 @@ class _Run:
     def drain(self, final: bool) -> None:
         """Process the pending images whose pose bracket is complete (all of them if final)."""
         latest = self.poses.latest_ns
+        if self.camera is None and not final:
+            return  # CameraInfo often follows its first image: wait for it (bounded queue)
         while self.pending:
             image = self.pending[0]
             if not final and (latest is None or image.stamp_ns > latest):
@@ -261,7 +311,7 @@ class _Run:
         self.step(image.topic, gray, pose, self.camera)
 
     def _pose_child_frame(self) -> str:
-        return "" if not self.poses._poses else self.poses._poses[-1].child_frame_id
+        return self.poses.child_frame_id
 
     def _extrinsic_problem(self) -> str:
         camera_frame = self.camera.frame_id if self.camera is not None else ""
@@ -351,6 +401,15 @@ class _Run:
             # an earlier ratkf output as input: its results would mix with this run's
             self.summary.skip("not_copied_ratkf_topic", f"{raw.topic}: input holds ratkf output")
             return
+        if raw.serialization not in ("cdr", "ros1"):
+            # protobuf/JSON channels have no CDR form; the output stays a pure ROS 2 MCAP
+            self.summary.skip(
+                f"not_copied_{raw.serialization or 'unknown'}",
+                f"{raw.topic}: {raw.msgtype or 'schemaless'} messages are "
+                f"{raw.serialization or 'of no encoding'}, not ROS (use ratkf convert to "
+                "keep them)",
+            )
+            return
         schema = self.schemas.get(raw.msgtype)
         if schema is None:
             schema = self.schemas[raw.msgtype] = self.log.schema_text(raw.msgtype)
@@ -388,9 +447,20 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
     summary = RunSummary(str(config.input_path), str(config.output_path))
     with open_log(config.input_path) as log:
         topics = select_topics(
-            log.topics(), str(config.input_path), config.camera_topic, config.pose_topic
+            log.topics(),
+            str(config.input_path),
+            config.camera_topic,
+            config.pose_topic,
+            need_camera_info=config.intrinsics_path is None,
+            pose_tf=config.pose_tf,
         )
         summary.topics = topics
+        summary.warnings.extend(log.warnings)
+        intrinsics = (
+            load_intrinsics(config.intrinsics_path, topics.image_topic)
+            if config.intrinsics_path is not None
+            else None
+        )
         metadata = {
             "ratkf_version": __version__,
             "input": str(config.input_path),
@@ -398,12 +468,14 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
         }
         with OutputWriter(config.output_path, metadata=metadata, force=config.force) as writer:
             state = _Run(config, log, writer, summary)
+            state.intrinsics = intrinsics
             handlers = {
                 topics.image_topic: state.on_image,
-                topics.camera_info_topic: state.on_camera_info,
-                topics.pose_topic: state.on_pose,
+                topics.pose_topic: state.on_tf_dynamic if topics.pose_tf else state.on_pose,
                 **{t: state.on_tf_static for t in topics.tf_static_topics},
             }
+            if topics.camera_info_topic is not None:
+                handlers[topics.camera_info_topic] = state.on_camera_info
             start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
             wanted = None if config.copy_input else topics.all_topics
             for raw in log.messages(wanted):

@@ -17,7 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from rosbags.image import ImageConversionError, ImageError, message_to_cvimage
+from rosbags.image import ImageConversionError, ImageError, ImageFormatError, message_to_cvimage
 from rosbags.image.image import to_cvtype
 
 from ratkf_cli.errors import RatkfError
@@ -139,7 +139,7 @@ def _ros_like_image(msg: Any) -> Any:
     try:
         _, _, typestr, nchan = to_cvtype(encoding)
     except ImageError as err:
-        raise MessageError("bad_image", f"cannot decode {mtype} image: {err}") from err
+        raise MessageError("bad_image_encoding", f"cannot decode {mtype} image: {err}") from err
     row = width * np.dtype(typestr).itemsize * nchan
     if len(data) != expected or step < row:
         raise MessageError(
@@ -183,6 +183,8 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
             except ImageConversionError:
                 # generic encodings (8UC3, 8UC4) have no colour space: decode as stored
                 img = message_to_cvimage(msg)
+    except ImageFormatError as err:
+        raise MessageError("bad_image_encoding", f"cannot decode image: {err}") from err
     except ImageError as err:
         raise MessageError("bad_image", f"cannot decode image: {err}") from err
     except (ValueError, AssertionError, cv2.error) as err:
@@ -290,20 +292,26 @@ def pose_from_message(msg: Any) -> PoseSample:
     """
     position, quat, cov, child = _pose_fields(msg)
     if not (np.isfinite(position).all() and np.isfinite(quat).all()):
-        raise MessageError("bad_pose", f"non-finite pose {position.tolist()!r} {quat.tolist()!r}")
+        raise MessageError(
+            "pose_nonfinite", f"non-finite pose {position.tolist()!r} {quat.tolist()!r}"
+        )
     norm = float(np.linalg.norm(quat))
     if not 0.9 < norm < 1.1:
-        raise MessageError("bad_pose", f"quaternion {quat.tolist()!r} is not unit (|q|={norm:.3g})")
+        raise MessageError(
+            "pose_bad_quaternion", f"quaternion {quat.tolist()!r} is not unit (|q|={norm:.3g})"
+        )
     quat /= norm
     if cov is not None:
         if not np.isfinite(cov).all():
-            raise MessageError("bad_pose", "non-finite pose covariance")
+            raise MessageError("pose_bad_covariance", "non-finite pose covariance")
         if not cov.any():
             cov = None
         else:
             cov = 0.5 * (cov + cov.T)
             if np.linalg.eigvalsh(cov).min() < -1e-9 * max(1.0, float(np.abs(cov).max())):
-                raise MessageError("bad_pose", "pose covariance is not positive semi-definite")
+                raise MessageError(
+                    "pose_bad_covariance", "pose covariance is not positive semi-definite"
+                )
     return PoseSample(
         stamp_ns=stamp_ns(msg),
         frame_id=frame_id(msg),
