@@ -285,9 +285,10 @@ class CorridorScenario:
         vel_w = np.stack([np.full_like(t, v), a * w * np.cos(w * t), np.zeros_like(t)], axis=1)
         s = a * w * np.cos(w * t)
         s_dot = -a * w * w * np.sin(w * t)
-        yaw_rate = v * s_dot / (v * v + s * s) + math.radians(self.yaw_weave_deg) * wy * np.cos(
-            wy * t
-        )
+        # d/dt atan2(s, v); a robot standing still (v = s = 0) keeps its heading
+        speed2 = v * v + s * s
+        heading_rate = np.divide(v * s_dot, speed2, out=np.zeros_like(t), where=speed2 > 0)
+        yaw_rate = heading_rate + math.radians(self.yaw_weave_deg) * wy * np.cos(wy * t)
         rot = self.base_poses(stamps_ns).rotation
         linear = rot.inv().apply(vel_w)
         angular = np.stack([np.zeros_like(t), np.zeros_like(t), yaw_rate], axis=1)
