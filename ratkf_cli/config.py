@@ -8,13 +8,45 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.tracking.klt import TrackerParams
 
-__all__ = ["RunConfig", "parse_extrinsics"]
+__all__ = ["RunConfig", "parse_extrinsics", "parse_pose_sigma", "parse_pose_tf"]
+
+
+def parse_pose_sigma(text: str) -> tuple[float, float]:
+    """Parse ``"POS_M ROT_DEG"`` (position std dev in metres, rotation std dev in degrees).
+
+    Raises:
+        ConfigError: not 2 finite numbers >= 0.
+    """
+    parts = text.replace(",", " ").split()
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError as err:
+        raise ConfigError(f"--pose-sigma must be 2 numbers 'POS_M ROT_DEG', got {text!r}") from err
+    if len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise ConfigError(
+            f"--pose-sigma must be 2 finite numbers >= 0 'POS_M ROT_DEG', got {text!r}"
+        )
+    return values[0], values[1]
+
+
+def parse_pose_tf(text: str) -> tuple[str, str]:
+    """Parse ``"PARENT:CHILD"`` (two tf frame ids, e.g. ``odom:base_link``).
+
+    Raises:
+        ConfigError: not two non-empty, different frame ids.
+    """
+    parent, sep, child = text.partition(":")
+    parent, child = parent.strip().lstrip("/"), child.strip().lstrip("/")
+    if not sep or not parent or not child or parent == child:
+        raise ConfigError(f"--pose-tf must be 'PARENT:CHILD' (e.g. odom:base_link), got {text!r}")
+    return parent, child
 
 
 def parse_extrinsics(text: str) -> tuple[float, ...]:
@@ -57,6 +89,12 @@ class RunConfig:
         copy_input: copy every input topic into the output.
         force: overwrite an existing output.
         max_pose_gap_s: largest gap between poses to interpolate across, seconds.
+        pose_sigma: ``(position m, rotation deg)`` std devs replacing the pose source's
+            covariance (diagonal), or ``None`` to use the source's own.
+        pose_tf: ``(parent, child)`` frames on dynamic ``/tf`` as the pose source, or
+            ``None`` for a pose topic.
+        intrinsics_path: ROS camera_calibration or Kalibr camchain YAML giving the camera
+            model (CameraInfo is then not needed), or ``None``.
     """
 
     input_path: Path
@@ -71,6 +109,9 @@ class RunConfig:
     copy_input: bool = True
     force: bool = False
     max_pose_gap_s: float = 0.5
+    pose_sigma: tuple[float, float] | None = None
+    pose_tf: tuple[str, str] | None = None
+    intrinsics_path: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.methods:
@@ -99,4 +140,14 @@ class RunConfig:
         d = asdict(self)
         d["input_path"] = str(self.input_path)
         d["output_path"] = str(self.output_path)
+        if self.intrinsics_path is not None:
+            d["intrinsics_path"] = str(self.intrinsics_path)
         return d
+
+    @property
+    def pose_sigma_covariance(self) -> NDArray[np.float64] | None:
+        """``--pose-sigma`` as a ``(6, 6)`` diagonal covariance (m², rad²), or ``None``."""
+        if self.pose_sigma is None:
+            return None
+        pos, rot = self.pose_sigma[0], math.radians(self.pose_sigma[1])
+        return np.diag([pos * pos] * 3 + [rot * rot] * 3)

@@ -6,9 +6,21 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
+from rosbags.typesys import Stores
+
 from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
 
-__all__ = ["LogBackend", "ros1_type_name", "ros2_type_name", "topics_from_channels"]
+__all__ = [
+    "ROS2_TYPESTORE",
+    "LogBackend",
+    "Ros1ToCdr",
+    "ros1_type_name",
+    "ros2_type_name",
+    "topics_from_channels",
+]
+
+#: ROS 2 distribution whose definitions ROS 1 messages are converted into (CDR copies).
+ROS2_TYPESTORE = Stores.ROS2_HUMBLE
 
 
 class LogBackend(Protocol):
@@ -104,3 +116,39 @@ def topics_from_channels(channels: Iterable[ChannelInfo]) -> list[TopicInfo]:
         )
         for topic, chans in sorted(by_topic.items())
     ]
+
+
+class Ros1ToCdr:
+    """ROS 1 bytes to ROS 2 CDR with rosbags' byte-level ``ros1_to_cdr``.
+
+    rosbags converts *into the ROS 2 definition* of a type (it drops ROS 1's
+    ``Header.seq``), so the conversion runs in a ROS 2 typestore
+    (:data:`ROS2_TYPESTORE`); types that store lacks (``turtlesim/Pose``,
+    ``tf/tfMessage``) are added from the log's own ROS 1 definitions.
+    """
+
+    def __init__(self) -> None:
+        from rosbags.typesys import get_typestore
+
+        self._store = get_typestore(ROS2_TYPESTORE)
+        self._known: set[str] = set()
+
+    def add_definition(self, msgtype: str, ros1_text: str) -> None:
+        """Register the types of one ROS 1 definition that the ROS 2 store lacks."""
+        if msgtype in self._known:
+            return
+        from rosbags.typesys import get_types_from_msg
+
+        types = get_types_from_msg(ros1_text, msgtype)
+        missing = {k: v for k, v in types.items() if k not in self._store.types}
+        if missing:
+            self._store.register(missing)
+        self._known.add(msgtype)
+
+    def convert(self, data: bytes, msgtype: str) -> bytes:
+        """CDR bytes (with the 4-byte encapsulation header) of ROS 1 ``data``."""
+        return bytes(self._store.ros1_to_cdr(data, msgtype))
+
+    def schema_text(self, msgtype: str) -> str:
+        """The ROS 2 ``.msg`` text the converted bytes follow."""
+        return str(self._store.generate_msgdef(msgtype, ros_version=2)[0])

@@ -22,7 +22,7 @@ from mcap.stream_reader import StreamReader
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import ros2_type_name
+from ratkf_cli.logio.backend import Ros1ToCdr, ros2_type_name
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["JsonMessage", "McapBackend", "is_plain_ros2_mcap"]
@@ -125,6 +125,7 @@ class McapBackend:
             raise
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._stores: dict[int, Any] = {}
+        self._ros1 = Ros1ToCdr()
 
     def _scan(self) -> None:
         """Schemas, channels, counts and time range of a file without a summary (one pass)."""
@@ -293,9 +294,8 @@ class McapBackend:
                 f"{self.path}: topic {msg.topic}: {msg.serialization} messages have no CDR form"
             )
         try:
-            return bytes(self._store(schema).ros1_to_cdr(msg.data, msg.msgtype))
-        except LogReadError:
-            raise
+            self._ros1.add_definition(msg.msgtype, bytes(schema.data).decode("utf-8"))
+            return self._ros1.convert(msg.data, msg.msgtype)
         except Exception as err:
             raise LogReadError(
                 f"{self.path}: topic {msg.topic} at {msg.log_time_ns} ns: cannot convert "
@@ -311,6 +311,9 @@ class McapBackend:
                 and schema.encoding in _ROS_SCHEMAS
                 and _msgtype(schema) == msgtype
             ):
+                if schema.encoding == "ros1msg":  # the ROS 2 definition to_cdr converts into
+                    self._ros1.add_definition(msgtype, bytes(schema.data).decode("utf-8"))
+                    return self._ros1.schema_text(msgtype)
                 return str(self._store(schema).generate_msgdef(msgtype, ros_version=2)[0])
         raise LogReadError(f"{self.path}: no ROS definition for type {msgtype!r}")
 

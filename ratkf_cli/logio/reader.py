@@ -23,6 +23,7 @@ from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 __all__ = ["DEFAULT_TYPESTORE", "Log", "open_log"]
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
+_ROSBAG_MAGIC = b"#ROSBAG V2.0\n"
 
 
 def _check_path(path: Path) -> None:
@@ -41,9 +42,9 @@ def _check_path(path: Path) -> None:
         raise LogReadError(f"{path}: cannot read: {err.strerror}") from err
 
 
-def _is_mcap(path: Path) -> bool:
+def _has_magic(path: Path, magic: bytes) -> bool:
     with path.open("rb") as f:
-        return f.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+        return f.read(len(magic)) == magic
 
 
 class Log:
@@ -168,9 +169,14 @@ def open_log(path: str | Path) -> Log:
     """
     p = Path(path)
     _check_path(p)
-    if p.is_file() and _is_mcap(p):
+    if p.is_file() and p.suffix != ".bag" and _has_magic(p, _ROSBAG_MAGIC):
+        raise LogReadError(
+            f"{p}: is a ROS 1 bag but its name does not end in .bag (rename it to read it)"
+        )
+    if p.is_file() and _has_magic(p, _MCAP_MAGIC):
         from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
 
-        if not is_plain_ros2_mcap(p):
+        # rosbags recognises an MCAP by its .mcap suffix and reads only ros2 CDR
+        if p.suffix != ".mcap" or not is_plain_ros2_mcap(p):
             return Log(McapBackend(p))
     return Log(RosbagsBackend(p))

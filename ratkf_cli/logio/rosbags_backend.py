@@ -13,7 +13,7 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRo
 from rosbags.typesys import Stores, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import ros1_type_name
+from ratkf_cli.logio.backend import Ros1ToCdr, ros1_type_name
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
@@ -38,8 +38,8 @@ class RosbagsBackend:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._warnings: list[str] = []
-        self._reader = AnyReader([path])
         try:
+            self._reader = AnyReader([path])
             try:
                 self._reader.open()
             except AnyReaderError as err:
@@ -54,8 +54,19 @@ class RosbagsBackend:
         except (AnyReaderError, OSError, ValueError, KeyError) as err:
             raise _open_error(path, err) from err
         self._by_topic: dict[str, list[Connection]] = {}
+        self._ros1: Ros1ToCdr | None = None
         for conn in self._reader.connections:
             self._by_topic.setdefault(conn.topic, []).append(conn)
+            if isinstance(conn.ext, ConnectionExtRosbag1) and conn.msgdef is not None:
+                if self._ros1 is None:
+                    self._ros1 = Ros1ToCdr()
+                try:
+                    self._ros1.add_definition(conn.msgtype, conn.msgdef.data)
+                except Exception as err:  # rosbags raises several types for bad definitions
+                    self._warnings.append(
+                        f"{path}: topic {conn.topic}: definition of {conn.msgtype} does not "
+                        f"convert to ROS 2: {err}"
+                    )
 
     def close(self) -> None:
         """Release the underlying files."""
@@ -131,8 +142,11 @@ class RosbagsBackend:
         return out
 
     def schema_text(self, msgtype: str) -> str:
-        """The ROS 2 ``.msg`` text of ``msgtype`` with its dependencies (ros2msg schema)."""
+        """The ROS 2 ``.msg`` text of ``msgtype`` with its dependencies (ros2msg schema);
+        for a ROS 1 bag, the ROS 2 definition :meth:`to_cdr` converts into."""
         try:
+            if self._ros1 is not None:
+                return self._ros1.schema_text(msgtype)
             return str(self._reader.typestore.generate_msgdef(msgtype, ros_version=2)[0])
         except Exception as err:  # rosbags raises several types for unknown types
             raise LogReadError(f"{self.path}: no definition for type {msgtype!r}: {err}") from err
@@ -188,7 +202,9 @@ class RosbagsBackend:
         if msg.serialization == "cdr":
             return msg.data
         try:
-            return bytes(self._reader.typestore.ros1_to_cdr(msg.data, msg.msgtype))
+            if self._ros1 is None:
+                raise LogReadError("no ROS 1 definitions")
+            return self._ros1.convert(msg.data, msg.msgtype)
         except Exception as err:
             raise LogReadError(
                 f"{self.path}: topic {msg.topic} at {msg.log_time_ns} ns: cannot convert "

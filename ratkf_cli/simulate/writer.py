@@ -8,9 +8,12 @@ Formats (:data:`FORMATS`):
 - ``rosbag2-mcap`` / ``db3``: a rosbag2 directory (``metadata.yaml`` + one storage file) written
   with ``rosbags.rosbag2.Writer``, storage ``mcap`` or ``sqlite3``.
 
-Sinks receive typestore message *objects*, not bytes, and serialise them themselves: a ROS 1
-bag sink (a later issue) adds one :class:`LogSink` class that converts to ROS 1 types and one
-:data:`FORMATS` entry, and nothing upstream changes.
+- ``bag``: a ROS 1 bag (:mod:`ratkf_cli.simulate.ros1_sink`, ``rosbags.rosbag1.Writer``).
+- ``mcap-protobuf``: a bare MCAP with Foxglove protobuf schemas
+  (:mod:`ratkf_cli.simulate.protobuf_sink`).
+
+Sinks receive typestore message *objects*, not bytes, and serialise (or convert) them
+themselves, so nothing upstream depends on the format.
 
 Nothing is visible at the target until the log is complete: a file is written to
 ``OUT.partial`` and renamed; a directory is built inside a hidden ``.OUT.partial/`` sibling
@@ -47,6 +50,8 @@ from ruamel.yaml import YAML
 from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.simulate.messages import TYPESTORE
+from ratkf_cli.simulate.protobuf_sink import ProtobufMcapSink
+from ratkf_cli.simulate.ros1_sink import Rosbag1Sink
 
 __all__ = [
     "FORMATS",
@@ -239,6 +244,13 @@ FORMATS: dict[str, LogFormat] = {
         True,
         lambda p, m: Rosbag2Sink(p, StoragePlugin.SQLITE3, m),
         "rosbag2 directory with sqlite3 storage",
+    ),
+    "bag": LogFormat("bag", False, Rosbag1Sink, "ROS 1 bag file (Noetic definitions)"),
+    "mcap-protobuf": LogFormat(
+        "mcap-protobuf",
+        False,
+        ProtobufMcapSink,
+        "bare MCAP file, Foxglove protobuf schemas (odometry as PoseInFrame)",
     ),
 }
 

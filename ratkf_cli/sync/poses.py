@@ -60,6 +60,11 @@ class PoseBuffer:
         """Stamp of the newest pose, ns."""
         return self._poses[-1].stamp_ns if self._poses else None
 
+    @property
+    def child_frame_id(self) -> str:
+        """Child frame named by the newest pose (``""`` when none or not named)."""
+        return self._poses[-1].child_frame_id if self._poses else ""
+
     def add(self, pose: PoseSample) -> str | None:
         """Append a pose; give a skip reason (``pose_out_of_order``/``pose_duplicate``) or None."""
         if self._poses:

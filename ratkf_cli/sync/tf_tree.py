@@ -30,6 +30,33 @@ class StaticTfTree:
         """Every frame id seen, sorted."""
         return sorted(self._neighbours)
 
+    @property
+    def links(self) -> list[tuple[str, str]]:
+        """Every ``(parent, child)`` link, sorted."""
+        return sorted(self._links)
+
+    def has_link(self, a: str, b: str) -> bool:
+        """True when ``a`` and ``b`` are joined by one link (either direction)."""
+        return (a, b) in self._links or (b, a) in self._links
+
+    def neighbours(self, frame: str) -> set[str]:
+        """Frames linked to ``frame``."""
+        return set(self._neighbours.get(frame, ()))
+
+    def root_of(self, frame: str) -> str:
+        """The frame at the top of the tree holding ``frame`` (``frame`` itself when it has
+        no parent or is unknown)."""
+        parents = {c: p for p, c in self._links}
+        seen = {frame}
+        while frame in parents and parents[frame] not in seen:
+            frame = parents[frame]
+            seen.add(frame)
+        return frame
+
+    def edge(self, a: str, b: str) -> RigidTransform:
+        """Transform ``a <- b`` for neighbouring frames."""
+        return self._edge(a, b)
+
     def _edge(self, a: str, b: str) -> RigidTransform:
         """Transform ``a <- b`` for neighbouring frames."""
         if (a, b) in self._links:
