@@ -78,7 +78,9 @@ def main() -> None:
 
 def _register() -> None:
     from ratkf_cli.cli.batch import batch
+    from ratkf_cli.cli.eval import eval_command
     from ratkf_cli.cli.info import info
+    from ratkf_cli.cli.paper import paper
     from ratkf_cli.cli.run import run
     from ratkf_cli.cli.simulate import simulate
 
@@ -86,6 +88,8 @@ def _register() -> None:
     main.add_command(info)
     main.add_command(simulate)
     main.add_command(batch)
+    main.add_command(paper)
+    main.add_command(eval_command)
 
 
 _register()

@@ -104,6 +104,13 @@ Examples:
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
 @click.option(
+    "--eval-truth",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="After the run, score it like `ratkf eval OUT --truth SOURCE` and print the table "
+    "(also with --quiet; under the key eval with --json).",
+)
+@click.option(
     "--config",
     type=click.Path(dir_okay=False),
     is_eager=True,
@@ -111,13 +118,27 @@ Examples:
     callback=load_config_file,
     help="TOML file of option defaults (keys are flag names, e.g. init-depth = 10).",
 )
-def run(log: Path, output: Path, force: bool, quiet: bool, as_json: bool, **options: Any) -> None:
+def run(
+    log: Path,
+    output: Path,
+    force: bool,
+    quiet: bool,
+    as_json: bool,
+    eval_truth: Path | None,
+    **options: Any,
+) -> None:
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
 
     LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
     ROS 1 .bag with camera images, CameraInfo and a pose source.
     """
     config = build_run_config(log, output, force=force, **options)
+    eval_config = None
+    if eval_truth is not None:
+        from ratkf_cli.evaluation import EvalConfig, truth_kind
+
+        truth_kind(eval_truth)  # a missing truth fails before the run, not after
+        eval_config = EvalConfig(output_path=output, truth_path=eval_truth)
     show_progress = not quiet and not as_json and sys.stderr.isatty()
     if show_progress:
         with click.progressbar(length=1000, label="ratkf run", file=sys.stderr) as bar:
@@ -132,10 +153,23 @@ def run(log: Path, output: Path, force: bool, quiet: bool, as_json: bool, **opti
             summary = run_pipeline(config, progress)
     else:
         summary = run_pipeline(config)
+    report = None
+    if eval_config is not None:
+        from ratkf_cli.evaluation import evaluate
+
+        report = evaluate(eval_config)
     if as_json:
-        click.echo(json.dumps(summary.to_dict(), indent=2))
-    elif not quiet:
+        doc = summary.to_dict()
+        if report is not None:
+            doc["eval"] = report.to_dict()
+        click.echo(json.dumps(doc, indent=2))
+        return
+    if not quiet:
         click.echo(summary_text(summary))
+    if report is not None:
+        from ratkf_cli.cli.eval import report_text
+
+        click.echo(("\n" if not quiet else "") + report_text(report))
 
 
 #: Options of ``run`` that describe the job (shared with ``ratkf batch``), not the terminal.

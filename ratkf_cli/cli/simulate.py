@@ -8,6 +8,7 @@ import click
 
 from ratkf_cli.simulate import FORMATS, SCENARIOS, SimulateConfig
 from ratkf_cli.simulate import simulate as run_simulation
+from ratkf_cli.simulate.run import DEPTH_ENCODINGS
 
 __all__ = ["simulate"]
 
@@ -18,6 +19,7 @@ __all__ = ["simulate"]
 Example:
   ratkf simulate corridor.mcap --seconds 10 --fps 10 --seed 0
   ratkf simulate corridor_bag --format rosbag2-mcap --raw-images
+  ratkf simulate rgbd.mcap --depth --depth-encoding 32FC1
 
 \b
 Writes OUT and OUT.truth.json (scene rectangles, camera model, true
@@ -74,6 +76,26 @@ Topics: /camera/image_raw/compressed (JPEG; /camera/image_raw mono8 with
     show_default=True,
     help="JPEG quality of compressed images.",
 )
+@click.option(
+    "--depth",
+    is_flag=True,
+    help="Also write a depth image topic /camera/depth/image_raw (sensor_msgs/Image, "
+    "registered to the camera: same pixels, same CameraInfo; REP 118 optical-axis depth).",
+)
+@click.option(
+    "--depth-encoding",
+    type=click.Choice(list(DEPTH_ENCODINGS)),
+    default="16UC1",
+    show_default=True,
+    help="16UC1: millimetres, 0 = nothing hit; 32FC1: metres, NaN = nothing hit.",
+)
+@click.option(
+    "--camera-model",
+    type=click.Choice(["plumb_bob", "rational_polynomial", "equidistant"]),
+    default="plumb_bob",
+    show_default=True,
+    help="Lens model of the rendered camera (equidistant: a wide fisheye).",
+)
 @click.option("--force", is_flag=True, help="Overwrite OUT and its truth file if they exist.")
 def simulate(
     out: Path,
@@ -84,6 +106,9 @@ def simulate(
     seed: int,
     raw_images: bool,
     jpeg_quality: int,
+    depth: bool,
+    depth_encoding: str,
+    camera_model: str,
     force: bool,
 ) -> None:
     """Simulate a robot log (images + odometry) with ground truth into OUT.
@@ -92,11 +117,13 @@ def simulate(
     """
     config = SimulateConfig(
         out=out,
-        scenario=SCENARIOS[scenario](seconds=seconds, fps=fps, seed=seed),
+        scenario=SCENARIOS[scenario](seconds=seconds, fps=fps, seed=seed, lens=camera_model),
         format=fmt,
         raw_images=raw_images,
         jpeg_quality=jpeg_quality,
         overwrite=force,
+        depth=depth,
+        depth_encoding=depth_encoding,
     )
     s = run_simulation(config)
     click.echo(

@@ -19,6 +19,7 @@ __all__ = [
     "TYPESTORE",
     "camera_info",
     "compressed_image",
+    "depth_image",
     "mono8_image",
     "odometry",
     "stamp",
@@ -128,6 +129,31 @@ def compressed_image(stamp_ns: int, frame_id: str, jpeg: bytes) -> Any:
         header=_header(stamp_ns, frame_id),
         format="mono8; jpeg compressed mono8",
         data=np.frombuffer(jpeg, dtype=np.uint8),
+    )
+
+
+def depth_image(stamp_ns: int, frame_id: str, depth_m: NDArray[np.float32], encoding: str) -> Any:
+    """``sensor_msgs/msg/Image`` depth (REP 118) from an ``(H, W)`` optical-axis depth, m.
+
+    ``16UC1``: millimetres, rounded, 0 = no return (NaN or beyond 65.535 m); ``32FC1``:
+    metres, NaN = no return. Little endian.
+    """
+    h, w = depth_m.shape
+    if encoding == "16UC1":
+        mm = np.rint(np.nan_to_num(depth_m, nan=0.0) * 1000.0)
+        data = np.where((mm > 0) & (mm <= 65535), mm, 0).astype("<u2")
+    elif encoding == "32FC1":
+        data = np.asarray(depth_m, dtype="<f4")
+    else:
+        raise ValueError(f"unknown depth encoding {encoding!r}")
+    return _T["sensor_msgs/msg/Image"](
+        header=_header(stamp_ns, frame_id),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=w * data.itemsize,
+        data=np.ascontiguousarray(data).view(np.uint8).reshape(-1),
     )
 
 

@@ -248,11 +248,23 @@ class Renderer:
             np.copyto(best_cos[y0:y1, x0:x1], np.abs(dn[..., 0]), where=ok)
         return {"depth": best_t, "index": best_k, "col": best_col, "row": best_row, "cos": best_cos}
 
-    def render_clean(
-        self, rotation_wc: NDArray[np.float64], center_w: NDArray[np.float64]
+    def optical_depth(
+        self, cast: dict[str, NDArray[np.float32] | NDArray[np.int32]]
     ) -> NDArray[np.float32]:
-        """Noise-free, blur-free ``(H, W)`` float32 image (grey levels 0..255)."""
-        c = self.cast(rotation_wc, center_w)
+        """``(H, W)`` float32 depth along the optical axis (z, m) of a :meth:`cast`, NaN on a
+        miss: the ray distance times the ray's z component (REP 118 depth)."""
+        z = cast["depth"] * self.rays_c[..., 2]
+        return np.where(cast["index"] >= 0, z, np.float32(np.nan)).astype(np.float32)
+
+    def render_clean(
+        self,
+        rotation_wc: NDArray[np.float64],
+        center_w: NDArray[np.float64],
+        cast: dict[str, NDArray[np.float32] | NDArray[np.int32]] | None = None,
+    ) -> NDArray[np.float32]:
+        """Noise-free, blur-free ``(H, W)`` float32 image (grey levels 0..255); ``cast`` reuses
+        a :meth:`cast` of the same pose."""
+        c = cast if cast is not None else self.cast(rotation_wc, center_w)
         depth, cos = c["depth"], c["cos"]
         hit = c["index"] >= 0
         footprint = np.where(hit, depth, 0) * self.pixel_angle * np.float32(self.atlas.px_per_m)
@@ -280,7 +292,11 @@ class Renderer:
         return out
 
     def render(
-        self, rotation_wc: NDArray[np.float64], center_w: NDArray[np.float64], frame_index: int
+        self,
+        rotation_wc: NDArray[np.float64],
+        center_w: NDArray[np.float64],
+        frame_index: int,
+        cast: dict[str, NDArray[np.float32] | NDArray[np.int32]] | None = None,
     ) -> NDArray[np.uint8]:
         """Render one raw image.
 
@@ -288,11 +304,12 @@ class Renderer:
             rotation_wc: ``(3, 3)`` rotation camera (optical) → world.
             center_w: ``(3,)`` camera centre, world frame, metres.
             frame_index: index of the frame (selects the noise stream; same index, same noise).
+            cast: a :meth:`cast` of this pose to reuse (e.g. shared with :meth:`optical_depth`).
 
         Returns:
             ``(H, W)`` uint8 grey image.
         """
-        img = self.render_clean(rotation_wc, center_w)
+        img = self.render_clean(rotation_wc, center_w, cast)
         st = self.settings
         if st.blur_sigma_px > 0:
             img = np.asarray(cv2.GaussianBlur(img, (0, 0), st.blur_sigma_px), dtype=np.float32)

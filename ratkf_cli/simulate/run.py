@@ -25,7 +25,17 @@ from ratkf_cli.simulate.truth import (
 )
 from ratkf_cli.simulate.writer import FORMATS, check_target, open_log_writer, write_text_atomically
 
-__all__ = ["SimulateConfig", "SimulationSummary", "Topics", "simulate", "truth_document"]
+__all__ = [
+    "DEPTH_ENCODINGS",
+    "SimulateConfig",
+    "SimulationSummary",
+    "Topics",
+    "simulate",
+    "truth_document",
+]
+
+#: Depth image encodings ``--depth`` can write (REP 118).
+DEPTH_ENCODINGS = ("16UC1", "32FC1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +48,7 @@ class Topics:
         camera_info: ``sensor_msgs/msg/CameraInfo``, one per image, same stamp.
         odometry: ``nav_msgs/msg/Odometry``.
         tf_static: ``tf2_msgs/msg/TFMessage``, once, latched.
+        depth_image: ``sensor_msgs/msg/Image`` depth registered to the camera, with ``depth``.
     """
 
     compressed_image: str = "/camera/image_raw/compressed"
@@ -45,6 +56,7 @@ class Topics:
     camera_info: str = "/camera/camera_info"
     odometry: str = "/odom"
     tf_static: str = "/tf_static"
+    depth_image: str = "/camera/depth/image_raw"
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,6 +72,8 @@ class SimulateConfig:
         overwrite: replace an existing ``out`` and truth file.
         truth_path: truth file; ``None`` = :func:`default_truth_path` of ``out``.
         topics: topic names.
+        depth: also write a depth image per image (same stamp, pixel grid and CameraInfo).
+        depth_encoding: ``16UC1`` (millimetres, 0 = no return) or ``32FC1`` (metres, NaN).
     """
 
     out: Path
@@ -70,8 +84,15 @@ class SimulateConfig:
     overwrite: bool = False
     truth_path: Path | None = None
     topics: Topics = field(default_factory=Topics)
+    depth: bool = False
+    depth_encoding: str = "16UC1"
 
     def __post_init__(self) -> None:
+        if self.depth_encoding not in DEPTH_ENCODINGS:
+            raise ConfigError(
+                f"unknown depth encoding {self.depth_encoding!r} "
+                f"(known: {', '.join(DEPTH_ENCODINGS)})"
+            )
         if self.format not in FORMATS:
             raise ConfigError(f"unknown format {self.format!r} (known: {', '.join(FORMATS)})")
         if not 1 <= self.jpeg_quality <= 100:
@@ -156,6 +177,11 @@ def truth_document(config: SimulateConfig) -> dict[str, Any]:
                 "odometry": config.topics.odometry,
                 "tf_static": config.topics.tf_static,
             },
+            **(
+                {"depth_image": config.topics.depth_image, "depth_encoding": config.depth_encoding}
+                if config.depth
+                else {}
+            ),
             "image_count": int(stamps.size),
             "odometry_count": int(odom.stamps_ns.size),
         },
@@ -213,8 +239,8 @@ def _size_bytes(path: Path) -> int:
     return path.stat().st_size
 
 
-# Order of messages that share a log time: transforms, odometry, camera info, image.
-_PRIO_TF, _PRIO_ODOM, _PRIO_INFO, _PRIO_IMAGE = range(4)
+# Order of messages that share a log time: transforms, odometry, camera info, image, depth.
+_PRIO_TF, _PRIO_ODOM, _PRIO_INFO, _PRIO_IMAGE, _PRIO_DEPTH = range(5)
 
 
 def simulate(
@@ -257,6 +283,8 @@ def simulate(
     events += [(int(s), _PRIO_ODOM, j) for j, s in enumerate(odom.stamps_ns)]
     events += [(int(s), _PRIO_INFO, k) for k, s in enumerate(stamps)]
     events += [(int(s), _PRIO_IMAGE, k) for k, s in enumerate(stamps)]
+    if config.depth:
+        events += [(int(s), _PRIO_DEPTH, k) for k, s in enumerate(stamps)]
     events.sort()
 
     metadata = {
@@ -280,6 +308,10 @@ def simulate(
             "sensor_msgs/msg/Image" if config.raw_images else "sensor_msgs/msg/CompressedImage"
         )
         t_img = sink.add_topic(config.image_topic, image_type)
+        t_depth = (
+            sink.add_topic(topics.depth_image, "sensor_msgs/msg/Image") if config.depth else -1
+        )
+        depth_m = None
         for stamp_ns, prio, i in events:
             if prio == _PRIO_TF:
                 sink.write(t_tf, stamp_ns, messages.tf_message(stamp_ns, sc.static_transforms()))
@@ -301,9 +333,19 @@ def simulate(
             elif prio == _PRIO_INFO:
                 sink.write(t_info, stamp_ns, messages.camera_info(stamp_ns, camera))
                 name = topics.camera_info
+            elif prio == _PRIO_DEPTH:
+                if depth_m is None:  # pragma: no cover - the image of this stamp came first
+                    raise LogWriteError(f"{config.out}: depth of image {i} not rendered")
+                msg = messages.depth_image(
+                    stamp_ns, camera.frame_id, depth_m, config.depth_encoding
+                )
+                sink.write(t_depth, stamp_ns, msg)
+                name = topics.depth_image
             else:
                 t0 = time.perf_counter()  # timing for the summary only, never written
-                img = renderer.render(rot_wc[i], cam_poses.translation[i], i)
+                cast = renderer.cast(rot_wc[i], cam_poses.translation[i])
+                img = renderer.render(rot_wc[i], cam_poses.translation[i], i, cast)
+                depth_m = renderer.optical_depth(cast) if config.depth else None
                 render_s += time.perf_counter() - t0
                 if config.raw_images:
                     msg = messages.mono8_image(stamp_ns, camera.frame_id, img)

@@ -49,6 +49,16 @@ OPTICAL_QUAT_XYZW = (-0.5, 0.5, -0.5, 0.5)
 
 _NS = 1_000_000_000
 
+#: Lens of ``CorridorScenario.lens`` (``ratkf simulate --camera-model``) other than the
+#: default ``plumb_bob`` (which uses ``distortion`` and ``fx``): ``(focal scale, ROS
+#: coefficients)``. rational_polynomial: barrel distortion of about 15 % at the corners,
+#: monotonic over the image; equidistant: a fisheye (Kannala-Brandt, coefficients of a
+#: typical tracking camera) with 0.625 x the focal length, about 120 degrees across.
+LENS_PRESETS: dict[str, tuple[float, tuple[float, ...]]] = {
+    "rational_polynomial": (1.0, (0.1, -0.02, 0.0005, -0.0003, 0.0, 0.35, 0.0, 0.0)),
+    "equidistant": (0.625, (-0.0073, 0.0436, -0.0418, 0.0079)),
+}
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class OdometryTrack:
@@ -159,6 +169,8 @@ class CorridorScenario:
         blur_sigma_px: optical blur, px.
         texture_px_per_m: texture resolution, texels per metre.
         boxes: put boxes and a pillar in the corridor.
+        lens: camera model: ``plumb_bob`` (``fx``, ``distortion``), or a preset of
+            :data:`LENS_PRESETS` (``rational_polynomial``, ``equidistant``).
     """
 
     seconds: float = 10.0
@@ -183,6 +195,7 @@ class CorridorScenario:
     blur_sigma_px: float = 0.6
     texture_px_per_m: float = 200.0
     boxes: bool = True
+    lens: str = "plumb_bob"
     name: str = field(default="corridor", init=False)
 
     def __post_init__(self) -> None:
@@ -215,6 +228,11 @@ class CorridorScenario:
             )
         if self.width < 16 or self.height < 16:
             raise ConfigError(f"scenario {self.name}: image {self.width}x{self.height} too small")
+        if self.lens != "plumb_bob" and self.lens not in LENS_PRESETS:
+            raise ConfigError(
+                f"scenario {self.name}: unknown lens {self.lens!r} "
+                f"(known: plumb_bob, {', '.join(LENS_PRESETS)})"
+            )
         if self.seed < 0:
             raise ConfigError(f"scenario {self.name}: seed must be >= 0, got {self.seed!r}")
         # The corridor is x in [-3, 10]: the robot must stay inside with room to look ahead.
@@ -323,15 +341,20 @@ class CorridorScenario:
         return self.base_poses(stamps_ns) @ self.base_to_optical()
 
     def camera_model(self) -> CameraModel:
-        """plumb_bob camera, ``fx = fy``, principal point at the image centre."""
+        """The camera of ``lens`` (plumb_bob by default), ``fx = fy``, principal point at
+        the image centre."""
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
-        K = np.array([[self.fx, 0.0, cx], [0.0, self.fx, cy], [0.0, 0.0, 1.0]])
+        fx, coeffs = self.fx, tuple(self.distortion)
+        if self.lens in LENS_PRESETS:
+            scale, coeffs = LENS_PRESETS[self.lens]
+            fx = self.fx * scale
+        K = np.array([[fx, 0.0, cx], [0.0, fx, cy], [0.0, 0.0, 1.0]])
         return CameraModel(
             self.width,
             self.height,
             K,
-            np.asarray(self.distortion, dtype=float),
-            "plumb_bob",
+            np.asarray(coeffs, dtype=float),
+            self.lens,
             CAMERA_OPTICAL_FRAME,
         )
 
@@ -385,8 +408,8 @@ class CorridorScenario:
         """Every parameter, JSON-ready (tuples as lists)."""
         out: dict[str, object] = {"name": self.name}
         for key in self.__dataclass_fields__:
-            if key == "name":
-                continue
+            if key == "name" or (key == "lens" and self.lens == "plumb_bob"):
+                continue  # the default lens is left out: older truth files stay identical
             value = getattr(self, key)
             out[key] = list(value) if isinstance(value, tuple) else value
         return out
