@@ -55,7 +55,12 @@ POSE_TYPES = (
     "foxglove.PoseInFrame",
     "foxglove.PosesInFrame",
 )
-TF_TYPES = ("tf2_msgs/msg/TFMessage", "foxglove.FrameTransforms", "foxglove.FrameTransform")
+TF_TYPES = (
+    "tf2_msgs/msg/TFMessage",
+    "tf/msg/tfMessage",  # ROS 1 tf (before tf2), same layout
+    "foxglove.FrameTransforms",
+    "foxglove.FrameTransform",
+)
 
 _NS = 1_000_000_000
 

@@ -6,21 +6,55 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from ratkf_cli.errors import MissingInputError
-from ratkf_cli.logio.reader import open_log
-from ratkf_cli.logio.topics import TopicSelection, select_topics
+from ratkf_cli.errors import LogReadError, MissingInputError
+from ratkf_cli.logio import adapters
+from ratkf_cli.logio.reader import Log, open_log
+from ratkf_cli.logio.records import TopicInfo
+from ratkf_cli.logio.topics import (
+    TopicSelection,
+    dynamic_tf_topics,
+    is_static_tf_topic,
+    select_topics,
+)
 
-__all__ = ["LogInfo", "TopicSummary", "describe_log"]
+__all__ = ["CameraInfoSummary", "LogInfo", "TfLink", "TopicSummary", "describe_log"]
 
 
 @dataclass(frozen=True, slots=True)
 class TopicSummary:
-    """One topic: type, count and mean rate over the log's duration (Hz)."""
+    """One topic: type, count, mean rate over the log's duration (Hz), message encoding."""
 
     topic: str
     msgtype: str
     count: int
     rate_hz: float
+    serialization: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class CameraInfoSummary:
+    """The first message of a CameraInfo topic: size (px), model, intrinsics (px)."""
+
+    topic: str
+    width: int
+    height: int
+    model: str
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    frame_id: str
+
+
+@dataclass(frozen=True, slots=True)
+class TfLink:
+    """One tf link ``parent -> child``: static (``/tf_static``) or dynamic, with its count."""
+
+    parent: str
+    child: str
+    static: bool
+    count: int
+    topic: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +69,11 @@ class LogInfo:
     topics: tuple[TopicSummary, ...]
     selection: TopicSelection | None
     selection_problem: str | None
+    profile: str = ""
+    encodings: tuple[str, ...] = ()
+    camera_infos: tuple[CameraInfoSummary, ...] = ()
+    tf_links: tuple[TfLink, ...] = ()
+    warnings: tuple[str, ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -46,20 +85,92 @@ class LogInfo:
         return {
             "path": self.path,
             "container": self.container,
+            "profile": self.profile,
+            "encodings": list(self.encodings),
             "message_count": self.message_count,
             "start_ns": self.start_ns,
             "end_ns": self.end_ns,
             "duration_s": self.duration_s,
             "topics": [dataclasses.asdict(t) for t in self.topics],
+            "camera_infos": [dataclasses.asdict(c) for c in self.camera_infos],
+            "tf_tree": [dataclasses.asdict(link) for link in self.tf_links],
             "run_selection": dataclasses.asdict(self.selection) if self.selection else None,
             "run_problem": self.selection_problem,
+            "warnings": list(self.warnings),
         }
 
 
+def _camera_infos(
+    log: Log, topics: list[TopicInfo], problems: list[str]
+) -> list[CameraInfoSummary]:
+    out = []
+    for t in topics:
+        if t.msgtype not in adapters.CAMERA_INFO_TYPES or t.count == 0:
+            continue
+        for raw in log.messages([t.topic]):  # the first message only
+            try:
+                cam = adapters.camera_model_from_info(log.decode(raw))
+            except (adapters.MessageError, LogReadError) as err:
+                problems.append(f"{t.topic} at {raw.log_time_ns} ns: {err}")
+                break
+            K = cam.K
+            out.append(
+                CameraInfoSummary(
+                    t.topic,
+                    cam.width,
+                    cam.height,
+                    cam.distortion_model,
+                    float(K[0, 0]),
+                    float(K[1, 1]),
+                    float(K[0, 2]),
+                    float(K[1, 2]),
+                    cam.frame_id,
+                )
+            )
+            break
+    return out
+
+
+def _tf_links(log: Log, topics: list[TopicInfo], problems: list[str]) -> list[TfLink]:
+    """Every link of the tf topics (one streaming pass over them)."""
+    static = {t.topic for t in topics if is_static_tf_topic(t)}
+    tf_topics = sorted(static | {t.topic for t in dynamic_tf_topics(topics)})
+    if not tf_topics:
+        return []
+    counts: dict[tuple[str, str, str], int] = {}
+    for raw in log.messages(tf_topics):
+        try:
+            links = adapters.transforms_from_tf(log.decode(raw))
+        except (adapters.MessageError, LogReadError) as err:
+            problems.append(f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            continue
+        for link in links:
+            key = (raw.topic, link.parent, link.child)
+            counts[key] = counts.get(key, 0) + 1
+    return [
+        TfLink(parent, child, topic in static, n, topic)
+        for (topic, parent, child), n in sorted(
+            counts.items(), key=lambda kv: (kv[0][0] not in static, kv[0][1], kv[0][2])
+        )
+    ]
+
+
 def describe_log(
-    path: str | Path, camera_topic: str | None = None, pose_topic: str | None = None
+    path: str | Path,
+    camera_topic: str | None = None,
+    pose_topic: str | None = None,
+    *,
+    pose_tf: tuple[str, str] | None = None,
+    need_camera_info: bool = True,
 ) -> LogInfo:
-    """Read a log's index (not its messages) and describe it.
+    """Describe a log: its index, the first message of each CameraInfo topic and the links
+    of its tf topics (never the image or pose streams).
+
+    Args:
+        path: the log.
+        camera_topic, pose_topic, pose_tf, need_camera_info: as ``ratkf run`` would be
+            given them (``--camera-topic``, ``--pose-topic``, ``--pose-tf``,
+            ``--intrinsics``), for the pairing shown.
 
     Raises:
         LogReadError: the log cannot be opened.
@@ -68,16 +179,30 @@ def describe_log(
         topics = log.topics()
         duration = (log.end_ns - log.start_ns) / 1e9
         summaries = tuple(
-            TopicSummary(t.topic, t.msgtype, t.count, t.count / duration if duration > 0 else 0.0)
+            TopicSummary(
+                t.topic,
+                t.msgtype,
+                t.count,
+                t.count / duration if duration > 0 else 0.0,
+                t.serialization,
+            )
             for t in topics
         )
         try:
             selection: TopicSelection | None = select_topics(
-                topics, str(path), camera_topic, pose_topic
+                topics,
+                str(path),
+                camera_topic,
+                pose_topic,
+                need_camera_info=need_camera_info,
+                pose_tf=pose_tf,
             )
             problem = None
         except MissingInputError as err:
             selection, problem = None, str(err)
+        problems: list[str] = []
+        cameras = _camera_infos(log, topics, problems)
+        links = _tf_links(log, topics, problems)
         return LogInfo(
             path=str(path),
             container=log.container,
@@ -87,4 +212,9 @@ def describe_log(
             topics=summaries,
             selection=selection,
             selection_problem=problem,
+            profile=log.profile,
+            encodings=log.encodings,
+            camera_infos=tuple(cameras),
+            tf_links=tuple(links),
+            warnings=(*log.warnings, *problems),
         )
