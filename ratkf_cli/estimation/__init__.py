@@ -1,4 +1,6 @@
-"""Landmark estimation: batched EKF and rational-corrected Kalman filters (numpy/scipy only).
+"""Landmark estimation: batched Kalman filters, rational-corrected and others (numpy/scipy only).
+
+Methods (:data:`METHODS`): ``ekf``, ``rational``, ``ukf``, ``idp``, ``idp-rational``, ``pf``.
 
 The rational correction is Féraud, Chapuis, Aufrère and Checchin, "Improving results of
 rational non-linear observation functions using a Kalman filter correction" (FUSION 2011).
@@ -6,7 +8,8 @@ rational non-linear observation functions using a Kalman filter correction" (FUS
 
 from __future__ import annotations
 
-from ratkf_cli.estimation.bank import METHODS, LandmarkFilterBank, make_filter
+from ratkf_cli.estimation.bank import LandmarkFilterBank
+from ratkf_cli.estimation.methods import METHODS, make_filter
 from ratkf_cli.estimation.params import DEFAULT_GATE_NIS, FilterParams
 from ratkf_cli.estimation.rational import rational_coefficients
 from ratkf_cli.estimation.records import (

@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
+from ratkf_cli.estimation.noise import initial_ray_state, pixel_variance
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import (
@@ -20,12 +21,12 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
-from ratkf_cli.estimation.update import batch_update
+from ratkf_cli.estimation.update import StepResult, batch_update
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
 
-#: Estimation methods known to :func:`make_filter`.
+#: Methods of this module (all methods: :data:`ratkf_cli.estimation.METHODS`).
 METHODS: tuple[str, ...] = ("ekf", "rational")
 
 _INITIAL_CAPACITY = 256
@@ -79,10 +80,13 @@ class LandmarkFilterBank:
         params: the :class:`FilterParams`.
     """
 
+    #: Methods this class implements (subclasses implement the others).
+    METHODS: tuple[str, ...] = ("ekf", "rational")
+
     def __init__(self, method: str, params: FilterParams) -> None:
         """Empty bank; prefer :func:`make_filter`, which validates ``method``."""
-        if method not in METHODS:
-            raise ConfigError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+        if method not in self.METHODS:
+            raise ConfigError(f"unknown method {method!r} (known: {', '.join(self.METHODS)})")
         self.method = method
         self.params = params
         self._rational = method == "rational"
@@ -140,6 +144,54 @@ class LandmarkFilterBank:
         known = self._sorted_ids[pos] == ids
         return known, self._sorted_rows[pos]
 
+    # -- method hooks (overridden by the other methods' banks) ------------------------
+
+    def _initial_state(
+        self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """State and covariance of new landmarks (:func:`initial_ray_state`)."""
+        R, t, cov, pivot = check_pose(pose)
+        x0, P0, _ = initial_ray_state(z, K, R, t, cov, pivot, self.params)
+        return x0, P0
+
+    def _on_created(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> None:
+        """Fill a method's own per-landmark storage for new ``rows`` (nothing here)."""
+
+    def _step(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> StepResult:
+        """One vectorised update of the landmarks in ``rows`` (state as stored)."""
+        # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
+        return batch_update(
+            np.take(self._x, rows, axis=0),
+            np.take(self._P, rows, axis=0),
+            z,
+            K,
+            pose,
+            self.params,
+            rational=self._rational,
+            n_updates=np.take(self._updates, rows),
+            anchor_center_w=np.take(self._anchor_center, rows, axis=0),
+            anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
+            pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
+        )
+
+    def _positions_covariances(
+        self, rows: NDArray[np.intp]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """World positions ``(M, 3)`` and their covariances ``(M, 3, 3)`` of ``rows``."""
+        return self._x[rows], self._P[rows]
+
     # -- public API ------------------------------------------------------------------
 
     def __len__(self) -> int:
@@ -163,9 +215,11 @@ class LandmarkFilterBank:
 
         Each new landmark is put on the viewing ray of its undistorted pixel at depth
         (optical ``z``) ``init_depth_m`` = ``d0``, with a flat covariance:
-        ``init_depth_sigma_m`` along the (unit) ray, ``pixel_sigma_px · d0 / f`` across it
-        (``f = mean(fx, fy)``). ``sightings = 1``, ``updates = 0``, ``last_r = 1``,
-        ``nis = 0``, ``first_stamp_ns = pose.stamp_ns``. The camera centre and optical
+        ``init_depth_sigma_m`` along the (unit) ray and, across it, the pixel noise and the
+        pose covariance carried to the point (:func:`initial_ray_state`; about
+        ``pixel_sigma_px · d0 / f`` at the image centre without pose covariance).
+        ``sightings = 1``, ``updates = 0``, ``last_r = 1``, ``nis = 0``,
+        ``first_stamp_ns = pose.stamp_ns``. The camera centre and optical
         axis are kept as the anchor for the "behind a camera that saw it" test.
 
         Args:
@@ -197,26 +251,13 @@ class LandmarkFilterBank:
         if k == 0:
             return 0
         new_ids = ids_a[keep]
-        p = self.params
-        d0 = float(p.init_depth_m)
-        # Viewing ray in the camera, scaled to optical z = 1: K⁻¹ (u, v, 1) / z.
-        ray_c = np.column_stack([z[keep], np.ones(k)]) @ np.linalg.inv(Kc).T
-        ray_c /= ray_c[:, 2:3]
-        ray_w = ray_c @ R.T
-        x0 = t + d0 * ray_w
-        e = ray_w / np.linalg.norm(ray_w, axis=1, keepdims=True)
-        f = 0.5 * (Kc[0, 0] + Kc[1, 1])
-        var_along = float(p.init_depth_sigma_m) ** 2
-        var_across = (float(p.pixel_sigma_px) * d0 / f) ** 2
-        eet = e[:, :, None] * e[:, None, :]
-        # P₀ = σ_d² e eᵀ + σ_⊥² (I − e eᵀ)
-        P0 = var_across * np.eye(3)[None] + (var_along - var_across) * eet
+        x0, P0 = self._initial_state(z[keep], Kc, pose)
 
         self._reserve(k)
         rows = np.arange(self._n, self._n + k)
         self._ids[rows] = new_ids
         self._x[rows] = x0
-        self._P[rows] = 0.5 * (P0 + P0.transpose(0, 2, 1))
+        self._P[rows] = P0
         self._status[rows] = STATUS_TRACKED
         self._sightings[rows] = 1
         self._updates[rows] = 0
@@ -226,6 +267,7 @@ class LandmarkFilterBank:
         self._nis[rows] = 0.0
         self._anchor_center[rows] = t
         self._anchor_axis[rows] = R[:, 2]
+        self._on_created(rows, z[keep], Kc, pose)
         self._n += k
 
         order = np.argsort(new_ids, kind="stable")
@@ -282,19 +324,7 @@ class LandmarkFilterBank:
             check_pose(pose)
             return _empty_batch()
 
-        # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
-        res = batch_update(
-            np.take(self._x, rows, axis=0),
-            np.take(self._P, rows, axis=0),
-            z if keep.shape[0] == m else np.take(z, keep, axis=0),
-            K,
-            pose,
-            self.params,
-            rational=self._rational,
-            n_updates=np.take(self._updates, rows),
-            anchor_center_w=np.take(self._anchor_center, rows, axis=0),
-            anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
-        )
+        res = self._step(rows, z if keep.shape[0] == m else np.take(z, keep, axis=0), K, pose)
         self._x[rows] = res.positions_xyz
         self._P[rows] = res.covariances
         applied_rows = rows[res.applied]
@@ -349,10 +379,11 @@ class LandmarkFilterBank:
             if not known.all():
                 missing = ids_a[~known][:5].tolist()
                 raise KeyError(f"unknown landmark ids {missing!r}")
+        positions, covariances = self._positions_covariances(rows)
         return LandmarkTable(
             ids=self._ids[rows],
-            positions_xyz=self._x[rows],
-            covariances=self._P[rows],
+            positions_xyz=positions,
+            covariances=covariances,
             status=self._status[rows],
             sightings=self._sightings[rows],
             updates=self._updates[rows],

@@ -44,6 +44,19 @@ class FilterParams:
         guard_depth_fraction: the cheirality guard of the rational update keeps at least
             this fraction of the depth the landmark had before the update (in ``[0, 1)``;
             ``0`` keeps only ``min_depth_m``).
+        tracker_drift_px: tracker drift, px per image of track age: the observation
+            variance of a sighting ``k`` images after the first is
+            ``pixel_sigma_px² + (tracker_drift_px · k)²``
+            (:func:`~ratkf_cli.estimation.noise.pixel_variance`); 0 = white pixel noise only.
+        init_inverse_depth_sigma: initial standard deviation of the inverse depth ``ρ``
+            (``idp``, ``idp-rational``), 1/m; ``None`` = ``1 / init_depth_m`` (the ±2σ
+            interval of ``ρ`` then spans depths from a third of the initial depth to
+            infinity).
+        ukf_alpha: spread ``α`` of the scaled (Merwe) sigma points of ``ukf``.
+        ukf_beta: ``β`` of the sigma-point covariance weights (2 is optimal for Gaussians).
+        ukf_kappa: ``κ`` of the sigma points.
+        pf_particles: particles per landmark of ``pf``.
+        seed: seed of the random numbers of ``pf`` (sampling, resampling).
 
     Raises:
         ConfigError: for a non-positive or non-finite value (quoted with ``!r``).
@@ -56,6 +69,20 @@ class FilterParams:
     gate_min_updates: int = 3
     min_depth_m: float = 1e-3
     guard_depth_fraction: float = 0.1
+    tracker_drift_px: float = 0.0
+    init_inverse_depth_sigma: float | None = None
+    ukf_alpha: float = 1.0
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
+    pf_particles: int = 500
+    seed: int = 0
+
+    @property
+    def inverse_depth_sigma(self) -> float:
+        """Initial σ of the inverse depth, 1/m (``init_inverse_depth_sigma`` or ``1/d₀``)."""
+        if self.init_inverse_depth_sigma is not None:
+            return float(self.init_inverse_depth_sigma)
+        return 1.0 / float(self.init_depth_m)
 
     def __post_init__(self) -> None:
         _positive_finite("init_depth_m", self.init_depth_m)
@@ -80,3 +107,30 @@ class FilterParams:
             or not 0.0 <= g < 1.0
         ):
             raise ConfigError(f"guard_depth_fraction must be in [0, 1), got {g!r}")
+        d = self.tracker_drift_px
+        if (
+            isinstance(d, bool)
+            or not isinstance(d, numbers.Real)
+            or not math.isfinite(d)
+            or d < 0.0
+        ):
+            raise ConfigError(f"tracker_drift_px must be a finite number >= 0, got {d!r}")
+        if self.init_inverse_depth_sigma is not None:
+            _positive_finite("init_inverse_depth_sigma", self.init_inverse_depth_sigma)
+        _positive_finite("ukf_alpha", self.ukf_alpha)
+        for name in ("ukf_beta", "ukf_kappa"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                raise ConfigError(f"{name} must be a finite number, got {v!r}")
+        if self.ukf_alpha**2 * (3.0 + self.ukf_kappa) <= 0.0:
+            raise ConfigError(
+                f"ukf_alpha² (3 + ukf_kappa) must be > 0, got alpha {self.ukf_alpha!r}, "
+                f"kappa {self.ukf_kappa!r}"
+            )
+        for name in ("pf_particles", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < (
+                2 if name == "pf_particles" else 0
+            ):
+                raise ConfigError(f"{name} must be an integer >= "
+                                  f"{2 if name == 'pf_particles' else 0}, got {v!r}")

@@ -82,6 +82,7 @@ def batch_update(
     n_updates: NDArray[np.integer] | None = None,
     anchor_center_w: NDArray[np.float64] | None = None,
     anchor_axis_w: NDArray[np.float64] | None = None,
+    pixel_var_px2: NDArray[np.float64] | None = None,
 ) -> StepResult:
     """Update ``M`` independent landmarks with one image (paper eq. 1–4 and 11).
 
@@ -120,6 +121,9 @@ def batch_update(
             ``anchor_axis_w`` (``(M, 3)`` its optical axis) enables the "behind the anchor
             camera" divergence test.
         anchor_axis_w: see ``anchor_center_w``.
+        pixel_var_px2: ``(M,)`` white pixel-noise variance per landmark, px² (the
+            tracker noise model of :func:`~ratkf_cli.estimation.noise.pixel_variance`);
+            ``None`` = ``params.pixel_sigma_px²`` for every landmark.
 
     Returns:
         A :class:`StepResult`; never contains NaN or inf in the state to store.
@@ -138,7 +142,7 @@ def batch_update(
     # handled below (the landmark is flagged, its last finite state kept): no warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         return _update(x, P, z, Kc, R, t, cov, pivot, params, rational, n_updates,
-                       anchor_center_w, anchor_axis_w)
+                       anchor_center_w, anchor_axis_w, pixel_var_px2)
 
 
 def _update(
@@ -155,9 +159,14 @@ def _update(
     n_updates: NDArray[np.integer] | None,
     anchor_center_w: NDArray[np.float64] | None,
     anchor_axis_w: NDArray[np.float64] | None,
+    pixel_var_px2: NDArray[np.float64] | None = None,
 ) -> StepResult:
     M = x.shape[0]
-    var_px = float(params.pixel_sigma_px) ** 2
+    var_px: NDArray[np.float64] | float = (
+        float(params.pixel_sigma_px) ** 2
+        if pixel_var_px2 is None
+        else np.asarray(pixel_var_px2, dtype=np.float64)
+    )
     # Scalars of K Rᵀ (rows K_i Rᵀ), the optical axis a and the centre t.
     KR = Kc @ R.T
     (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = KR.tolist()

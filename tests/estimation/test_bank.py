@@ -99,11 +99,16 @@ def test_initialize_on_the_ray_with_a_flat_covariance() -> None:
     depth = (tab.positions_xyz - pose.center_w) @ R[:, 2]
     np.testing.assert_allclose(depth, 4.0)
     sigma_across = 1.5 * 4.0 / 500.0
+    Juv = 4.0 * R @ np.linalg.inv(K_VGA)[:, :2]  # ∂X₀/∂(u, v) at optical depth 4
     for X, P in zip(tab.positions_xyz, tab.covariances, strict=True):
         e = (X - pose.center_w) / np.linalg.norm(X - pose.center_w)
         assert e @ P @ e == pytest.approx(4.0)
-        w = np.linalg.eigvalsh(P)
-        np.testing.assert_allclose(w, [sigma_across**2, sigma_across**2, 4.0], rtol=1e-9)
+        Pi = np.eye(3) - np.outer(e, e)  # the pixel noise, carried across the ray
+        np.testing.assert_allclose(P, 1.5**2 * Pi @ Juv @ Juv.T @ Pi + 4.0 * np.outer(e, e),
+                                   rtol=1e-9, atol=1e-15)
+    # at the image centre the ray is the optical axis: σ⊥ = σpx d₀ / f in every direction
+    w = np.linalg.eigvalsh(tab.covariances[1])
+    np.testing.assert_allclose(w, [sigma_across**2, sigma_across**2, 4.0], rtol=1e-9)
     np.testing.assert_array_equal(tab.first_uv, raw)
     assert tab.first_uv.dtype == np.float32
     assert (tab.first_stamp_ns == 123).all() and (tab.sightings == 1).all()
