@@ -81,7 +81,6 @@ def _register() -> None:
     from ratkf_cli.cli.eval import eval_command
     from ratkf_cli.cli.info import info
     from ratkf_cli.cli.paper import paper
-    from ratkf_cli.cli.paper import paper
     from ratkf_cli.cli.run import run
     from ratkf_cli.cli.simulate import simulate
 
@@ -89,7 +88,6 @@ def _register() -> None:
     main.add_command(info)
     main.add_command(simulate)
     main.add_command(batch)
-    main.add_command(paper)
     main.add_command(paper)
     main.add_command(eval_command)
 
