@@ -53,6 +53,7 @@ __all__ = [
     "ellipsoid_geometry",
     "ellipsoid_markers",
     "finite_landmark_mask",
+    "finite_update_mask",
     "frame_diagnostics",
     "landmark_array",
     "marker_ids",
@@ -280,6 +281,44 @@ def landmark_array(
     return msg, len(table) - n
 
 
+def finite_update_mask(batch: UpdateBatch) -> NDArray[np.bool_]:
+    """Rows of ``batch`` whose every floating-point field is finite.
+
+    Args:
+        batch: ``M`` updates.
+
+    Returns:
+        ``(M,)`` bool.
+
+    Raises:
+        ValueError: the batch's arrays disagree in length (a programming error).
+    """
+    m = len(batch)
+    _check_lengths(
+        "UpdateBatch",
+        m,
+        {
+            "innovation": batch.innovation,
+            "nis": batch.nis,
+            "r_dims": batch.r_dims,
+            "r": batch.r,
+            "depth_before": batch.depth_before,
+            "depth_after": batch.depth_after,
+            "sigma_depth": batch.sigma_depth,
+            "flags": batch.flags,
+        },
+    )
+    return (
+        np.isfinite(batch.innovation).all(axis=1)
+        & np.isfinite(batch.nis)
+        & np.isfinite(batch.r_dims).all(axis=1)
+        & np.isfinite(batch.r)
+        & np.isfinite(batch.depth_before)
+        & np.isfinite(batch.depth_after)
+        & np.isfinite(batch.sigma_depth)
+    )
+
+
 def frame_diagnostics(
     typestore: Typestore,
     stamp_ns: int,
@@ -306,30 +345,7 @@ def frame_diagnostics(
     types = typestore.types
     update_cls: Any = types["ratkf_msgs/msg/UpdateDiagnostics"]
     m = len(batch)
-    _check_lengths(
-        "UpdateBatch",
-        m,
-        {
-            "innovation": batch.innovation,
-            "nis": batch.nis,
-            "r_dims": batch.r_dims,
-            "r": batch.r,
-            "depth_before": batch.depth_before,
-            "depth_after": batch.depth_after,
-            "sigma_depth": batch.sigma_depth,
-            "flags": batch.flags,
-        },
-    )
-    keep = (
-        np.isfinite(batch.innovation).all(axis=1)
-        & np.isfinite(batch.nis)
-        & np.isfinite(batch.r_dims).all(axis=1)
-        & np.isfinite(batch.r)
-        & np.isfinite(batch.depth_before)
-        & np.isfinite(batch.depth_after)
-        & np.isfinite(batch.sigma_depth)
-    )
-    idx = np.flatnonzero(keep)
+    idx = np.flatnonzero(finite_update_mask(batch))
     innovation = np.ascontiguousarray(batch.innovation[idx], dtype=np.float64)
     r_dims = np.ascontiguousarray(batch.r_dims[idx], dtype=np.float64)
     rows = zip(

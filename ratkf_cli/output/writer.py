@@ -25,7 +25,7 @@ from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
-from ratkf_cli.output import messages
+from ratkf_cli.output import cdr, messages
 from ratkf_cli.output.typestore import output_typestore, schema_text
 
 __all__ = [
@@ -337,7 +337,8 @@ class OutputWriter:
             raise LogWriteError(f"{self._path}: image at {frame.stamp_ns} ns: {err}") from err
         serialize = self._typestore.serialize_cdr
         encoded = [
-            (topic, msgtype, bytes(serialize(msg, msgtype))) for topic, msgtype, msg in pending
+            (topic, msgtype, msg if isinstance(msg, bytes) else bytes(serialize(msg, msgtype)))
+            for topic, msgtype, msg in pending
         ]
         stamp = int(frame.stamp_ns)
         with self._writing(f"image at {stamp} ns"):
@@ -464,7 +465,12 @@ class OutputWriter:
             self._dropped[topic] = self._dropped.get(topic, 0) + dropped
 
     def _build_frame(self, frame: FrameOutput) -> list[tuple[str, str, Any]]:
-        """Build ``(topic, msgtype, message)`` for every message of ``frame``."""
+        """Build ``(topic, msgtype, message)`` for every message of ``frame``.
+
+        ``message`` is a rosbags message object, or its CDR ``bytes`` for the messages that
+        grow with the map or the tracks (the vectorised encoders of :mod:`.cdr`, tested
+        byte for byte against rosbags' ``serialize_cdr`` of the :mod:`.messages` builders).
+        """
         ts = self._typestore
         stamp = int(frame.stamp_ns)
         messages.split_stamp_ns(stamp)  # range check before anything is built
@@ -481,7 +487,7 @@ class OutputWriter:
             pending.append((CAMERA_POSE_TOPIC, _POSE, pose))
 
         tracks = frame.tracks
-        annotations, dropped = messages.track_annotations(
+        annotations, dropped = cdr.track_annotations_cdr(
             ts, stamp, tracks.ids, tracks.raw_px, tracks.tails_px, tracks.is_new
         )
         self._count(TRACKS_TOPIC, dropped)
@@ -494,11 +500,11 @@ class OutputWriter:
                 leaf: method_topic(method, leaf)
                 for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
             }
-            msg, dropped = messages.landmark_array(ts, stamp, world, method, result.updated)
+            msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.updated)
             self._count(topic["landmarks"], dropped)
             pending.append((topic["landmarks"], _LANDMARKS, msg))
 
-            msg, dropped = messages.frame_diagnostics(
+            msg, dropped = cdr.frame_diagnostics_cdr(
                 ts, stamp, frame.camera_frame, method, result.counts, result.batch
             )
             self._count(topic["diagnostics"], dropped)
@@ -533,7 +539,7 @@ class OutputWriter:
         ts = self._typestore
         n = len(table)
         keep = messages.finite_landmark_mask(table)
-        map_msg, dropped = messages.landmark_array(ts, stamp, world, method, table, keep)
+        map_msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, table, keep)
         self._count(topic["map"], dropped)
 
         # Eigen-decompose the finite rows only; the others stay zero and are never read.
@@ -546,7 +552,7 @@ class OutputWriter:
         )
         cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
         self._count(topic["cloud"], dropped + cloud_dropped)
-        markers = messages.ellipsoid_markers(
+        markers = cdr.ellipsoid_markers_cdr(
             ts, stamp, world, method, table, keep, eigenvalues, quat_xyzw
         )
         self._count(topic["ellipsoids"], dropped)

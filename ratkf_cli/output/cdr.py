@@ -1,0 +1,594 @@
+"""Vectorised CDR encoders of the large output messages (a measured hot path).
+
+The output writer serialises every message with rosbags' ``serialize_cdr`` except the
+few whose size grows with the map or the track count: ``LandmarkArray`` (``/landmarks``,
+``/map``), ``FrameDiagnostics`` (one ``UpdateDiagnostics`` per update), ``MarkerArray``
+(``/ellipsoids``) and ``ImageAnnotations`` (``/ratkf/tracks``). Built as rosbags message
+objects, one Python object per row, a 10,000-landmark map costs about 0.5 s per write
+(``benchmarks/``); the encoders here write the same bytes with numpy structured arrays in
+a few milliseconds.
+
+They are the narrow fast path of ``STYLE.md``: rosbags stays the reference. The builders
+of :mod:`ratkf_cli.output.messages` keep building the message objects, and
+``tests/output/test_cdr.py`` checks, on random inputs (empty arrays, odd string lengths,
+non-finite rows, every alignment phase), that each encoder's bytes equal
+``serialize_cdr`` of the builder's message byte for byte.
+
+How: the fixed-size elements of a sequence (a ``Landmark``, an ``UpdateDiagnostics``, a
+``Marker`` whose strings are shared by the whole array and whose sequences are empty) are
+laid out by walking the type store's field definitions with the CDR rules (little
+endian, each primitive aligned to its size counted from the end of the 4-byte
+encapsulation header, strings as ``uint32`` length including the NUL then the bytes and
+the NUL, sequences as a ``uint32`` count then the elements). The walk gives a numpy
+structured dtype with explicit offsets for a block of elements (more than one when an
+element's size moves the next one to another alignment phase); the columns are assigned
+whole, and the message prefix before the sequence (header, method, counts) is serialised
+by rosbags itself.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+from rosbags.interfaces import Nodetype
+
+from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
+from ratkf_cli.output import messages
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "ellipsoid_markers_cdr",
+    "frame_diagnostics_cdr",
+    "landmark_array_cdr",
+    "track_annotations_cdr",
+]
+
+#: CDR encapsulation header: plain CDR, little endian.
+_CDR_LE_HEADER = b"\x00\x01\x00\x00"
+
+_BASE_DTYPES: dict[str, str] = {
+    "bool": "u1",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "<i2",
+    "uint16": "<u2",
+    "int32": "<i4",
+    "uint32": "<u4",
+    "int64": "<i8",
+    "uint64": "<u8",
+    "float32": "<f4",
+    "float64": "<f8",
+}
+
+_MAX_ALIGN = 8
+
+
+def _align(pos: int, size: int) -> int:
+    return (pos + size - 1) & -size
+
+
+class _Layout:
+    """Offsets of every leaf field of one message element at a given stream position.
+
+    ``leaves`` maps a dotted path (``pose.position.x``) to ``(dtype, offset)``, offsets
+    relative to the stream start (the byte after the encapsulation header). Strings and
+    empty-sequence counts are constants, kept in ``consts``; ``end`` is the position after
+    the element.
+    """
+
+    def __init__(
+        self, typestore: Typestore, msgtype: str, pos: int, strings: Mapping[str, str]
+    ) -> None:
+        self.leaves: dict[str, tuple[np.dtype[Any], int]] = {}
+        self.consts: dict[str, Any] = {}
+        self._typestore = typestore
+        self._strings = strings
+        self.end = self._walk(msgtype, pos, "")
+
+    def _first_align(self, desc: Any) -> int:
+        kind, detail = desc
+        if kind == Nodetype.BASE:
+            return 4 if detail[0] == "string" else np.dtype(_BASE_DTYPES[detail[0]]).itemsize
+        if kind == Nodetype.NAME:
+            return self._first_align(self._typestore.get_msgdef(detail).fields[0][1])
+        if kind == Nodetype.ARRAY:
+            return self._first_align(detail[0])
+        return 4
+
+    def _walk(self, msgtype: str, pos: int, prefix: str) -> int:
+        for name, desc in self._typestore.get_msgdef(msgtype).fields:
+            path = f"{prefix}{name}"
+            kind, detail = desc[0], cast(Any, desc[1])
+            if kind == Nodetype.BASE and detail[0] == "string":
+                raw = self._strings.get(path, "").encode("utf-8") + b"\0"
+                pos = _align(pos, 4)
+                self.leaves[f"{path}#len"] = (np.dtype("<u4"), pos)
+                self.consts[f"{path}#len"] = len(raw)
+                self.leaves[f"{path}#bytes"] = (np.dtype(f"S{len(raw)}"), pos + 4)
+                self.consts[f"{path}#bytes"] = raw
+                pos += 4 + len(raw)
+            elif kind == Nodetype.BASE:
+                dtype = np.dtype(_BASE_DTYPES[detail[0]])
+                pos = _align(pos, dtype.itemsize)
+                self.leaves[path] = (dtype, pos)
+                pos += dtype.itemsize
+            elif kind == Nodetype.NAME:
+                pos = self._walk(detail, pos, f"{path}.")
+            elif kind == Nodetype.ARRAY:
+                sub, count = detail
+                if sub[0] != Nodetype.BASE or sub[1][0] == "string":
+                    raise NotImplementedError(f"{msgtype}.{name}: only arrays of numbers")
+                dtype = np.dtype(_BASE_DTYPES[sub[1][0]])
+                pos = _align(pos, dtype.itemsize)
+                self.leaves[path] = (np.dtype((dtype, (count,))), pos)
+                pos += dtype.itemsize * count
+            else:  # a sequence: only empty ones have a fixed size
+                pos = _align(pos, 4)
+                self.leaves[f"{path}#count"] = (np.dtype("<u4"), pos)
+                self.consts[f"{path}#count"] = 0
+                pos += 4
+        return pos
+
+
+class _Block:
+    """Consecutive elements laid out as one numpy structured record.
+
+    ``dtype`` has the fields ``"k/path"`` of the block's k-th element; ``stride`` is the
+    byte distance to the next block, ``ends[k]`` the end of element k in the block.
+    """
+
+    def __init__(self, layouts: list[_Layout], start: int, stride: int) -> None:
+        self.size = len(layouts)
+        self.stride = stride
+        self.ends = [layout.end - start for layout in layouts]
+        self.paths = [p for p in layouts[0].leaves if p not in layouts[0].consts]
+        self.consts = layouts[0].consts
+        names, formats, offsets = [], [], []
+        for k, layout in enumerate(layouts):
+            for path, (dtype, offset) in layout.leaves.items():
+                names.append(f"{k}/{path}")
+                formats.append(dtype)
+                offsets.append(offset - start)
+        self.dtype = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": stride}
+        )
+
+    def encode(
+        self, n: int, values: Mapping[str, Any], first: int, *, padded: bool = False
+    ) -> bytes:
+        """Elements ``first … first + n - 1`` of ``values`` (scalars or rows), ``n ≥ 1``.
+
+        ``padded``: keep the padding after the last element (more elements follow).
+        """
+        size = self.size
+        blocks = np.zeros(-(-n // size), dtype=self.dtype)
+        for k in range(size):
+            rows = len(range(k, n, size))
+            for path, value in self.consts.items():
+                blocks[f"{k}/{path}"][:rows] = value
+            for path in self.paths:
+                value = values[path]
+                if np.ndim(value) == 0:
+                    blocks[f"{k}/{path}"][:rows] = value
+                else:
+                    blocks[f"{k}/{path}"][:rows] = value[first + k : first + n : size]
+        if padded:
+            return blocks.tobytes()
+        last = n - 1
+        return blocks.tobytes()[: (last // size) * self.stride + self.ends[last % size]]
+
+
+class _SequenceLayout:
+    """Byte layout of ``n`` consecutive fixed-size elements of one message type.
+
+    An element whose size is not a multiple of 8 moves the next one to another alignment
+    phase, with other padding. The phases of the elements form a few ``head`` elements
+    and then a cycle of ``period`` elements that repeats every ``stride`` bytes.
+    """
+
+    def __init__(
+        self, typestore: Typestore, msgtype: str, start: int, strings: Mapping[str, str]
+    ) -> None:
+        probe = _Layout(typestore, msgtype, start, strings)
+        item_align = probe._first_align((Nodetype.NAME, msgtype))
+        if _align(start, item_align) != start:
+            raise ValueError(f"{msgtype}: element start {start} is not aligned")
+        layouts: list[_Layout] = []
+        starts: list[int] = []
+        pos = start
+        while pos % _MAX_ALIGN not in [s % _MAX_ALIGN for s in starts]:
+            starts.append(pos)
+            layouts.append(_Layout(typestore, msgtype, pos, strings))
+            pos = _align(layouts[-1].end, item_align)
+        j = [s % _MAX_ALIGN for s in starts].index(pos % _MAX_ALIGN)
+        self.start = start
+        self.head = _Block(layouts[:j], start, starts[j] - start) if j else None
+        self.cycle = _Block(layouts[j:], starts[j], pos - starts[j])
+
+    def encode(self, n: int, values: Mapping[str, Any]) -> bytes:
+        """The bytes of ``n`` elements: ``values[path]`` is a scalar or ``n`` rows.
+
+        Raises:
+            KeyError: a field has no value (a programming error).
+        """
+        if n == 0:
+            return b""
+        missing = set(self.cycle.paths) - values.keys()
+        if missing:
+            raise KeyError(f"no values for {sorted(missing)!r}")
+        head = self.head
+        if head is None:
+            return self.cycle.encode(n, values, 0)
+        if n <= head.size:
+            return head.encode(n, values, 0)
+        return head.encode(head.size, values, 0, padded=True) + self.cycle.encode(
+            n - head.size, values, head.size
+        )
+
+
+@functools.cache
+def _sequence_layout(
+    typestore: Typestore, msgtype: str, start: int, strings: tuple[tuple[str, str], ...]
+) -> _SequenceLayout:
+    return _SequenceLayout(typestore, msgtype, start, dict(strings))
+
+
+def _with_sequence(
+    typestore: Typestore,
+    prefix_msg: Any,
+    msgtype: str,
+    element_type: str,
+    n: int,
+    values: Mapping[str, Any],
+    strings: Mapping[str, str] | None = None,
+) -> bytes:
+    """CDR of ``prefix_msg`` (its last field an empty sequence) with ``n`` elements.
+
+    The prefix (everything before the sequence) is rosbags' own serialisation.
+    """
+    prefix = bytes(typestore.serialize_cdr(prefix_msg, msgtype))
+    if n == 0:
+        return prefix
+    body = prefix[:-4]  # drop the empty sequence's count
+    count_end = len(body) - len(_CDR_LE_HEADER) + 4
+    layout = _sequence_layout(
+        typestore,
+        element_type,
+        _element_start(typestore, element_type, count_end),
+        tuple(sorted((strings or {}).items())),
+    )
+    pad = layout.start - count_end
+    return b"".join((body, struct.pack("<I", n), b"\0" * pad, layout.encode(n, values)))
+
+
+def _element_start(typestore: Typestore, element_type: str, pos: int) -> int:
+    probe = _Layout(typestore, element_type, 0, {})
+    return _align(pos, probe._first_align((Nodetype.NAME, element_type)))
+
+
+# -- the messages -------------------------------------------------------------------------
+
+
+def landmark_array_cdr(
+    typestore: Typestore,
+    stamp_ns: int,
+    world_frame: str,
+    method: str,
+    table: LandmarkTable,
+    keep: NDArray[np.bool_] | None = None,
+) -> tuple[bytes, int]:
+    """CDR bytes of :func:`ratkf_cli.output.messages.landmark_array` (same arguments).
+
+    Returns:
+        ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+    """
+    types = typestore.types
+    if keep is None:
+        keep = messages.finite_landmark_mask(table)
+    idx = np.flatnonzero(keep)
+    n = int(idx.size)
+    prefix = types["ratkf_msgs/msg/LandmarkArray"](
+        header=messages._header(typestore, stamp_ns, world_frame), method=method, landmarks=[]
+    )
+    positions = table.positions_xyz[idx]
+    first_sec, first_nsec = np.divmod(np.asarray(table.first_stamp_ns, dtype=np.int64)[idx], 10**9)
+    first_uv = table.first_uv[idx]
+    values = {
+        "id": table.ids[idx],
+        "position.x": positions[:, 0],
+        "position.y": positions[:, 1],
+        "position.z": positions[:, 2],
+        "covariance": table.covariances[idx].reshape(n, 9),
+        "status": table.status[idx],
+        "sightings": table.sightings[idx],
+        "updates": table.updates[idx],
+        "first_stamp.sec": first_sec,
+        "first_stamp.nanosec": first_nsec,
+        "first_u": first_uv[:, 0],
+        "first_v": first_uv[:, 1],
+        "last_r": table.last_r[idx],
+        "nis": table.nis[idx],
+    }
+    data = _with_sequence(
+        typestore, prefix, "ratkf_msgs/msg/LandmarkArray", "ratkf_msgs/msg/Landmark", n, values
+    )
+    return data, len(table) - n
+
+
+def frame_diagnostics_cdr(
+    typestore: Typestore,
+    stamp_ns: int,
+    camera_frame: str,
+    method: str,
+    counts: FrameCounts,
+    batch: UpdateBatch,
+) -> tuple[bytes, int]:
+    """CDR bytes of :func:`ratkf_cli.output.messages.frame_diagnostics` (same arguments).
+
+    Returns:
+        ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+    """
+    empty = UpdateBatch(
+        landmark_ids=batch.landmark_ids[:0],
+        innovation=np.zeros((0, 2)),
+        nis=batch.nis[:0],
+        r_dims=np.zeros((0, 2)),
+        r=batch.r[:0],
+        depth_before=batch.depth_before[:0],
+        depth_after=batch.depth_after[:0],
+        sigma_depth=batch.sigma_depth[:0],
+        flags=batch.flags[:0],
+    )
+    # the prefix and the replaced means come from the builder itself
+    prefix, dropped = messages.frame_diagnostics(
+        typestore, stamp_ns, camera_frame, method, counts, empty
+    )
+    idx = np.flatnonzero(messages.finite_update_mask(batch))
+    dropped += len(batch) - int(idx.size)
+    values = {
+        "landmark_id": batch.landmark_ids[idx],
+        "innovation": batch.innovation[idx],
+        "nis": batch.nis[idx],
+        "r_dims": batch.r_dims[idx],
+        "r": batch.r[idx],
+        "depth_before": batch.depth_before[idx],
+        "depth_after": batch.depth_after[idx],
+        "sigma_depth": batch.sigma_depth[idx],
+        "flags": batch.flags[idx],
+    }
+    data = _with_sequence(
+        typestore,
+        prefix,
+        "ratkf_msgs/msg/FrameDiagnostics",
+        "ratkf_msgs/msg/UpdateDiagnostics",
+        int(idx.size),
+        values,
+    )
+    return data, dropped
+
+
+def ellipsoid_markers_cdr(
+    typestore: Typestore,
+    stamp_ns: int,
+    world_frame: str,
+    method: str,
+    table: LandmarkTable,
+    keep: NDArray[np.bool_],
+    eigenvalues: NDArray[np.float64],
+    quat_xyzw: NDArray[np.float64],
+) -> bytes:
+    """CDR bytes of :func:`ratkf_cli.output.messages.ellipsoid_markers` (same arguments).
+
+    Returns:
+        The bytes, equal to ``serialize_cdr`` of the builder's message.
+    """
+    marker_cls: Any = typestore.types["visualization_msgs/msg/Marker"]
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    idx = np.flatnonzero(keep)
+    n = int(idx.size) + 1  # the DELETEALL marker first
+    scale = np.zeros((n, 3))
+    scale[1:] = (2.0 * messages.ELLIPSOID_SIGMAS) * np.sqrt(eigenvalues[idx])
+    positions = np.zeros((n, 3))
+    positions[1:] = table.positions_xyz[idx]
+    quat = np.zeros((n, 4))
+    quat[0, 3] = 1.0
+    quat[1:] = quat_xyzw[idx]
+    ids = np.zeros(n, dtype=np.int32)
+    ids[1:] = messages.marker_ids(table.ids[idx])
+    action = np.full(n, marker_cls.ADD, dtype=np.int32)
+    action[0] = marker_cls.DELETEALL
+    rgba = _status_rgba(table.status[idx])
+    colours = np.empty((n, 4))
+    colours[0] = messages._UNKNOWN_STATUS_RGBA
+    colours[1:] = rgba
+    values: dict[str, Any] = {
+        "header.stamp.sec": sec,
+        "header.stamp.nanosec": nanosec,
+        "id": ids,
+        "type": marker_cls.SPHERE,
+        "action": action,
+        "lifetime.sec": 0,
+        "lifetime.nanosec": 0,
+        "frame_locked": 0,
+        "texture.header.stamp.sec": sec,
+        "texture.header.stamp.nanosec": nanosec,
+        "mesh_use_embedded_materials": 0,
+    }
+    for i, axis in enumerate("xyz"):
+        values[f"pose.position.{axis}"] = positions[:, i]
+        values[f"scale.{axis}"] = scale[:, i]
+    for i, axis in enumerate("xyzw"):
+        values[f"pose.orientation.{axis}"] = quat[:, i]
+    for i, channel in enumerate("rgba"):
+        values[f"color.{channel}"] = colours[:, i]
+    strings = {"header.frame_id": world_frame, "ns": method, "texture.header.frame_id": world_frame}
+    prefix = typestore.types["visualization_msgs/msg/MarkerArray"](markers=[])
+    return _with_sequence(
+        typestore,
+        prefix,
+        "visualization_msgs/msg/MarkerArray",
+        "visualization_msgs/msg/Marker",
+        n,
+        values,
+        strings,
+    )
+
+
+def track_annotations_cdr(
+    typestore: Typestore,
+    stamp_ns: int,
+    ids: NDArray[np.uint64],
+    raw_px: NDArray[np.float32],
+    tails_px: NDArray[np.float32],
+    is_new: NDArray[np.bool_],
+) -> tuple[bytes, int]:
+    """CDR bytes of :func:`ratkf_cli.output.messages.track_annotations` (same arguments).
+
+    ``ImageAnnotations`` holds ``PointsAnnotation`` elements of different lengths (one
+    ``POINTS`` of every track, then one ``LINE_STRIP`` per tail), so this one is laid out
+    by hand: every element starts 8-aligned and is ``96 + 16·points + 32·colours`` bytes
+    (``sec nanosec type pad count | points | outline_color count pad | colours |
+    fill_color thickness``).
+
+    Returns:
+        ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+    """
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    cls: Any = typestore.types["foxglove_msgs/msg/PointsAnnotation"]
+    parts = _track_parts(ids, raw_px, tails_px, is_new)
+    strip_points, strip_counts = parts.strip_points, parts.strip_counts
+    k = strip_counts.shape[0] + 1  # the POINTS annotation first
+    n_points = np.concatenate([[parts.current.shape[0]], strip_counts]).astype(np.intp)
+    n_colours = np.zeros(k, dtype=np.intp)
+    n_colours[0] = parts.current.shape[0]
+    sizes = 96 + 16 * n_points + 32 * n_colours
+    starts = 8 + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+    total = 8 + int(sizes.sum()) + 4
+    buf = np.zeros(total, dtype=np.uint8)
+    buf[4:8] = np.frombuffer(struct.pack("<I", k), dtype=np.uint8)  # circles: 0, points: k
+
+    head = np.zeros(
+        k, dtype=[("sec", "<i4"), ("nsec", "<u4"), ("type", "u1"), ("pad", "V3"), ("count", "<u4")]
+    )
+    head["sec"], head["nsec"] = sec, nanosec
+    head["type"] = cls.LINE_STRIP
+    head["type"][0] = cls.POINTS
+    head["count"] = n_points
+    _scatter(buf, starts, head.view(np.uint8).reshape(k, 16))
+
+    points = np.concatenate([parts.current, strip_points]).astype("<f8")
+    point_starts = np.repeat(starts + 16, n_points) + 16 * _ranks(n_points)
+    _scatter(buf, point_starts, points.view(np.uint8).reshape(-1, 16))
+
+    mid = np.zeros(k, dtype=[("outline", "<f8", 4), ("count", "<u4"), ("pad", "V4")])
+    mid["outline"] = messages._TAIL_RGBA
+    mid["outline"][0] = messages._TRACK_OLD_RGBA
+    mid["count"] = n_colours
+    mid_starts = starts + 16 + 16 * n_points
+    _scatter(buf, mid_starts, mid.view(np.uint8).reshape(k, 40))
+
+    colours = np.where(
+        parts.current_new[:, None], messages._TRACK_NEW_RGBA, messages._TRACK_OLD_RGBA
+    ).astype("<f8")
+    _scatter(
+        buf,
+        starts[0] + 56 + 16 * n_points[0] + 32 * np.arange(n_colours[0]),
+        colours.view(np.uint8).reshape(-1, 32),
+    )
+
+    tail = np.zeros(k, dtype=[("fill", "<f8", 4), ("thickness", "<f8")])
+    tail["fill"] = (0.0, 0.0, 0.0, 0.0)
+    tail["fill"][0] = messages._TRACK_OLD_RGBA
+    tail["thickness"] = messages._TAIL_THICKNESS_PX
+    tail["thickness"][0] = messages._TRACK_POINT_PX
+    _scatter(buf, mid_starts + 40 + 32 * n_colours, tail.view(np.uint8).reshape(k, 40))
+    return _CDR_LE_HEADER + buf.tobytes(), parts.dropped
+
+
+def _ranks(counts: NDArray[np.intp]) -> NDArray[np.intp]:
+    """``0 … c-1`` for each count ``c``, concatenated."""
+    total = int(counts.sum())
+    firsts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+    return np.arange(total, dtype=np.intp) - np.repeat(firsts, counts)
+
+
+def _scatter(buf: NDArray[np.uint8], starts: NDArray[np.intp], rows: NDArray[np.uint8]) -> None:
+    """``buf[starts[i] : starts[i] + w] = rows[i]`` for every row (``rows`` is ``(n, w)``)."""
+    if rows.shape[0]:
+        buf[starts[:, None] + np.arange(rows.shape[1])] = rows
+
+
+def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """``(N, 4)`` marker colours of the statuses (the builder's table, magenta if unknown)."""
+    lut = np.tile(np.array(messages._UNKNOWN_STATUS_RGBA), (256, 1))
+    for value, rgba in messages._STATUS_RGBA.items():
+        lut[value] = rgba
+    return lut[np.asarray(status, dtype=np.uint8)]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _TrackParts:
+    """The drawn geometry of :func:`track_annotations`, in Foxglove pixel coordinates.
+
+    Attributes:
+        current: ``(M', 2)`` finite current pixels.
+        current_new: ``(M',)`` those tracks born at this image.
+        strip_points: ``(P, 2)`` points of every drawn strip, strip after strip.
+        strip_counts: ``(S,)`` points per strip (each at least 2).
+        dropped: tracks without a finite current pixel.
+    """
+
+    current: NDArray[np.float64]
+    current_new: NDArray[np.bool_]
+    strip_points: NDArray[np.float64]
+    strip_counts: NDArray[np.intp]
+    dropped: int
+
+
+def _track_parts(
+    ids: NDArray[np.uint64],
+    raw_px: NDArray[np.float32],
+    tails_px: NDArray[np.float32],
+    is_new: NDArray[np.bool_],
+) -> _TrackParts:
+    """The builder's per-track loop of :func:`messages.track_annotations`, vectorised.
+
+    A strip is the track's finite tail pixels then its current pixel unless the last
+    finite tail pixel already equals it; strips of fewer than two points are not drawn.
+    """
+    m = int(np.asarray(ids).shape[0])
+    raw = np.asarray(raw_px, dtype=np.float64).reshape(m, 2)
+    tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
+    new = np.asarray(is_new, dtype=bool).reshape(m)
+    idx = np.flatnonzero(np.isfinite(raw).all(axis=1))
+    offset = messages._PIXEL_CORNER_OFFSET
+    current = raw[idx] + offset
+    tails = tails[idx] + offset
+    finite = np.asarray(np.isfinite(tails).all(axis=2))  # (M', K)
+    n_tail = finite.sum(axis=1)
+    k = tails.shape[1]
+    # last finite tail entry of each track (index 0 where there is none, then unused)
+    last = (k - 1) - np.argmax(finite[:, ::-1], axis=1) if k else np.zeros(idx.size, np.intp)
+    last_px = tails[np.arange(idx.size), last] if k else np.zeros((idx.size, 2))
+    append = (n_tail == 0) | (last_px != current).any(axis=1)
+    counts = n_tail + append
+    drawn = counts >= 2
+    points = np.concatenate([tails, current[:, None, :]], axis=1)
+    mask = np.concatenate([finite, append[:, None]], axis=1) & drawn[:, None]
+    return _TrackParts(
+        current=current,
+        current_new=new[idx],
+        strip_points=points[mask].reshape(-1, 2),
+        strip_counts=counts[drawn].astype(np.intp),
+        dropped=m - int(idx.size),
+    )

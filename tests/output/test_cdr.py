@@ -1,0 +1,187 @@
+"""The vectorised CDR encoders equal rosbags' serialize_cdr of the reference builders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from output_helpers import STAMP_NS, random_batch, random_table, random_tracks
+
+from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
+from ratkf_cli.output import cdr, messages, output_typestore
+
+TS = output_typestore()
+
+# frame ids and method names of every length mod 8 (the padding after a string differs)
+NAMES = st.text(alphabet="abcxyz_/-0", min_size=0, max_size=17)
+METHOD_NAMES = st.text(alphabet="abcxyz_-0", min_size=1, max_size=13)
+STAMPS = st.integers(min_value=0, max_value=messages.MAX_STAMP_NS - 1)
+
+
+def _reference(msg: object, msgtype: str) -> bytes:
+    return bytes(TS.serialize_cdr(msg, msgtype))
+
+
+def _with_non_finite(rng: np.random.Generator, table: LandmarkTable) -> LandmarkTable:
+    n = len(table)
+    if n < 4:
+        return table
+    positions, cov, uv = table.positions_xyz.copy(), table.covariances.copy(), table.first_uv.copy()
+    nis = table.nis.copy()
+    positions[rng.integers(n), rng.integers(3)] = np.nan
+    cov[rng.integers(n), 1, 2] = np.inf
+    uv[rng.integers(n), 0] = np.nan
+    nis[rng.integers(n)] = -np.inf
+    return LandmarkTable(
+        ids=table.ids,
+        positions_xyz=positions,
+        covariances=cov,
+        status=table.status,
+        sightings=table.sightings,
+        updates=table.updates,
+        first_stamp_ns=table.first_stamp_ns,
+        first_uv=uv,
+        last_r=table.last_r,
+        nis=nis,
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    seed=st.integers(0, 2**32 - 1),
+    frame=NAMES,
+    method=METHOD_NAMES,
+    stamp=STAMPS,
+    non_finite=st.booleans(),
+)
+def test_landmark_array(
+    n: int, seed: int, frame: str, method: str, stamp: int, non_finite: bool
+) -> None:
+    rng = np.random.default_rng(seed)
+    table = random_table(rng, n, first_id=int(rng.integers(0, 2**40)))
+    if non_finite:
+        table = _with_non_finite(rng, table)
+    expected, dropped = messages.landmark_array(TS, stamp, frame, method, table)
+    data, fast_dropped = cdr.landmark_array_cdr(TS, stamp, frame, method, table)
+    assert data == _reference(expected, "ratkf_msgs/msg/LandmarkArray")
+    assert fast_dropped == dropped
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    m=st.integers(0, 40),
+    seed=st.integers(0, 2**32 - 1),
+    frame=NAMES,
+    method=METHOD_NAMES,
+    stamp=STAMPS,
+    non_finite=st.booleans(),
+    nan_means=st.booleans(),
+)
+def test_frame_diagnostics(
+    m: int, seed: int, frame: str, method: str, stamp: int, non_finite: bool, nan_means: bool
+) -> None:
+    rng = np.random.default_rng(seed)
+    batch = random_batch(rng, rng.integers(0, 2**63, size=m).astype(np.uint64))
+    if non_finite and m:
+        batch.innovation[rng.integers(m), 1] = np.nan
+        batch.depth_after[rng.integers(m)] = np.inf
+    counts = FrameCounts(
+        tracked=int(rng.integers(0, 2**31)),
+        initialized=3,
+        updated=m,
+        corrected=1,
+        rejected=2,
+        diverged_total=7,
+        mean_nis=float("nan") if nan_means else 1.5,
+        mean_r=float("inf") if nan_means else 0.75,
+    )
+    expected, dropped = messages.frame_diagnostics(TS, stamp, frame, method, counts, batch)
+    data, fast_dropped = cdr.frame_diagnostics_cdr(TS, stamp, frame, method, counts, batch)
+    assert data == _reference(expected, "ratkf_msgs/msg/FrameDiagnostics")
+    assert fast_dropped == dropped
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(0, 30),
+    seed=st.integers(0, 2**32 - 1),
+    frame=NAMES,
+    method=METHOD_NAMES,
+    stamp=STAMPS,
+)
+def test_ellipsoid_markers(n: int, seed: int, frame: str, method: str, stamp: int) -> None:
+    rng = np.random.default_rng(seed)
+    table = random_table(rng, n, first_id=int(rng.integers(0, 2**40)))
+    if n:
+        table.status[rng.integers(n)] = 9  # an unknown status: magenta
+    keep = rng.random(n) < 0.8
+    eigenvalues, quat_xyzw, _ = messages.ellipsoid_geometry(table.covariances)
+    expected = messages.ellipsoid_markers(
+        TS, stamp, frame, method, table, keep, eigenvalues, quat_xyzw
+    )
+    data = cdr.ellipsoid_markers_cdr(TS, stamp, frame, method, table, keep, eigenvalues, quat_xyzw)
+    assert data == _reference(expected, "visualization_msgs/msg/MarkerArray")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    m=st.integers(0, 30),
+    k=st.integers(0, 6),
+    seed=st.integers(0, 2**32 - 1),
+    stamp=STAMPS,
+    repeat_end=st.booleans(),
+)
+def test_track_annotations(m: int, k: int, seed: int, stamp: int, repeat_end: bool) -> None:
+    rng = np.random.default_rng(seed)
+    tracks = random_tracks(rng, m, k)
+    raw, tails, is_new = tracks.raw_px.copy(), tracks.tails_px.copy(), tracks.is_new.copy()
+    if m:
+        raw[rng.integers(m)] = np.nan  # dropped
+        tails[rng.integers(m), :, 0] = np.inf
+        if repeat_end and k:  # a tail whose last entry is the current pixel
+            tails[: m // 2, -1] = raw[: m // 2]
+    expected, dropped = messages.track_annotations(TS, stamp, tracks.ids, raw, tails, is_new)
+    data, fast_dropped = cdr.track_annotations_cdr(TS, stamp, tracks.ids, raw, tails, is_new)
+    assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
+    assert fast_dropped == dropped
+
+
+def test_large_map_every_alignment_phase(rng: np.random.Generator) -> None:
+    """Frame ids of lengths 0-8 put the first element at every offset mod 8."""
+    table = random_table(rng, 1001)
+    eigenvalues, quat_xyzw, _ = messages.ellipsoid_geometry(table.covariances)
+    keep = np.ones(len(table), dtype=bool)
+    for length in range(9):
+        frame = "w" * length
+        msg, _ = messages.landmark_array(TS, STAMP_NS, frame, "rational", table)
+        data, _ = cdr.landmark_array_cdr(TS, STAMP_NS, frame, "rational", table)
+        assert data == _reference(msg, "ratkf_msgs/msg/LandmarkArray")
+        markers = messages.ellipsoid_markers(
+            TS, STAMP_NS, frame, "idp-rational", table, keep, eigenvalues, quat_xyzw
+        )
+        data = cdr.ellipsoid_markers_cdr(
+            TS, STAMP_NS, frame, "idp-rational", table, keep, eigenvalues, quat_xyzw
+        )
+        assert data == _reference(markers, "visualization_msgs/msg/MarkerArray")
+
+
+def test_decodes_back_with_rosbags(rng: np.random.Generator) -> None:
+    table = random_table(rng, 17)
+    data, _ = cdr.landmark_array_cdr(TS, STAMP_NS, "odom", "ekf", table)
+    msg = TS.deserialize_cdr(data, "ratkf_msgs/msg/LandmarkArray")
+    assert [lm.id for lm in msg.landmarks] == table.ids.tolist()
+    np.testing.assert_array_equal(
+        np.array([lm.covariance for lm in msg.landmarks]), table.covariances.reshape(17, 9)
+    )
+
+
+def test_mismatched_batch_is_a_programming_error(rng: np.random.Generator) -> None:
+    batch = random_batch(rng, np.arange(5, dtype=np.uint64))
+    bad = UpdateBatch(
+        **{**{f: getattr(batch, f) for f in UpdateBatch.__dataclass_fields__}, "nis": batch.nis[:3]}
+    )
+    counts = FrameCounts(5, 0, 5, 0, 0, 0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="UpdateBatch.nis"):
+        cdr.frame_diagnostics_cdr(TS, STAMP_NS, "cam", "ekf", counts, bad)
