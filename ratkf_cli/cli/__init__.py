@@ -78,6 +78,7 @@ def main() -> None:
 
 def _register() -> None:
     from ratkf_cli.cli.batch import batch
+    from ratkf_cli.cli.convert import convert
     from ratkf_cli.cli.eval import eval_command
     from ratkf_cli.cli.info import info
     from ratkf_cli.cli.paper import paper
@@ -90,6 +91,7 @@ def _register() -> None:
     main.add_command(batch)
     main.add_command(paper)
     main.add_command(eval_command)
+    main.add_command(convert)
 
 
 _register()
