@@ -65,6 +65,14 @@ Examples:
     show_default=True,
     help="Pixel noise std dev of a tracked point (px).",
 )
+@click.option(
+    "--tracker-drift",
+    type=click.FloatRange(min=0.0),
+    default=0.2,
+    show_default=True,
+    help="Tracker drift (px per image of track age): a sighting k images after the first "
+    "has pixel variance pixel-sigma^2 + (drift k)^2. 0 for white noise only.",
+)
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(
     "--pose-topic",
@@ -178,6 +186,7 @@ JOB_OPTION_NAMES = (
     "init_depth",
     "init_depth_sigma",
     "pixel_sigma",
+    "tracker_drift",
     "camera_topic",
     "pose_topic",
     "extrinsics",
@@ -197,6 +206,7 @@ def build_run_config(
     init_depth: float,
     init_depth_sigma: float | None,
     pixel_sigma: float,
+    tracker_drift: float = 0.2,
     camera_topic: str | None,
     pose_topic: str | None,
     extrinsics: str | None,
@@ -214,6 +224,7 @@ def build_run_config(
             init_depth_m=init_depth,
             init_depth_sigma_m=init_depth_sigma if init_depth_sigma is not None else init_depth / 2,
             pixel_sigma_px=pixel_sigma,
+            tracker_drift_px=tracker_drift,
         ),
         tracker=TrackerParams(max_features=max_features),
         camera_topic=camera_topic,

@@ -47,7 +47,8 @@ def test_defaults() -> None:
     assert p.gate_nis == pytest.approx(chi2.ppf(0.9999, 2)) and p.gate_nis == pytest.approx(
         18.42, abs=0.01)
     assert p.gate_min_updates == 3 and p.min_depth_m == 1e-3
-    assert METHODS == ("ekf", "rational") and isinstance(METHODS, tuple)
+    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf")
+    assert isinstance(METHODS, tuple)
 
 
 @pytest.mark.parametrize("field", ["init_depth_m", "init_depth_sigma_m", "pixel_sigma_px",
