@@ -305,7 +305,8 @@ class _Run:
             stamp_ns=stamp,
             rotation_wc=cam.matrix,
             center_w=cam.translation.copy(),
-            covariance=lookup.covariance,
+            # --pose-sigma also covers sources without covariance (a /tf frame pair)
+            covariance=self.pose_cov if self.pose_cov is not None else lookup.covariance,
             pivot_w=base.translation.copy(),
         )
         self.step(image.topic, gray, pose, self.camera)

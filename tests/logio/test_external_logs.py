@@ -35,6 +35,9 @@ LISTED = {
     "rosbagjs_example-unsorted-chunks.bag": "foo",
     "rosbag2_mcap_cdr_test": "/test_topic",
     "rosbag2_sqlite3_cdr_test": "/test_topic",
+    "roboto_tiny_images_ros1.mcap": "/dvs1/image_raw",
+    "rosbagjs_no-messages.bag": "0 messages",
+    "rosbag2_empty_bag": "0 messages",
 }
 
 pytestmark = pytest.mark.skipif(not EXTERNAL.is_dir(), reason=f"{EXTERNAL} is absent")
@@ -63,6 +66,13 @@ def test_info_lists_or_refuses_in_one_line(name: str) -> None:
         ("roboto_tiny_images.bag", "several camera image topics"),
         ("rosbag2_empty_bag", "no camera image topic"),
         ("rosbagjs_no-messages.bag", "no camera image topic"),
+        ("roboto_tiny_images_ros1.mcap", "several camera image topics"),
+        ("rosbagjs_example-bz2.bag", "no camera image topic"),
+        ("rosbagjs_example-lz4.bag", "no camera image topic"),
+        ("rosbag2_mcap_cdr_test", "no camera image topic"),
+        ("rosbags-rs_test_bag_mcap", "several camera image topics"),
+        ("rosbagjs_empty-file.bag", "empty file"),
+        ("rosbag2_sqlite3_wrong_rmw_test", "wrong_format"),
     ],
 )
 def test_run_names_the_missing_input(name: str, missing: str, tmp_path: Path) -> None:
@@ -117,3 +127,54 @@ def test_ros1_mono8_images_decode() -> None:
     with open_log(EXTERNAL / "roboto_tiny_images.bag") as log:
         shapes = {gray_from_image(log.decode(m)).shape for m in log.messages(["/dvs/image_raw"])}
     assert shapes == {(260, 346)}
+
+
+def test_every_external_log_is_covered() -> None:
+    covered = set(REFUSED) | set(LISTED)
+    assert set(NAMES) <= covered, sorted(set(NAMES) - covered)
+
+
+def test_info_json_of_every_readable_log() -> None:
+    import json
+
+    for name in LISTED:
+        result = CliRunner().invoke(main, ["info", str(EXTERNAL / name), "--json"])
+        assert result.exit_code == 0, (name, result.output)
+        doc = json.loads(result.output)
+        assert doc["container"] in ("rosbag1", "rosbag2", "mcap") and "tf_tree" in doc
+
+
+def test_info_shows_camera_info_and_dynamic_tf() -> None:
+    out = CliRunner().invoke(main, ["info", str(EXTERNAL / "fiducials_aruco_images.bag")]).output
+    assert "camera info /raspicam_node/camera_info: 1280x960 plumb_bob fx" in out
+    out = CliRunner().invoke(main, ["info", str(EXTERNAL / "rosbagjs_example.bag")]).output
+    assert "world -> turtle1 (dynamic x1344, /tf)" in out
+    assert "turtle1 -> carrot (static, /tf_static)" in out
+
+
+def test_ros1_bag_and_its_ros1_mcap_give_identical_images() -> None:
+    """Done-when 2: message for message, the same arrays."""
+    import numpy as np
+
+    with (
+        open_log(EXTERNAL / "roboto_tiny_images.bag") as bag,
+        open_log(EXTERNAL / "roboto_tiny_images_ros1.mcap") as mcap,
+    ):
+        assert (bag.profile, mcap.profile) == ("ros1", "ros1")
+        assert bag.topics() == mcap.topics()
+        a = [(m.topic, m.log_time_ns, gray_from_image(bag.decode(m))) for m in bag.messages()]
+        b = [(m.topic, m.log_time_ns, gray_from_image(mcap.decode(m))) for m in mcap.messages()]
+    assert len(a) == len(b) == 7
+    for (ta, sa, ia), (tb, sb, ib) in zip(a, b, strict=True):
+        assert (ta, sa) == (tb, sb) and ia.shape == (260, 346) and np.array_equal(ia, ib)
+
+
+def test_ros1_copies_convert_to_cdr_that_decodes() -> None:
+    """ROS 1 messages with headers become CDR of the ROS 2 definitions (Header without seq)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    with open_log(EXTERNAL / "rosbagjs_example.bag") as log:
+        for raw in log.messages(["/tf_static"]):
+            msg = store.deserialize_cdr(log.to_cdr(raw), raw.msgtype)
+            assert msg.transforms[0].child_frame_id == "carrot"
