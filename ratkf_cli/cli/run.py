@@ -11,7 +11,7 @@ import click
 
 from ratkf_cli.cli.options import POSITIVE, load_config_file
 from ratkf_cli.cli.table import format_table
-from ratkf_cli.config import RunConfig, parse_extrinsics
+from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
 from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
@@ -77,7 +77,29 @@ Examples:
 @click.option(
     "--pose-topic",
     default=None,
-    help="Pose topic: Odometry, PoseStamped, PoseWithCovarianceStamped (auto when there is one).",
+    help="Pose topic: Odometry, PoseStamped, PoseWithCovarianceStamped, TransformStamped, "
+    "foxglove.PoseInFrame (auto when there is one); with --pose-tf, the dynamic tf topic.",
+)
+@click.option(
+    "--pose-tf",
+    default=None,
+    metavar="PARENT:CHILD",
+    help="Take the pose from dynamic /tf: the chain PARENT <- CHILD (e.g. odom:base_link), "
+    "each link interpolated at the image stamp.",
+)
+@click.option(
+    "--pose-sigma",
+    default=None,
+    metavar='"POS_M ROT_DEG"',
+    help="Pose std devs (m, degrees) replacing the pose covariance (diagonal); for sources "
+    "without one (PoseStamped, PoseInFrame, /tf) or with a wrong one.",
+)
+@click.option(
+    "--intrinsics",
+    default=None,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Camera calibration YAML (ROS camera_calibration or Kalibr camchain) for logs "
+    "without CameraInfo.",
 )
 @click.option(
     "--extrinsics",
@@ -189,6 +211,9 @@ JOB_OPTION_NAMES = (
     "tracker_drift",
     "camera_topic",
     "pose_topic",
+    "pose_tf",
+    "pose_sigma",
+    "intrinsics",
     "extrinsics",
     "max_features",
     "map_every",
@@ -209,6 +234,9 @@ def build_run_config(
     tracker_drift: float = 0.2,
     camera_topic: str | None,
     pose_topic: str | None,
+    pose_tf: str | None = None,
+    pose_sigma: str | None = None,
+    intrinsics: Path | None = None,
     extrinsics: str | None,
     max_features: int,
     map_every: int,
@@ -234,6 +262,9 @@ def build_run_config(
         copy_input=not no_copy_input,
         force=force,
         max_pose_gap_s=max_pose_gap,
+        pose_sigma=parse_pose_sigma(pose_sigma) if pose_sigma is not None else None,
+        pose_tf=parse_pose_tf(pose_tf) if pose_tf is not None else None,
+        intrinsics_path=intrinsics,
     )
 
 
@@ -242,7 +273,9 @@ def summary_text(summary: RunSummary) -> str:
     lines = [f"{summary.input_path} -> {summary.output_path}"]
     if summary.topics is not None:
         t = summary.topics
-        lines.append(f"camera {t.image_topic}  info {t.camera_info_topic}  pose {t.pose_topic}")
+        info = t.camera_info_topic or "(--intrinsics)"
+        pose = f"{t.pose_topic} {':'.join(t.pose_tf)}" if t.pose_tf else t.pose_topic
+        lines.append(f"camera {t.image_topic}  info {info}  pose {pose}")
     lines.append(
         f"images {summary.images_processed}/{summary.images_total} processed, "
         f"{summary.messages_copied} messages copied, {summary.elapsed_s:.1f} s"

@@ -95,6 +95,8 @@ class SimulateConfig:
             )
         if self.format not in FORMATS:
             raise ConfigError(f"unknown format {self.format!r} (known: {', '.join(FORMATS)})")
+        if self.format == "bag" and self.out.suffix != ".bag":
+            raise ConfigError(f"{self.out}: a ROS 1 bag's name must end in .bag")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"JPEG quality must be 1..100, got {self.jpeg_quality!r}")
 
