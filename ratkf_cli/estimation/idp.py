@@ -181,17 +181,26 @@ def _idp_update(
     var_px: Any = float(params.pixel_sigma_px) ** 2 if pixel_var_px2 is None else pixel_var_px2
     KR = Kc @ R.T
     a = R[:, 2]
-    # W = K Rᵀ R0 (M, 3, 3): columns 0, 1 multiply α, β; column 2 is the constant o.
-    W = np.matmul(KR, R0)
-    kb = (c0 - t) @ KR.T  # K b = K Rᵀ (c0 − t)
-    al, be, rho = y[:, 0], y[:, 1], y[:, 2]
+    # Element-wise on contiguous (M,) components (no stacked matmul: several times faster).
+    R0c = np.ascontiguousarray(R0.reshape(M, 9).T)  # (9, M): R0[k, j] = R0c[3 k + j]
+    kr = KR.tolist()
+    # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o.
+    W = [
+        [kr[i][0] * R0c[j] + kr[i][1] * R0c[3 + j] + kr[i][2] * R0c[6 + j] for j in range(3)]
+        for i in range(3)
+    ]
+    dc = np.ascontiguousarray((c0 - t).T)  # (3, M)
+    kb = [kr[i][0] * dc[0] + kr[i][1] * dc[1] + kr[i][2] * dc[2] for i in range(3)]  # K b
+    yc = np.ascontiguousarray(y.T)
+    al, be, rho = yc[0], yc[1], yc[2]
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
-    C = [(W[:, i, 0], W[:, i, 1], kb[:, i]) for i in range(3)]
-    Nu, Nv, D = (C[i][0] * al + C[i][1] * be + W[:, i, 2] + C[i][2] * rho for i in range(3))
+    C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
+    Nu, Nv, D = (C[i][0] * al + C[i][1] * be + W[i][2] + C[i][2] * rho for i in range(3))
     # optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t)
-    aR0 = a @ R0  # (M, 3): a·R0_j
-    gz_m = aR0[:, 0] * al + aR0[:, 1] * be + aR0[:, 2]  # a·(R0 m)
-    ac = (c0 - t) @ a
+    a0, a1, a2 = a.tolist()
+    aR0 = [a0 * R0c[j] + a1 * R0c[3 + j] + a2 * R0c[6 + j] for j in range(3)]  # a·R0_j
+    gz_m = aR0[0] * al + aR0[1] * be + aR0[2]  # a·(R0 m)
+    ac = a0 * dc[0] + a1 * dc[1] + a2 * dc[2]
     ok = (rho > 0.0) & (D > 0.0) & np.isfinite(D)
     inv_rho = 1.0 / np.where(ok, rho, 1.0)
     depth = gz_m * inv_rho + ac
@@ -201,7 +210,8 @@ def _idp_update(
     # H = (1/D) [C1 − h_u C3; C2 − h_v C3]
     Hu = [(C[0][j] - hu * C[2][j]) * inv_D for j in range(3)]
     Hv = [(C[1][j] - hv * C[2][j]) * inv_D for j in range(3)]
-    p = [[Py[:, i, j] for j in range(3)] for i in range(3)]
+    Pc = np.ascontiguousarray(Py.reshape(M, 9).T)  # (9, M)
+    p = [[Pc[3 * i + j] for j in range(3)] for i in range(3)]
     pu = [p[i][0] * Hu[0] + p[i][1] * Hu[1] + p[i][2] * Hu[2] for i in range(3)]  # P Hᵀ
     pv = [p[i][0] * Hv[0] + p[i][1] * Hv[1] + p[i][2] * Hv[2] for i in range(3)]
     rz00: Any = var_px
@@ -285,7 +295,7 @@ def _idp_update(
         for i in range(3)
         for j in range(i, 3)
     }
-    D_new = C[2][0] * yn[0] + C[2][1] * yn[1] + C[2][2] * yn[2] + W[:, 2, 2]
+    D_new = C[2][0] * yn[0] + C[2][1] * yn[1] + C[2][2] * yn[2] + W[2][2]
     total = yn[0] + yn[1] + yn[2]
     for v in q.values():
         total = total + v
@@ -294,21 +304,22 @@ def _idp_update(
     behind = store & ~((D_new > 0.0) & (yn[2] > 0.0))
     diverged = ~ok | (applied & ~finite) | behind
     y_out = np.empty((M, 3))
-    P_out = np.empty((M, 3, 3))
+    Pu = np.empty((9, M))
     for i in range(3):
-        y_out[:, i] = np.where(store, yn[i], y[:, i])
+        y_out[:, i] = np.where(store, yn[i], yc[i])
         for j in range(i, 3):
-            P_out[:, i, j] = np.where(store, q[(i, j)], Py[:, i, j])
-            P_out[:, j, i] = P_out[:, i, j]
+            Pu[3 * i + j] = np.where(store, q[(i, j)], Pc[3 * i + j])
+            Pu[3 * j + i] = Pu[3 * i + j]
+    P_out = Pu.T.reshape(M, 3, 3)
     flags |= (behind | (~ok & ~(D > 0.0))).view(np.uint8) * np.uint8(FLAG_NEGATIVE_DEPTH)
-    # Cartesian depth in the current camera after the update, and its σ
+    # Cartesian depth in the current camera after the update, and its σ (J P Jᵀ)
     rho_o = y_out[:, 2]
     pos = rho_o > 0.0
     safe = np.where(pos, rho_o, 1.0)
-    gz_o = aR0[:, 0] * y_out[:, 0] + aR0[:, 1] * y_out[:, 1] + aR0[:, 2]
+    gz_o = aR0[0] * y_out[:, 0] + aR0[1] * y_out[:, 1] + aR0[2]
     depth_after = np.where(pos, gz_o / safe + ac, -1.0)
-    jd = np.column_stack((aR0[:, 0] / safe, aR0[:, 1] / safe, -gz_o / (safe * safe)))
-    var_depth = np.einsum("mi,mij,mj->m", jd, P_out, jd)
+    jd = (aR0[0] / safe, aR0[1] / safe, -gz_o / (safe * safe))
+    var_depth = sum(jd[i] * jd[j] * Pu[3 * i + j] for i in range(3) for j in range(3))
     return StepResult(
         positions_xyz=y_out,
         covariances=P_out,

@@ -30,7 +30,14 @@ from scipy.stats import chi2
 from ratkf_cli.estimation import METHODS, STATUS_DIVERGED, FilterParams, make_filter
 from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["MonteCarloConfig", "MonteCarloResult", "MethodScore", "run_monte_carlo", "time_updates"]
+__all__ = [
+    "MethodScore",
+    "MonteCarloConfig",
+    "MonteCarloResult",
+    "run_monte_carlo",
+    "time_all",
+    "time_updates",
+]
 
 #: Intrinsics of the simulated camera (640 × 480, f = 500 px).
 K_SIM = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
@@ -220,11 +227,10 @@ def run_setting(
     )
 
 
-def time_updates(method: str, landmarks: int, cfg: MonteCarloConfig, repeats: int = 5) -> float:
-    """Microseconds per landmark update of ``method`` on one batch of ``landmarks``."""
-    rng = np.random.default_rng(cfg.seed + 1)
-    c = replace_landmarks(cfg, landmarks)
-    g = make_groups(c, rng)[0]
+def _timing_setup(
+    method: str, landmarks: int, cfg: MonteCarloConfig
+) -> tuple[FilterParams, _Group]:
+    g = make_groups(replace_landmarks(cfg, landmarks), np.random.default_rng(cfg.seed + 1))[0]
     params = FilterParams(
         init_depth_m=3.0 * g.depth,
         init_depth_sigma_m=1.5 * g.depth,
@@ -232,15 +238,42 @@ def time_updates(method: str, landmarks: int, cfg: MonteCarloConfig, repeats: in
         pf_particles=cfg.pf_particles,
         gate_nis=None,
     )
-    ids = np.arange(landmarks, dtype=np.uint64)
-    best = math.inf
-    for _ in range(repeats):  # a fresh bank each time: every landmark is updated
-        bank = make_filter(method, params)
-        bank.initialize(ids, g.z[0], g.z[0], K_SIM, g.poses[0])
-        t0 = time.perf_counter()
-        bank.update(ids, g.z[1], K_SIM, g.poses[1])
-        best = min(best, time.perf_counter() - t0)
-    return best / landmarks * 1e6
+    return params, g
+
+
+def _time_once(method: str, params: FilterParams, g: _Group) -> float:
+    """Seconds of one update of every landmark of a fresh bank."""
+    ids = np.arange(g.points.shape[0], dtype=np.uint64)
+    bank = make_filter(method, params)
+    bank.initialize(ids, g.z[0], g.z[0], K_SIM, g.poses[0])
+    t0 = time.perf_counter()
+    bank.update(ids, g.z[1], K_SIM, g.poses[1])
+    return time.perf_counter() - t0
+
+
+def time_updates(method: str, landmarks: int, cfg: MonteCarloConfig, repeats: int = 5) -> float:
+    """Microseconds per landmark update of ``method`` on one batch (best of ``repeats``)."""
+    params, g = _timing_setup(method, landmarks, cfg)
+    return min(_time_once(method, params, g) for _ in range(repeats)) / landmarks * 1e6
+
+
+def time_all(cfg: MonteCarloConfig, repeats: int = 15) -> dict[str, float]:
+    """Microseconds per update of every method, best of ``repeats`` taken round-robin.
+
+    Round-robin so that a load on the machine slows every method alike; ``pf`` runs on
+    at most 1,000 landmarks and 3 repeats (it costs hundreds of times more).
+    """
+    setups = {}
+    for m in cfg.methods:
+        n = min(cfg.timing_landmarks, 1000) if m == "pf" else cfg.timing_landmarks
+        setups[m] = (n, *_timing_setup(m, n, cfg))
+    best = dict.fromkeys(cfg.methods, math.inf)
+    for k in range(repeats):
+        for m, (n, params, g) in setups.items():
+            if m == "pf" and k >= 3:
+                continue
+            best[m] = min(best[m], _time_once(m, params, g) / n * 1e6)
+    return best
 
 
 def replace_landmarks(cfg: MonteCarloConfig, landmarks: int) -> MonteCarloConfig:
@@ -254,12 +287,7 @@ def run_monte_carlo(cfg: MonteCarloConfig) -> MonteCarloResult:
     """Every method in every setting on the same random scenes, plus the timing."""
     groups = make_groups(cfg, np.random.default_rng(cfg.seed))
     result = MonteCarloResult(cfg)
-    timing = {
-        m: time_updates(
-            m, min(cfg.timing_landmarks, 1000) if m == "pf" else cfg.timing_landmarks, cfg
-        )
-        for m in cfg.methods
-    }
+    timing = time_all(cfg)
     for setting in cfg.settings:
         for method in cfg.methods:
             s = run_setting(method, setting, groups, cfg)
