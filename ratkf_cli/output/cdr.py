@@ -272,8 +272,13 @@ def _with_sequence(
 
 
 def _element_start(typestore: Typestore, element_type: str, pos: int) -> int:
+    return _align(pos, _element_align(typestore, element_type))
+
+
+@functools.cache
+def _element_align(typestore: Typestore, element_type: str) -> int:
     probe = _Layout(typestore, element_type, 0, {})
-    return _align(pos, probe._first_align((Nodetype.NAME, element_type)))
+    return probe._first_align((Nodetype.NAME, element_type))
 
 
 # -- the messages -------------------------------------------------------------------------
@@ -474,7 +479,7 @@ def track_annotations_cdr(
     sizes = 96 + 16 * n_points + 32 * n_colours
     starts = 8 + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
     total = 8 + int(sizes.sum()) + 4
-    buf = np.zeros(total, dtype=np.uint8)
+    buf = np.zeros(total + 4, dtype=np.uint8)  # + 4: whole 8-byte words
     buf[4:8] = np.frombuffer(struct.pack("<I", k), dtype=np.uint8)  # circles: 0, points: k
 
     head = np.zeros(
@@ -512,7 +517,7 @@ def track_annotations_cdr(
     tail["thickness"] = messages._TAIL_THICKNESS_PX
     tail["thickness"][0] = messages._TRACK_POINT_PX
     _scatter(buf, mid_starts + 40 + 32 * n_colours, tail.view(np.uint8).reshape(k, 40))
-    return _CDR_LE_HEADER + buf.tobytes(), parts.dropped
+    return _CDR_LE_HEADER + buf[:total].tobytes(), parts.dropped
 
 
 def _ranks(counts: NDArray[np.intp]) -> NDArray[np.intp]:
@@ -523,9 +528,15 @@ def _ranks(counts: NDArray[np.intp]) -> NDArray[np.intp]:
 
 
 def _scatter(buf: NDArray[np.uint8], starts: NDArray[np.intp], rows: NDArray[np.uint8]) -> None:
-    """``buf[starts[i] : starts[i] + w] = rows[i]`` for every row (``rows`` is ``(n, w)``)."""
+    """``buf[starts[i] : starts[i] + w] = rows[i]`` for every row (``rows`` is ``(n, w)``).
+
+    Every start and ``w`` are multiples of 8 here, so the copy goes by 8-byte words.
+    """
     if rows.shape[0]:
-        buf[starts[:, None] + np.arange(rows.shape[1])] = rows
+        words = buf.view(np.uint64)
+        cols = rows.shape[1] // 8
+        src = np.ascontiguousarray(rows).view(np.uint64).reshape(rows.shape[0], cols)
+        words[(starts // 8)[:, None] + np.arange(cols)] = src
 
 
 def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:

@@ -1,0 +1,216 @@
+"""Landmark updates per second of every filter method, beside a filterpy EKF loop.
+
+Usage::
+
+    python benchmarks/filters.py [--sizes 100,1000,10000] [--repeats 7] [--json]
+
+For each method of ``ratkf_cli.estimation.METHODS`` and each batch size ``N``: a bank of
+``N`` landmarks is initialised undelayed (3 m on the ray, as ``ratkf run``) from one
+camera, then updated with the images of a camera moving sideways (pixel noise 1 px, an
+odometry covariance, so the pose-noise term is computed too). The figure is
+``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls (id
+lookup, gather, the vectorised update and the scatter back: what the pipeline pays per
+image), and for the bare :func:`ratkf_cli.estimation.update.batch_update` core.
+
+The reference is a per-landmark Python loop over filterpy's ``ExtendedKalmanFilter`` on
+the same data (``predict`` is not called: a static point), the loop everybody writes
+first. Ratios are measured in the same run, on one core (BLAS threads pinned to 1 before
+numpy loads; the process is pinned to one CPU when the OS allows it).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from ratkf_cli.estimation import METHODS, FilterParams, make_filter  # noqa: E402
+from ratkf_cli.estimation.update import batch_update  # noqa: E402
+from ratkf_cli.geometry.pose import CameraPose  # noqa: E402
+
+K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+#: every method the issue asks about; those not (yet) in METHODS are reported as missing
+WANTED = ("ekf", "rational", "ukf", "idp", "idp-rational", "pf")
+POSE_COV = np.diag([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+
+
+def pin_one_cpu() -> str:
+    """Pin the process to one CPU; describe what was done."""
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        return f"pinned to CPU {cpu}"
+    except (AttributeError, OSError):
+        return "not pinned"
+
+
+def camera(stamp_s: float, x: float) -> CameraPose:
+    """A camera at ``(x, 0, 0)`` looking along world +z (optical frame = world axes)."""
+    return CameraPose(
+        stamp_ns=int(stamp_s * 1e9),
+        rotation_wc=np.eye(3),
+        center_w=np.array([x, 0.0, 0.0]),
+        covariance=POSE_COV,
+        pivot_w=np.array([x, 0.0, 0.0]),
+    )
+
+
+def project(points: np.ndarray, pose: CameraPose) -> np.ndarray:
+    q = (points - pose.center_w) @ pose.rotation_wc
+    uvw = q @ K.T
+    return uvw[:, :2] / uvw[:, 2:3]
+
+
+class Scene:
+    """``n`` true points 1.5–8 m ahead, their first sighting and the later images."""
+
+    def __init__(self, n: int, frames: int, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        u = rng.uniform(40.0, 600.0, n)
+        v = rng.uniform(40.0, 440.0, n)
+        depth = rng.uniform(1.5, 8.0, n)
+        self.truth = np.column_stack(
+            [(u - 320.0) / 500.0 * depth, (v - 240.0) / 500.0 * depth, depth]
+        )
+        self.ids = np.arange(n, dtype=np.uint64)
+        self.first = camera(0.0, 0.0)
+        self.first_px = project(self.truth, self.first) + rng.normal(0.0, 1.0, (n, 2))
+        self.poses = [camera(0.1 * (i + 1), 0.05 * (i + 1)) for i in range(frames)]
+        self.obs = [project(self.truth, p) + rng.normal(0.0, 1.0, (n, 2)) for p in self.poses]
+
+
+def best_of(fn: Callable[[], object], repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bank_rate(method: str, scene: Scene, repeats: int) -> tuple[float, float]:
+    """``(bank updates/s, core updates/s)`` of ``method`` on ``scene``."""
+    params = FilterParams()
+    n = scene.ids.shape[0]
+    banks = []
+    for _ in range(repeats):
+        bank = make_filter(method, params)
+        bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
+        bank.update(scene.ids, scene.obs[0], K, scene.poses[0])  # warm: leaves the init state
+        banks.append(bank)
+    times = []
+    for i, bank in enumerate(banks):
+        t0 = time.perf_counter()
+        bank.update(scene.ids, scene.obs[1 + i % (len(scene.obs) - 1)], K, scene.poses[1])
+        times.append(time.perf_counter() - t0)
+    bank_s = min(times)
+    core_s = float("nan")
+    if method in ("ekf", "rational"):  # the Cartesian core shared by both
+        table = banks[0].table(scene.ids)
+        x, P = table.positions_xyz, table.covariances
+        core_s = best_of(
+            lambda: batch_update(
+                x, P, scene.obs[2], K, scene.poses[2], params, rational=method == "rational"
+            ),
+            repeats,
+        )
+    return n / bank_s, n / core_s
+
+
+def filterpy_rate(scene: Scene, limit: int) -> float:
+    """Updates/s of a per-landmark loop over filterpy's ExtendedKalmanFilter."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    pose = scene.poses[1]
+    R_wc, t = pose.rotation_wc, pose.center_w
+    KR = K @ R_wc.T
+
+    def hx(x: np.ndarray) -> np.ndarray:
+        p = KR @ (x - t)
+        return p[:2] / p[2]
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        p = KR @ (x - t)
+        h = p[:2] / p[2]
+        return (KR[:2] - np.outer(h, KR[2])) / p[2]
+
+    params = FilterParams()
+    bank = make_filter("ekf", params)
+    n = min(limit, scene.ids.shape[0])
+    bank.initialize(scene.ids[:n], scene.first_px[:n], scene.first_px[:n], K, scene.first)
+    table = bank.table(scene.ids[:n])
+    filters = []
+    for i in range(n):
+        f = ExtendedKalmanFilter(dim_x=3, dim_z=2)
+        f.x = table.positions_xyz[i].reshape(3, 1).copy()
+        f.P = table.covariances[i].copy()
+        f.R = np.eye(2) * params.pixel_sigma_px**2
+        filters.append(f)
+    z = scene.obs[1][:n]
+
+    def loop() -> None:
+        for f, zi in zip(filters, z, strict=True):
+            f.update(
+                zi.reshape(2, 1),
+                lambda x: jacobian(x.ravel()),
+                lambda x: hx(x.ravel()).reshape(2, 1),
+            )
+
+    return n / best_of(loop, 2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="100,1000,10000")
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--filterpy-limit", type=int, default=2000, help="landmarks in its loop")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    pinned = pin_one_cpu()
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {pinned}, "
+        f"numpy {np.__version__}, python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d')}"
+    )
+    for method in WANTED:
+        if method not in METHODS:
+            print(f"# {method}: not in METHODS yet, skipped")
+    results: dict[str, dict[str, float]] = {}
+    print(f"{'method':<14}{'N':>7}{'bank upd/s':>14}{'core upd/s':>14}{'x filterpy':>12}")
+    for n in sizes:
+        scene = Scene(n, frames=args.repeats + 2)
+        ref = filterpy_rate(scene, args.filterpy_limit)
+        results.setdefault("filterpy", {})[str(n)] = ref
+        print(f"{'filterpy-loop':<14}{n:>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
+        for method in METHODS:
+            rate, core = bank_rate(method, scene, args.repeats)
+            results.setdefault(method, {})[str(n)] = rate
+            results.setdefault(f"{method}-core", {})[str(n)] = core
+            core_txt = f"{core:>14,.0f}" if np.isfinite(core) else f"{'':>14}"
+            print(f"{method:<14}{n:>7}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
+    big = str(max(sizes))
+    if "rational" in results:
+        for method in METHODS:
+            if method != "rational":
+                cost = results["rational"][big] / results[method][big]
+                print(f"# {method}: {cost:.2f} x rational's cost per update at N={big}")
+    if args.json:
+        print(json.dumps(results, indent=1, sort_keys=True))
+
+
+if __name__ == "__main__":
+    main()
