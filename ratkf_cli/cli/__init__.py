@@ -21,12 +21,19 @@ from ratkf_cli.errors import RatkfError
 __all__ = ["main"]
 
 
-class _Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that partial outputs are cleaned up."""
+class _Stopped(BaseException):
+    """SIGINT or SIGTERM, raised in the main thread so that partial outputs are removed."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
-def _raise_terminated(signum: int, frame: object) -> None:
-    raise _Terminated
+def _raise_stopped(signum: int, frame: object) -> None:
+    # a second signal during the clean-up must not interrupt it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise _Stopped(signum)
 
 
 class RatkfGroup(click.Group):
@@ -37,25 +44,25 @@ class RatkfGroup(click.Group):
     """
 
     def invoke(self, ctx: click.Context) -> Any:
-        previous = signal.getsignal(signal.SIGTERM)
         in_main_thread = threading.current_thread() is threading.main_thread()
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, _raise_terminated)
+        handled = (signal.SIGINT, signal.SIGTERM)
+        previous = {s: signal.getsignal(s) for s in handled} if in_main_thread else {}
+        for s in previous:
+            signal.signal(s, _raise_stopped)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 return super().invoke(ctx)
         except RatkfError as err:
             raise click.ClickException(" ".join(str(err).split())) from err
-        except KeyboardInterrupt:
-            click.echo("Error: interrupted (SIGINT); no output written", err=True)
-            ctx.exit(128 + signal.SIGINT)
-        except _Terminated:
-            click.echo("Error: terminated (SIGTERM); no output written", err=True)
-            ctx.exit(128 + signal.SIGTERM)
+        except (_Stopped, KeyboardInterrupt) as err:
+            signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
+            name = signal.Signals(signum).name
+            click.echo(f"Error: interrupted ({name}); no output written", err=True)
+            ctx.exit(128 + signum)
         finally:
-            if in_main_thread:
-                signal.signal(signal.SIGTERM, previous)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 @click.group(cls=RatkfGroup, context_settings={"help_option_names": ["-h", "--help"]})
