@@ -87,7 +87,8 @@ def test_bad_scenarios_are_one_error_line(tmp_path: Path, args: list[str], messa
 
 
 @pytest.mark.parametrize(
-    "args", [["--format", "bag"], ["--seconds", "-1"], ["--scenario", "moon"], ["--seed", "-3"]]
+    "args",
+    [["--format", "bag3"], ["--seconds", "-1"], ["--scenario", "moon"], ["--seed", "-3"]],
 )
 def test_usage_errors_exit_2(tmp_path: Path, args: list[str]) -> None:
     result = CliRunner().invoke(main, ["simulate", str(tmp_path / "x.mcap"), *args])
@@ -117,4 +118,6 @@ def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="JPEG quality"):
         SimulateConfig(out=Path("x.mcap"), jpeg_quality=0)
     with pytest.raises(ConfigError, match="unknown format"):
+        SimulateConfig(out=Path("x.mcap"), format="bag3")
+    with pytest.raises(ConfigError, match="must end in .bag"):
         SimulateConfig(out=Path("x.mcap"), format="bag")
