@@ -12,7 +12,10 @@ settings); no pose synchronisation, no filter, no writing. Against it, ``ratkf r
 (:func:`ratkf_cli.pipeline.run`, every output topic on, input topics copied, zstd chunks)
 with 1, 2 and 4 methods taken from ``METHODS`` (rational first). Each configuration is run
 ``--repeats`` times, interleaved, and the best wall time is kept; the ratios come from
-the same run. A second table splits the writer's cost per topic for the largest run.
+the same run. A second table times the serialisation of one large map (``--map-size``
+landmarks, default 10,000): each vectorised encoder of ``ratkf_cli.output.cdr`` beside the
+rosbags reference (build the message objects + ``serialize_cdr``), and a whole
+``OutputWriter.write_frame`` carrying that map.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -36,9 +41,13 @@ sys.path.insert(0, str(ROOT))
 
 from ratkf_cli.config import RunConfig  # noqa: E402
 from ratkf_cli.estimation import METHODS, FilterParams  # noqa: E402
+from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch  # noqa: E402
+from ratkf_cli.geometry.pose import CameraPose  # noqa: E402
 from ratkf_cli.logio import adapters  # noqa: E402
 from ratkf_cli.logio.reader import open_log  # noqa: E402
 from ratkf_cli.logio.topics import select_topics  # noqa: E402
+from ratkf_cli.output import cdr, messages, output_typestore  # noqa: E402
+from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, TrackOverlay  # noqa: E402
 from ratkf_cli.pipeline import run  # noqa: E402
 from ratkf_cli.tracking.klt import FeatureTracker, TrackerParams  # noqa: E402
 
@@ -80,6 +89,120 @@ def ratkf_run(
     return summary.images_processed, time.perf_counter() - t0
 
 
+def _random_table(rng: np.random.Generator, n: int) -> LandmarkTable:
+    a = rng.normal(size=(n, 3, 3)) * 0.3
+    return LandmarkTable(
+        ids=np.arange(n, dtype=np.uint64),
+        positions_xyz=rng.normal(0.0, 5.0, (n, 3)),
+        covariances=a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(3),
+        status=rng.integers(0, 3, n).astype(np.uint8),
+        sightings=rng.integers(1, 50, n).astype(np.uint32),
+        updates=rng.integers(0, 50, n).astype(np.uint32),
+        first_stamp_ns=rng.integers(1.7e18, 1.8e18, n).astype(np.int64),
+        first_uv=rng.uniform(0, 640, (n, 2)).astype(np.float32),
+        last_r=rng.uniform(0.1, 1.0, n),
+        nis=rng.exponential(2.0, n),
+    )
+
+
+def _best_ms(fn: Callable[[], object], repeats: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+def serialisation_table(n: int, tmp: Path) -> None:
+    """Milliseconds to serialise an ``n``-landmark map, fast path beside rosbags."""
+    ts = output_typestore()
+    rng = np.random.default_rng(0)
+    table = _random_table(rng, n)
+    keep = np.ones(n, dtype=bool)
+    eig, quat, sigma = messages.ellipsoid_geometry(table.covariances)
+    batch = UpdateBatch(
+        landmark_ids=table.ids[:300],
+        innovation=rng.normal(size=(300, 2)),
+        nis=rng.exponential(2.0, 300),
+        r_dims=np.ones((300, 2)),
+        r=np.ones(300),
+        depth_before=np.ones(300),
+        depth_after=np.ones(300),
+        sigma_depth=np.ones(300),
+        flags=np.zeros(300, dtype=np.uint8),
+    )
+    counts = FrameCounts(300, 0, 300, 0, 0, 0, 1.0, 1.0)
+    raw = rng.uniform(0, 640, (300, 2)).astype(np.float32)
+    tails = (raw[:, None] + rng.normal(0, 2, (300, 10, 2))).astype(np.float32)
+    new = np.zeros(300, dtype=bool)
+    st = 1_700_000_000_000_000_000
+
+    def ref(build: Callable[[], Any], msgtype: str) -> Callable[[], object]:
+        return lambda: ts.serialize_cdr(build(), msgtype)
+
+    rows = [
+        (
+            f"LandmarkArray ({n})",
+            lambda: cdr.landmark_array_cdr(ts, st, "odom", "rational", table, keep),
+            ref(
+                lambda: messages.landmark_array(ts, st, "odom", "rational", table, keep)[0],
+                "ratkf_msgs/msg/LandmarkArray",
+            ),
+        ),
+        (
+            f"MarkerArray ({n} + 1)",
+            lambda: cdr.ellipsoid_markers_cdr(ts, st, "odom", "rational", table, keep, eig, quat),
+            ref(
+                lambda: messages.ellipsoid_markers(
+                    ts, st, "odom", "rational", table, keep, eig, quat
+                ),
+                "visualization_msgs/msg/MarkerArray",
+            ),
+        ),
+        (
+            "FrameDiagnostics (300 updates)",
+            lambda: cdr.frame_diagnostics_cdr(ts, st, "cam", "rational", counts, batch),
+            ref(
+                lambda: messages.frame_diagnostics(ts, st, "cam", "rational", counts, batch)[0],
+                "ratkf_msgs/msg/FrameDiagnostics",
+            ),
+        ),
+        (
+            "ImageAnnotations (300 tracks)",
+            lambda: cdr.track_annotations_cdr(ts, st, table.ids[:300], raw, tails, new),
+            ref(
+                lambda: messages.track_annotations(ts, st, table.ids[:300], raw, tails, new)[0],
+                "foxglove_msgs/msg/ImageAnnotations",
+            ),
+        ),
+    ]
+    print(f"{'serialise':<34}{'fast ms':>9}{'rosbags ms':>12}{'x':>7}")
+    for name, fast, slow in rows:
+        f, r = _best_ms(fast, 5), _best_ms(slow, 2)
+        print(f"{name:<34}{f:>9.2f}{r:>12.1f}{r / f:>7.0f}")
+    print(
+        f"{f'ellipsoid_geometry ({n})':<34}"
+        f"{_best_ms(lambda: messages.ellipsoid_geometry(table.covariances)):>9.2f}"
+    )
+    cloud_msg = messages.cloud(ts, st, "odom", table, keep, sigma)[0]
+    cloud_ms = _best_ms(lambda: ts.serialize_cdr(cloud_msg, "sensor_msgs/msg/PointCloud2"))
+    print(f"{f'PointCloud2 ({n}, rosbags)':<34}{cloud_ms:>9.2f}")
+    pose = CameraPose(st, np.eye(3), np.zeros(3), None, np.zeros(3))
+    frame = FrameOutput(
+        stamp_ns=st,
+        world_frame="odom",
+        camera_frame="cam",
+        image_topic="/image",
+        pose=pose,
+        tracks=TrackOverlay(table.ids[:300], raw, tails, new),
+        methods=[MethodFrame("rational", _random_table(rng, 300), batch, counts, table)],
+    )
+    with OutputWriter(tmp / "frame.mcap", metadata={}, force=True) as writer:
+        ms = _best_ms(lambda: writer.write_frame(frame))
+    print(f"{f'write_frame with a {n} map':<34}{ms:>9.2f}")
+
+
 def method_sets() -> list[tuple[str, ...]]:
     ordered = [m for m in ORDER if m in METHODS] + [m for m in METHODS if m not in ORDER]
     sets = []
@@ -96,6 +219,7 @@ def main() -> None:
     parser.add_argument("log", nargs="?", type=Path, default=ROOT / "sample_logs/corridor.mcap")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--init-depth", type=float, default=3.0)
+    parser.add_argument("--map-size", type=int, default=10_000)
     args = parser.parse_args()
     print(
         f"# {platform.machine()}, {os.cpu_count()} CPUs, numpy {np.__version__}, "
@@ -115,6 +239,7 @@ def main() -> None:
                 if name not in best or seconds < best[name][1]:
                     best[name] = (images, seconds)
         size_mb = out.stat().st_size / 1e6
+        serialisation_table(args.map_size, Path(tmp))
     bare_images, bare_s = best["bare"]
     print(f"{'run':<40}{'images':>7}{'s':>8}{'fps':>8}{'x bare':>8}")
     previous = None
