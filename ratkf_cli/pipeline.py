@@ -373,6 +373,7 @@ class _Run:
                 is_new=tracks.is_new,
             ),
             methods=frames,
+            skipped=dict(self.summary.skipped),
         )
         self._hold(frame)
 

@@ -18,7 +18,7 @@ Conventions (see ``formats/README.md``):
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -784,6 +784,7 @@ def diagnostics_array(
     stamp_ns: int,
     image_topic: str,
     entries: Sequence[tuple[str, FrameCounts, int, int]],
+    skipped: Mapping[str, int] | None = None,
 ) -> Any:
     """Build the ``diagnostic_msgs/msg/DiagnosticArray`` of one image.
 
@@ -794,10 +795,13 @@ def diagnostics_array(
         entries: per method ``(method, counts, landmarks_total, nonfinite_dropped)``:
             ``landmarks_total`` = landmarks created so far, ``nonfinite_dropped`` = rows
             left out of the method's messages so far for a non-finite value.
+        skipped: input messages skipped so far, per reason; ``None`` writes no input status.
 
     Returns:
         The message: header frame_id empty, one status per method named ``ratkf/<method>``,
-        level by :func:`diagnostic_status_level`, hardware_id ``ratkf``.
+        level by :func:`diagnostic_status_level`, hardware_id ``ratkf``; then, with
+        ``skipped``, a status ``ratkf/input`` (WARN when anything was skipped) whose values
+        are the skip counts per reason.
     """
     types = typestore.types
     status_cls: Any = types["diagnostic_msgs/msg/DiagnosticStatus"]
@@ -828,6 +832,17 @@ def diagnostics_array(
                 message=(f"{diverged} of {total} landmarks diverged ({100.0 * fraction:.1f}%)"),
                 hardware_id="ratkf",
                 values=[kv_cls(key=k, value=v) for k, v in values.items()],
+            )
+        )
+    if skipped is not None:
+        total_skipped = sum(skipped.values())
+        statuses.append(
+            status_cls(
+                level=1 if total_skipped else 0,
+                name="ratkf/input",
+                message=f"{total_skipped} input messages skipped",
+                hardware_id="ratkf",
+                values=[kv_cls(key=k, value=str(int(v))) for k, v in sorted(skipped.items())],
             )
         )
     return types["diagnostic_msgs/msg/DiagnosticArray"](

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -150,6 +150,8 @@ class FrameOutput:
         pose: camera pose used for the image.
         tracks: the tracked features.
         methods: one entry per method, names unique.
+        skipped: input messages skipped so far, per reason (the ``ratkf/input`` status of
+            ``/diagnostics``).
     """
 
     stamp_ns: int
@@ -159,6 +161,7 @@ class FrameOutput:
     pose: CameraPose
     tracks: TrackOverlay
     methods: Sequence[MethodFrame]
+    skipped: Mapping[str, int] = field(default_factory=dict)
 
 
 class OutputWriter:
@@ -527,7 +530,9 @@ class OutputWriter:
             (
                 DIAGNOSTICS_TOPIC,
                 _DIAGNOSTICS,
-                messages.diagnostics_array(ts, stamp, frame.image_topic, status_entries),
+                messages.diagnostics_array(
+                    ts, stamp, frame.image_topic, status_entries, frame.skipped
+                ),
             )
         )
         return pending

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from ratkf_cli.cli import main
 
@@ -45,6 +47,19 @@ def _run(log: Path, tmp_path: Path, *flags: str) -> dict[str, Any]:
     assert result.exit_code == 0, result.output
     assert "Traceback" not in result.output
     return json.loads(result.output)
+
+
+def _last_input_status(out: Path) -> dict[str, str]:
+    """Skip counts of the ``ratkf/input`` status in the last ``/diagnostics`` message."""
+    with out.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        last = None
+        for _, _, _, decoded in reader.iter_decoded_messages(topics=["/diagnostics"]):
+            last = decoded
+    assert last is not None
+    (status,) = [s for s in last.status if s.name == "ratkf/input"]
+    assert status.level == 1
+    return {kv.key: kv.value for kv in status.values}
 
 
 def _set(topic: str, index: int, change: Callable[[Any], Any]) -> Callable[[str, int, Any], Any]:
@@ -136,6 +151,7 @@ def test_one_bad_message_is_one_counted_skip(
     summary = _run(bad, tmp_path)
     assert summary["skipped"] == {reason: 1}, summary["skipped"]
     assert topic in summary["first_skip"][reason]
+    assert _last_input_status(tmp_path / "o.mcap") == {reason: "1"}
     # images wait for a valid CameraInfo, so a bad first one costs no image
     expected_images = 29 if topic in (IMAGE, RAW_IMAGE) else 30
     assert summary["images_processed"] == expected_images

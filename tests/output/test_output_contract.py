@@ -278,8 +278,13 @@ def test_tracks_pose_tf_and_diagnostics(written: tuple[Path, list[FrameOutput]])
     np.testing.assert_allclose([t.x, t.y, t.z], frame.pose.center_w)
     assert Rotation.from_quat([r.x, r.y, r.z, r.w]).approx_equal(quat, atol=1e-12)
 
-    statuses = topics["/diagnostics"][0][3].status
+    *statuses, input_status = topics["/diagnostics"][0][3].status
     assert [s.name for s in statuses] == ["ratkf/rational", "ratkf/idp-rational"]
+    assert (input_status.name, input_status.level, list(input_status.values)) == (
+        "ratkf/input",
+        0,
+        [],
+    )
     for status, result in zip(statuses, frame.methods, strict=True):
         values = {kv.key: kv.value for kv in status.values}
         assert values["diverged_total"] == str(result.counts.diverged_total)
@@ -425,7 +430,7 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
     diag = topics["/ratkf/ekf/diagnostics"][0][3]
     assert (diag.mean_nis, diag.mean_r) == (0.0, 1.0)
     assert [u.landmark_id for u in diag.updates] == result.batch.landmark_ids[[0, 2, 3]].tolist()
-    (status,) = topics["/diagnostics"][0][3].status
+    status, _input = topics["/diagnostics"][0][3].status
     assert {kv.key: kv.value for kv in status.values}["nonfinite_dropped"] == "16"
 
 
@@ -451,7 +456,7 @@ def test_diagnostic_level_follows_the_diverged_fraction(
     path = tmp_path / "out.mcap"
     with OutputWriter(path, metadata={}) as writer:
         writer.write_frame(frame)
-    (status,) = read_all(path)["/diagnostics"][0][3].status
+    status, _input = read_all(path)["/diagnostics"][0][3].status
     assert status.level == level
     values = {kv.key: kv.value for kv in status.values}
     assert values["landmarks_total"] == str(initialized)
