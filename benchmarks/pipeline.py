@@ -55,9 +55,9 @@ from ratkf_cli.tracking.klt import FeatureTracker, TrackerParams  # noqa: E402
 ORDER = ("rational", "ekf", "idp-rational", "ukf", "idp", "pf")
 
 
-def bare_loop(path: Path) -> tuple[int, float]:
-    """``(images, seconds)`` of read + decode + track over the whole log."""
-    t0 = time.perf_counter()
+def bare_loop(path: Path) -> tuple[int, float, float]:
+    """``(images, wall seconds, CPU seconds)`` of read + decode + track over the log."""
+    t0, c0 = time.perf_counter(), time.process_time()
     images = 0
     with open_log(path) as log:
         topics = select_topics(log.topics(), str(path))
@@ -70,13 +70,13 @@ def bare_loop(path: Path) -> tuple[int, float]:
                 gray = adapters.gray_from_image(log.decode(raw))
                 tracker.track(gray)
                 images += 1
-    return images, time.perf_counter() - t0
+    return images, time.perf_counter() - t0, time.process_time() - c0
 
 
 def ratkf_run(
     path: Path, out: Path, methods: tuple[str, ...], init_depth: float
-) -> tuple[int, float]:
-    """``(images, seconds)`` of a whole ``ratkf run`` (every output, input copied)."""
+) -> tuple[int, float, float]:
+    """``(images, wall s, CPU s)`` of a whole ``ratkf run`` (every output, input copied)."""
     config = RunConfig(
         input_path=path,
         output_path=out,
@@ -84,9 +84,9 @@ def ratkf_run(
         filter=FilterParams(init_depth_m=init_depth, init_depth_sigma_m=init_depth / 2),
         force=True,
     )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     summary = run(config)
-    return summary.images_processed, time.perf_counter() - t0
+    return summary.images_processed, time.perf_counter() - t0, time.process_time() - c0
 
 
 def _random_table(rng: np.random.Generator, n: int) -> LandmarkTable:
@@ -226,7 +226,7 @@ def main() -> None:
         f"python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, log {args.log}"
     )
     sets = method_sets()
-    best: dict[str, tuple[int, float]] = {}
+    best: dict[str, list[float]] = {}  # name -> [images, best wall s, best CPU s]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.mcap"
         ratkf_run(args.log, out, ("rational",), args.init_depth)  # warm caches and imports
@@ -235,20 +235,23 @@ def main() -> None:
                 ("+".join(s), lambda s=s: ratkf_run(args.log, out, s, args.init_depth))
                 for s in sets
             ]:
-                images, seconds = fn()
-                if name not in best or seconds < best[name][1]:
-                    best[name] = (images, seconds)
+                images, wall, cpu = fn()
+                entry = best.setdefault(name, [images, wall, cpu])
+                entry[1], entry[2] = min(entry[1], wall), min(entry[2], cpu)
         size_mb = out.stat().st_size / 1e6
         serialisation_table(args.map_size, Path(tmp))
-    bare_images, bare_s = best["bare"]
-    print(f"{'run':<40}{'images':>7}{'s':>8}{'fps':>8}{'x bare':>8}")
+    # CPU time (this process, every thread) is the steadier figure on a shared machine
+    _, bare_wall, bare_cpu = best["bare"]
+    print(f"{'run':<36}{'images':>7}{'wall s':>8}{'fps':>7}{'x bare':>8}{'CPU s':>8}{'x bare':>8}")
     previous = None
-    for name, (images, seconds) in best.items():
-        ratio = seconds / bare_s
-        extra = "" if previous is None or name == "bare" else f"  (+{seconds / previous - 1:.1%})"
-        print(f"{name:<40}{images:>7}{seconds:>8.2f}{images / seconds:>8.1f}{ratio:>8.2f}{extra}")
+    for name, (images, wall, cpu) in best.items():
+        extra = "" if previous is None or name == "bare" else f"  (+{cpu / previous - 1:.1%} CPU)"
+        print(
+            f"{name:<36}{int(images):>7}{wall:>8.2f}{images / wall:>7.1f}{wall / bare_wall:>8.2f}"
+            f"{cpu:>8.2f}{cpu / bare_cpu:>8.2f}{extra}"
+        )
         if name != "bare":
-            previous = seconds
+            previous = cpu
     print(f"# output of the last run: {size_mb:.1f} MB")
 
 

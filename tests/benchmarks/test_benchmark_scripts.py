@@ -32,7 +32,7 @@ def test_pipeline_bare_loop_reads_every_image() -> None:
         import pipeline as bench
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
-    images, seconds = bench.bare_loop(ROOT / "sample_logs" / "corridor.mcap")
+    images, seconds, _cpu = bench.bare_loop(ROOT / "sample_logs" / "corridor.mcap")
     assert images == 100
     assert seconds > 0
     assert bench.method_sets()[0] == ("rational",)
