@@ -95,6 +95,8 @@ class RunConfig:
             ``None`` for a pose topic.
         intrinsics_path: ROS camera_calibration or Kalibr camchain YAML giving the camera
             model (CameraInfo is then not needed), or ``None``.
+        on_corrupt: ``stop`` (a damaged log is an error) or ``skip`` (read what is
+            readable of a damaged MCAP and count what was lost).
     """
 
     input_path: Path
@@ -112,8 +114,11 @@ class RunConfig:
     pose_sigma: tuple[float, float] | None = None
     pose_tf: tuple[str, str] | None = None
     intrinsics_path: Path | None = None
+    on_corrupt: str = "stop"
 
     def __post_init__(self) -> None:
+        if self.on_corrupt not in ("stop", "skip"):
+            raise ConfigError(f"--on-corrupt must be stop or skip, got {self.on_corrupt!r}")
         if not self.methods:
             raise ConfigError("at least one --method is needed")
         if len(set(self.methods)) != len(self.methods):

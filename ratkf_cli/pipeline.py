@@ -447,7 +447,9 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
     """
     started = time.perf_counter()
     summary = RunSummary(str(config.input_path), str(config.output_path))
-    with open_log(config.input_path) as log:
+    with open_log(config.input_path, config.on_corrupt) as log:
+        for loss in log.losses:
+            summary.skip(loss.reason, loss.detail)
         topics = select_topics(
             log.topics(),
             str(config.input_path),

@@ -129,6 +129,14 @@ Examples:
     show_default=True,
     help="Largest gap (s) between two poses to interpolate across.",
 )
+@click.option(
+    "--on-corrupt",
+    type=click.Choice(["stop", "skip"]),
+    default="stop",
+    show_default=True,
+    help="A damaged log: stop with an error, or (bare MCAP) read what is readable and "
+    "report the lost bytes and chunks in the summary.",
+)
 @click.option("--no-copy-input", is_flag=True, help="Do not copy the input topics.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
@@ -218,6 +226,7 @@ JOB_OPTION_NAMES = (
     "max_features",
     "map_every",
     "max_pose_gap",
+    "on_corrupt",
     "no_copy_input",
 )
 
@@ -242,6 +251,7 @@ def build_run_config(
     map_every: int,
     max_pose_gap: float,
     no_copy_input: bool,
+    on_corrupt: str = "stop",
 ) -> RunConfig:
     """The frozen run configuration from parsed command-line options (see ``ratkf run``)."""
     return RunConfig(
@@ -265,6 +275,7 @@ def build_run_config(
         pose_sigma=parse_pose_sigma(pose_sigma) if pose_sigma is not None else None,
         pose_tf=parse_pose_tf(pose_tf) if pose_tf is not None else None,
         intrinsics_path=intrinsics,
+        on_corrupt=on_corrupt,
     )
 
 

@@ -17,10 +17,12 @@ from typing import Any
 
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import LogBackend, topics_from_channels
+from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
+from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
 from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 
-__all__ = ["DEFAULT_TYPESTORE", "Log", "open_log"]
+__all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _ROSBAG_MAGIC = b"#ROSBAG V2.0\n"
@@ -56,9 +58,10 @@ class Log:
         backend: the container reader.
     """
 
-    def __init__(self, backend: LogBackend) -> None:
+    def __init__(self, backend: LogBackend, corrupt_hint: str = "") -> None:
         self._backend = backend
         self.path = backend.path
+        self._corrupt_hint = corrupt_hint
 
     # -- context manager ------------------------------------------------------------------
     def __enter__(self) -> Log:
@@ -92,6 +95,11 @@ class Log:
         """Problems found while opening that do not stop reading (e.g. the typestore
         used for a rosbag2 without definitions), one line each."""
         return self._backend.warnings
+
+    @property
+    def losses(self) -> tuple[Loss, ...]:
+        """Data that could not be read (``on_corrupt="skip"`` on a damaged MCAP), else ()."""
+        return self._backend.losses if isinstance(self._backend, RecoveringMcapBackend) else ()
 
     @property
     def start_ns(self) -> int:
@@ -131,8 +139,16 @@ class Log:
 
         Args:
             topics: restrict to these topics; ``None`` for every topic.
+
+        Raises:
+            LogReadError: the log is damaged past the messages already given.
         """
-        return self._backend.messages(topics)
+        try:
+            yield from self._backend.messages(topics)
+        except LogReadError as err:
+            if not self._corrupt_hint:
+                raise
+            raise LogReadError(f"{err}{self._corrupt_hint}") from err
 
     def decode(self, msg: RawMessage) -> Any:
         """Deserialise a raw message: a rosbags object for ROS messages (ROS 1 and ROS 2
@@ -152,13 +168,23 @@ class Log:
         return self._backend.to_cdr(msg)
 
 
-def open_log(path: str | Path) -> Log:
+#: What to do with a damaged log: stop with an error, or skip what cannot be read.
+ON_CORRUPT = ("stop", "skip")
+
+_SKIP_HINT = " (use --on-corrupt skip to read what is readable)"
+
+
+def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
     """Open a log for reading.
 
     Args:
         path: a ROS 1 ``.bag`` (uncompressed, bz2 or lz4 chunks), a rosbag2 directory
             (sqlite3 or MCAP storage), a bare ``.db3``, or a bare ``.mcap`` (ros2msg/CDR,
             ros1msg, protobuf or JSON schemas).
+        on_corrupt: ``stop``: a damaged file raises :class:`LogReadError` (at open or when
+            the damage is reached); ``skip``: a bare MCAP file is streamed in recovery
+            mode (bad chunks skipped, a damaged tail dropped, every loss in
+            :attr:`Log.losses`). Other containers have no recovery mode: they stop.
 
     Returns:
         An open :class:`Log` (a context manager).
@@ -167,6 +193,8 @@ def open_log(path: str | Path) -> Log:
         LogReadError: missing, empty, unreadable, unindexed or unsupported file, naming
             the path.
     """
+    if on_corrupt not in ON_CORRUPT:
+        raise ValueError(f"on_corrupt must be one of {ON_CORRUPT}, got {on_corrupt!r}")
     p = Path(path)
     _check_path(p)
     if p.is_file() and p.suffix != ".bag" and _has_magic(p, _ROSBAG_MAGIC):
@@ -174,9 +202,13 @@ def open_log(path: str | Path) -> Log:
             f"{p}: is a ROS 1 bag but its name does not end in .bag (rename it to read it)"
         )
     if p.is_file() and _has_magic(p, _MCAP_MAGIC):
-        from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
-
-        # rosbags recognises an MCAP by its .mcap suffix and reads only ros2 CDR
-        if p.suffix != ".mcap" or not is_plain_ros2_mcap(p):
-            return Log(McapBackend(p))
+        if on_corrupt == "skip":
+            return Log(RecoveringMcapBackend(p))
+        try:
+            # rosbags recognises an MCAP by its .mcap suffix and reads only ros2 CDR
+            if p.suffix != ".mcap" or not is_plain_ros2_mcap(p):
+                return Log(McapBackend(p), corrupt_hint=_SKIP_HINT)
+            return Log(RosbagsBackend(p), corrupt_hint=_SKIP_HINT)
+        except LogReadError as err:
+            raise LogReadError(f"{err}{_SKIP_HINT}") from err
     return Log(RosbagsBackend(p))

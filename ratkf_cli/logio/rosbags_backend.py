@@ -29,7 +29,21 @@ def _open_error(path: Path, err: Exception) -> LogReadError:
             f"{path}: ROS 1 bag is not indexed (recording interrupted?); "
             f"run 'rosbag reindex {path.name}' first"
         )
+    if "index looks damaged" in text:
+        return LogReadError(
+            f"{path}: ROS 1 bag index is damaged or the file is truncated ({text}); "
+            f"'rosbag reindex {path.name}' rebuilds it from the readable chunks"
+        )
     return LogReadError(f"{path}: cannot open log: {text}")
+
+
+#: Modules whose exceptions mean damaged input (sqlite through apsw or sqlite3,
+#: compression, MCAP records), not a bug of ratkf.
+_READ_LIBRARIES = ("rosbags", "mcap", "zstandard", "lz4", "backports", "apsw", "sqlite3", "bz2")
+
+
+def _is_library_error(err: Exception) -> bool:
+    return type(err).__module__.startswith(_READ_LIBRARIES)
 
 
 class RosbagsBackend:
@@ -52,6 +66,10 @@ class RosbagsBackend:
                 self._reader = AnyReader([path], default_typestore=get_typestore(DEFAULT_TYPESTORE))
                 self._reader.open()
         except (AnyReaderError, OSError, ValueError, KeyError) as err:
+            raise _open_error(path, err) from err
+        except Exception as err:
+            if not _is_library_error(err):
+                raise
             raise _open_error(path, err) from err
         self._by_topic: dict[str, list[Connection]] = {}
         self._ros1: Ros1ToCdr | None = None
@@ -177,7 +195,7 @@ class RosbagsBackend:
                 f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
             ) from err
         except Exception as err:
-            if type(err).__module__.startswith(("rosbags", "mcap", "zstandard", "lz4")):
+            if _is_library_error(err):
                 raise LogReadError(
                     f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
                 ) from err

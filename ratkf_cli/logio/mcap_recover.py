@@ -1,0 +1,193 @@
+"""Read what is readable of a damaged bare MCAP file (``--on-corrupt skip``).
+
+Like ``mcap recover``: the file is streamed record by record without its summary; a
+chunk whose CRC or compression is broken is skipped whole, and reading stops at the
+first record that cannot be read (a truncated or garbled tail). Every loss is reported
+with its byte range and log times, so no data disappears silently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from ratkf_cli.errors import LogReadError
+from ratkf_cli.logio.backend import Ros1ToCdr
+from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
+from ratkf_cli.logio.records import RawMessage
+
+__all__ = ["Loss", "RecoveringMcapBackend"]
+
+
+@dataclass(frozen=True, slots=True)
+class Loss:
+    """Data that could not be read.
+
+    Attributes:
+        reason: ``mcap_bad_chunk`` (one chunk skipped) or ``mcap_truncated`` (the tail
+            from ``start_byte`` on could not be read).
+        detail: one line naming the file, the byte range and the log times around it.
+    """
+
+    reason: str
+    detail: str
+
+
+def _decode_error(err: Exception) -> bool:
+    """Whether ``err`` comes from reading damaged MCAP bytes (not from a bug of ours)."""
+    return isinstance(err, (ValueError, KeyError, EOFError, OSError, MemoryError)) or type(
+        err
+    ).__module__.startswith(("mcap", "zstandard", "lz4", "backports", "struct"))
+
+
+class RecoveringMcapBackend(McapBackend):
+    """A damaged bare MCAP read in recovery mode (see the module docstring).
+
+    Args:
+        path: the MCAP file; it must at least start with the MCAP magic.
+
+    Raises:
+        LogReadError: not an MCAP file (bad magic), or nothing readable at all.
+    """
+
+    def __init__(self, path: Path) -> None:  # noqa: D107 - documented on the class
+        self.path = path
+        self._warnings: list[str] = []
+        self._losses: list[Loss] = []
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._counts: dict[int, int] = {}
+        self._count = self._start = self._end = 0
+        self._profile = ""
+        self._decoders = {}
+        self._stores = {}
+        self._ros1 = Ros1ToCdr()
+        self._size = path.stat().st_size
+        try:
+            self._file: IO[bytes] = path.open("rb")
+        except OSError as err:
+            raise LogReadError(f"{path}: cannot read: {err.strerror}") from err
+        self._read_summary()
+        for message in self._stream(scan=True):
+            cid = message.channel_id
+            self._counts[cid] = self._counts.get(cid, 0) + 1
+            t = int(message.log_time)
+            self._start = t if self._count == 0 else min(self._start, t)
+            self._end = max(self._end, t)
+            self._count += 1
+        if self._losses:
+            self._warnings.append(
+                f"{path}: damaged MCAP read in recovery mode; "
+                + "; ".join(loss.detail for loss in self._losses)
+            )
+
+    def _read_summary(self) -> None:
+        """Schemas and channels from the summary section, when the end of the file is intact
+        (a damaged chunk then loses only its messages, not the channels it declared)."""
+        try:
+            summary = make_reader(self._file).get_summary()
+        except Exception as err:
+            if not _decode_error(err):
+                raise
+            return
+        if summary is not None:
+            self._schemas.update(summary.schemas)
+            self._channels.update(summary.channels)
+
+    @property
+    def losses(self) -> tuple[Loss, ...]:
+        """What could not be read, in file order."""
+        return tuple(self._losses)
+
+    def _stream(self, scan: bool) -> Iterator[Message]:
+        """Messages in file order (each chunk's messages sorted by log time)."""
+        self._file.seek(0)
+        reader = StreamReader(
+            self._file, emit_chunks=True, validate_crcs=False, record_size_limit=self._size
+        )
+        records = reader.records
+        last_ns = 0
+        while True:
+            start = self._file.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except Exception as err:
+                if not _decode_error(err):
+                    raise
+                if start == 0:
+                    raise LogReadError(f"{self.path}: not an MCAP file: {err}") from err
+                if scan:
+                    self._losses.append(
+                        Loss(
+                            "mcap_truncated",
+                            f"{self.path}: bytes {start} to {self._size} unreadable "
+                            f"({self._size - start} bytes after log time {last_ns} ns): "
+                            f"{err or type(err).__name__}",
+                        )
+                    )
+                return
+            if isinstance(record, Header) and scan:
+                self._profile = str(record.profile)
+            elif isinstance(record, Schema) and scan:
+                self._schemas[record.id] = record
+            elif isinstance(record, Channel) and scan:
+                self._channels[record.id] = record
+            elif isinstance(record, Message):
+                last_ns = int(record.log_time)
+                yield record
+            elif isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as err:
+                    if not _decode_error(err):
+                        raise
+                    if scan:
+                        self._losses.append(
+                            Loss(
+                                "mcap_bad_chunk",
+                                f"{self.path}: chunk at bytes {start} to {self._file.tell()} "
+                                f"skipped (log times {record.message_start_time} to "
+                                f"{record.message_end_time} ns): {err or type(err).__name__}",
+                            )
+                        )
+                    continue
+                messages = []
+                for item in inner:
+                    if isinstance(item, Schema) and scan:
+                        self._schemas[item.id] = item
+                    elif isinstance(item, Channel) and scan:
+                        self._channels[item.id] = item
+                    elif isinstance(item, Message):
+                        messages.append(item)
+                messages.sort(key=lambda m: m.log_time)
+                for message in messages:
+                    last_ns = int(message.log_time)
+                    yield message
+            elif isinstance(record, (DataEnd, Footer)):
+                return
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """Stream the readable messages (``topics``: restrict to these)."""
+        wanted = None if topics is None else set(topics)
+        for message in self._stream(scan=False):
+            channel = self._channels.get(message.channel_id)
+            if channel is None or (wanted is not None and channel.topic not in wanted):
+                continue
+            yield RawMessage(
+                topic=channel.topic,
+                msgtype=_msgtype(self._schemas.get(channel.schema_id)),
+                log_time_ns=int(message.log_time),
+                data=bytes(message.data),
+                serialization=channel.message_encoding,
+                channel_id=channel.id,
+                publish_time_ns=int(message.publish_time),
+                sequence=int(message.sequence),
+            )

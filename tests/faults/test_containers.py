@@ -1,0 +1,146 @@
+"""Damaged containers: ``--on-corrupt stop`` gives one ``Error:`` line, ``skip`` uses every
+readable message and says how many bytes or chunks were lost and where."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+
+from ratkf_cli.cli import main
+
+FAST = ["--max-features", "50", "--no-copy-input"]
+
+
+def _run(log: Path, tmp_path: Path, *flags: str) -> tuple[int, str]:
+    out = tmp_path / "o.mcap"
+    result = CliRunner().invoke(main, ["run", str(log), "-o", str(out), "--force", *FAST, *flags])
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    if result.exit_code != 0:
+        assert not out.exists() and not Path(f"{out}.partial").exists()
+    return result.exit_code, result.output
+
+
+def _one_error(output: str) -> str:
+    lines = output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), output
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def mcap_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("mcap") / "log.mcap"
+    result = CliRunner().invoke(main, ["simulate", str(out), "--seconds", "4"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.9, 0.99])
+def test_truncated_mcap(mcap_log: Path, tmp_path: Path, fraction: float) -> None:
+    data = mcap_log.read_bytes()
+    cut = int(len(data) * fraction)
+    log = tmp_path / "cut.mcap"
+    log.write_bytes(data[:cut])
+    code, output = _run(log, tmp_path)
+    assert code == 1
+    line = _one_error(output)
+    assert str(log) in line and "--on-corrupt skip" in line
+    code, output = _run(log, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["skipped"]["mcap_truncated"] == 1
+    assert f"to {cut} unreadable" in summary["first_skip"]["mcap_truncated"]
+    # whole chunks (about 1 MB, a dozen images here) are lost with a damaged tail
+    assert 0 < summary["images_processed"] < 40
+
+
+def _chunk_offsets(path: Path) -> list[tuple[int, int]]:
+    """(start, length) of every chunk record's compressed data."""
+    offsets = []
+    with path.open("rb") as f:
+        data = f.read()
+    with path.open("rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                start = data.find(record.data[:64])
+                offsets.append((start, len(record.data)))
+    return offsets
+
+
+def test_chunk_with_a_bad_crc(mcap_log: Path, tmp_path: Path) -> None:
+    data = bytearray(mcap_log.read_bytes())
+    chunks = _chunk_offsets(mcap_log)
+    assert len(chunks) >= 2
+    start, length = chunks[1]  # not the first: it holds the one /tf_static message
+    data[start + length // 2] ^= 0x55
+    log = tmp_path / "crc.mcap"
+    log.write_bytes(bytes(data))
+    code, output = _run(log, tmp_path)
+    assert code == 1 and str(log) in _one_error(output)
+    code, output = _run(log, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["skipped"]["mcap_bad_chunk"] == 1
+    assert summary["images_processed"] > 0
+
+
+def test_bad_magic(mcap_log: Path, tmp_path: Path) -> None:
+    data = bytearray(mcap_log.read_bytes())
+    data[1:4] = b"XYZ"
+    log = tmp_path / "magic.mcap"
+    log.write_bytes(bytes(data))
+    for flags in ([], ["--on-corrupt", "skip"]):
+        code, output = _run(log, tmp_path, *flags)
+        assert code == 1
+        assert str(log) in _one_error(output)
+
+
+@pytest.fixture(scope="module")
+def ros1_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bag") / "log.bag"
+    result = CliRunner().invoke(main, ["simulate", str(out), "--seconds", "2", "--format", "bag"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_ros1_bag_truncated_mid_chunk(ros1_bag: Path, tmp_path: Path) -> None:
+    data = ros1_bag.read_bytes()
+    log = tmp_path / "cut.bag"
+    log.write_bytes(data[: len(data) // 2])
+    for flags in ([], ["--on-corrupt", "skip"]):
+        code, output = _run(log, tmp_path, *flags)
+        assert code == 1
+        line = _one_error(output)
+        assert str(log) in line and "reindex" in line
+
+
+@pytest.fixture(scope="module")
+def rosbag2_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("r2") / "bag"
+    result = CliRunner().invoke(main, ["simulate", str(out), "--seconds", "2", "--format", "db3"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_rosbag2_missing_storage_file(rosbag2_dir: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_dir, bag)
+    for p in bag.glob("*.db3"):
+        p.unlink()
+    code, output = _run(bag, tmp_path)
+    assert code == 1 and str(bag) in _one_error(output)
+
+
+def test_rosbag2_broken_metadata(rosbag2_dir: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_dir, bag)
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text()[:200] + "\n  : - [ broken")
+    code, output = _run(bag, tmp_path)
+    assert code == 1 and str(bag) in _one_error(output)
