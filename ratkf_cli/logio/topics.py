@@ -65,6 +65,17 @@ def _names(topics: Sequence[TopicInfo]) -> str:
     return ", ".join(t.topic for t in topics) or "none"
 
 
+def _is_depth_topic(topic: str) -> bool:
+    """REP 118 depth images live under a ``depth`` namespace (``/camera/depth/image_raw``)."""
+    return any("depth" in part for part in topic.lower().split("/"))
+
+
+def _without_depth(images: list[TopicInfo]) -> list[TopicInfo]:
+    """Drop depth image topics from the camera candidates when a non-depth one exists."""
+    colour = [t for t in images if not _is_depth_topic(t.topic)]
+    return colour if colour else images
+
+
 def _pick(
     kind: str,
     candidates: list[TopicInfo],
@@ -140,6 +151,8 @@ def select_topics(
     images = [t for t in usable if t.msgtype in IMAGE_TYPES]
     infos = [t for t in usable if t.msgtype in CAMERA_INFO_TYPES]
     poses = [t for t in usable if t.msgtype in POSE_TYPES]
+    if camera_topic is None:
+        images = _without_depth(images)
     image = _pick("camera image", images, camera_topic, "--camera-topic", path, topics)
     info = _camera_info_for(image.topic, infos) if need_camera_info else None
     if info is None and need_camera_info:

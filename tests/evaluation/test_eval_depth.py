@@ -23,7 +23,7 @@ def depth_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     log = d / "rgbd.mcap"
     simulate(SimulateConfig(out=log, scenario=CorridorScenario(seconds=4.0), depth=True))
     out = d / "out.mcap"
-    args = ["run", str(log), "-o", str(out), "--camera-topic", "/camera/image_raw/compressed"]
+    args = ["run", str(log), "-o", str(out)]
     args += ["--init-depth", "10", "--method", "ekf", "--method", "rational", "--quiet"]
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
