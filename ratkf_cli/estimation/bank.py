@@ -21,7 +21,13 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
-from ratkf_cli.estimation.update import StepResult, batch_update
+from ratkf_cli.estimation.scratch import scratch
+from ratkf_cli.estimation.update import (
+    ComponentStep,
+    StepResult,
+    batch_update,
+    batch_update_components,
+)
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
@@ -30,6 +36,12 @@ __all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
 METHODS: tuple[str, ...] = ("ekf", "rational")
 
 _INITIAL_CAPACITY = 256
+
+#: Rows of the (9, capacity) covariance storage (flat 3×3 index) holding the upper
+#: triangle P00 P01 P02 P11 P12 P22 (the component order of ``batch_update_components``).
+_UPPER = (0, 1, 2, 4, 5, 8)
+#: The lower-triangle rows and the upper-triangle component each mirrors.
+_MIRROR = ((3, 1), (6, 2), (7, 4))
 
 
 def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:
@@ -109,23 +121,42 @@ class LandmarkFilterBank:
                 arr[:n] = old[:n]
             return arr
 
+        def grow_rows(old: NDArray[Any] | None, rows: int) -> NDArray[Any]:
+            arr: NDArray[Any] = np.zeros((rows, capacity))
+            if old is not None:
+                arr[:, :n] = old[:, :n]
+            return arr
+
+        # Positions, covariances and anchors are stored as component rows ((3, capacity),
+        # (9, capacity)), the layout of the element-wise update: gathering and scattering
+        # a batch is then a few 1-D takes and puts. ``_x``, ``_P``, ``_anchor_center`` and
+        # ``_anchor_axis`` are (capacity, 3) / (capacity, 3, 3) views of the same memory.
+        self._xc: NDArray[np.float64] = grow_rows(None if first else self._xc, 3)
+        self._Pc: NDArray[np.float64] = grow_rows(None if first else self._Pc, 9)
+        self._anchor_center_c: NDArray[np.float64] = grow_rows(
+            None if first else self._anchor_center_c, 3
+        )
+        self._anchor_axis_c: NDArray[np.float64] = grow_rows(
+            None if first else self._anchor_axis_c, 3
+        )
+        self._x: NDArray[np.float64] = self._xc.T
+        self._P: NDArray[np.float64] = self._Pc.reshape(3, 3, capacity).transpose(2, 0, 1)
+        self._anchor_center: NDArray[np.float64] = self._anchor_center_c.T
+        self._anchor_axis: NDArray[np.float64] = self._anchor_axis_c.T
         self._ids: NDArray[np.uint64] = grow(None if first else self._ids, (), np.uint64)
-        self._x: NDArray[np.float64] = grow(None if first else self._x, (3,), np.float64)
-        self._P: NDArray[np.float64] = grow(None if first else self._P, (3, 3), np.float64)
         self._status: NDArray[np.uint8] = grow(None if first else self._status, (), np.uint8)
         self._sightings: NDArray[np.uint32] = grow(
-            None if first else self._sightings, (), np.uint32)
+            None if first else self._sightings, (), np.uint32
+        )
         self._updates: NDArray[np.uint32] = grow(None if first else self._updates, (), np.uint32)
         self._first_stamp_ns: NDArray[np.int64] = grow(
-            None if first else self._first_stamp_ns, (), np.int64)
+            None if first else self._first_stamp_ns, (), np.int64
+        )
         self._first_uv: NDArray[np.float32] = grow(
-            None if first else self._first_uv, (2,), np.float32)
+            None if first else self._first_uv, (2,), np.float32
+        )
         self._last_r: NDArray[np.float64] = grow(None if first else self._last_r, (), np.float64)
         self._nis: NDArray[np.float64] = grow(None if first else self._nis, (), np.float64)
-        self._anchor_center: NDArray[np.float64] = grow(
-            None if first else self._anchor_center, (3,), np.float64)
-        self._anchor_axis: NDArray[np.float64] = grow(
-            None if first else self._anchor_axis, (3,), np.float64)
 
     def _reserve(self, extra: int) -> None:
         need = self._n + extra
@@ -185,6 +216,75 @@ class LandmarkFilterBank:
             anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
             pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
         )
+
+    def _step_store(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> StepResult | ComponentStep:
+        """Update the landmarks in ``rows`` and store their new state.
+
+        A subclass that overrides :meth:`_step` gets its result stored here; the Cartesian
+        methods of this class take the component fast path (:meth:`_step_components`).
+        """
+        if type(self)._step is LandmarkFilterBank._step:
+            return self._step_components(rows, z, K, pose)
+        res = self._step(rows, z, K, pose)
+        self._x[rows] = res.positions_xyz
+        self._P[rows] = res.covariances
+        return res
+
+    def _step_components(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> ComponentStep:
+        """:meth:`_step` and the store on component rows: 1-D takes, one update, 1-D puts."""
+        M = rows.shape[0]
+        g = scratch("bank-gather", 18, M)
+        for k in range(3):
+            np.take(self._xc[k], rows, out=g[k], mode="clip")
+            np.take(self._anchor_center_c[k], rows, out=g[11 + k], mode="clip")
+            np.take(self._anchor_axis_c[k], rows, out=g[14 + k], mode="clip")
+        for k, c in enumerate(_UPPER):
+            np.take(self._Pc[c], rows, out=g[3 + k], mode="clip")
+        g[9:11] = z.T
+        var_px = None
+        drift = float(self.params.tracker_drift_px)
+        if drift != 0.0:  # σ² + (δ k)², k = sightings − 1   (noise.pixel_variance)
+            var_px = g[17]
+            np.subtract(np.take(self._sightings, rows), 1, out=var_px)
+            var_px *= drift
+            np.square(var_px, out=var_px)
+            var_px += float(self.params.pixel_sigma_px) ** 2
+        n_updates = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        out = scratch("bank-store", 9, M)
+        res = batch_update_components(
+            g[0:3],
+            g[3:9],
+            g[9:11],
+            K,
+            pose,
+            self.params,
+            rational=self._rational,
+            n_updates=n_updates,
+            anchor_center_c=g[11:14],
+            anchor_axis_c=g[14:17],
+            pixel_var_px2=var_px,
+            x_out=out[0:3],
+            P_out=out[3:9],
+        )
+        for k in range(3):
+            self._xc[k][rows] = out[k]
+        for k, c in enumerate(_UPPER):
+            self._Pc[c][rows] = out[3 + k]
+        for c, k in _MIRROR:
+            self._Pc[c][rows] = out[3 + k]
+        return res
 
     def _positions_covariances(
         self, rows: NDArray[np.intp]
@@ -324,9 +424,7 @@ class LandmarkFilterBank:
             check_pose(pose)
             return _empty_batch()
 
-        res = self._step(rows, z if keep.shape[0] == m else np.take(z, keep, axis=0), K, pose)
-        self._x[rows] = res.positions_xyz
-        self._P[rows] = res.covariances
+        res = self._step_store(rows, z if keep.shape[0] == m else np.take(z, keep, axis=0), K, pose)
         applied_rows = rows[res.applied]
         self._updates[applied_rows] += 1
         self._last_r[applied_rows] = res.r[res.applied]
@@ -431,4 +529,3 @@ def _empty_batch() -> UpdateBatch:
         sigma_depth=np.empty(0),
         flags=np.empty(0, dtype=np.uint8),
     )
-

@@ -14,6 +14,9 @@ def rational_coefficients(
     denom: ArrayLike,
     step_numer: ArrayLike,
     step_denom: ArrayLike,
+    *,
+    out: NDArray[np.float64] | None = None,
+    work: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> NDArray[np.float64]:
     """Correction coefficient ``r_i = min(1, τ_i)`` of one observed coordinate (eq. 12, 15).
 
@@ -46,10 +49,28 @@ def rational_coefficients(
         denom: denominator ``D`` at the prior state (metres for a camera: the depth).
         step_numer: change of the numerator along the full step ``s``.
         step_denom: change of the denominator along the full step ``s``.
+        out: with ``work``, float64 arrays of the broadcast shape: the coefficients are
+            written into ``out`` and ``work`` (two arrays) is overwritten, nothing is
+            allocated (the hot path of the filter banks). The values are the same.
+        work: see ``out``.
 
     Returns:
-        float64 coefficients in ``(0, 1]``, broadcast shape of the arguments.
+        float64 coefficients in ``(0, 1]``, broadcast shape of the arguments (``out``
+        when given).
     """
+    if out is not None and work is not None:
+        num, den = work
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            np.multiply(z, denom, out=num)  # τ_i = (z_i D − N_i) / (dN_i − z_i dD)
+            np.subtract(num, numer, out=num)
+            np.multiply(z, step_denom, out=den)
+            np.subtract(step_numer, den, out=den)
+            np.divide(num, den, out=num)
+        out.fill(1.0)
+        positive = np.greater(num, 0.0)
+        positive &= np.less(num, 1.0)
+        np.copyto(out, num, where=positive)  # NaN compares False: 1
+        return out
     z_a = np.asarray(z, dtype=np.float64)
     d = np.asarray(denom, dtype=np.float64)
     dd = np.asarray(step_denom, dtype=np.float64)

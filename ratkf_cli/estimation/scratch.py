@@ -1,0 +1,70 @@
+"""Reused work arrays for the element-wise filter kernels (one set per thread).
+
+The vectorised updates evaluate a few hundred element-wise operations on ``(M,)``
+component arrays. Written as plain expressions, each operation allocates a fresh
+``8 M``-byte array; at ``M = 10⁴`` (80 kB, below glibc's mmap threshold) the heap grows
+and is trimmed back to the OS again and again, and the page faults cost more than the
+arithmetic (measured: about half the update time). The kernels therefore write into
+arrays from :func:`scratch` (``out=`` arithmetic), which are allocated once per thread
+and reused for every later call; only the arrays handed back to the caller are new.
+
+Batches are processed in chunks of at most :data:`CHUNK` landmarks, so the work arrays
+stay bounded (a few MB) whatever the batch size.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["CHUNK", "Rows", "chunks", "scratch"]
+
+#: Largest number of landmarks one kernel call works on (the work arrays are sized by it).
+CHUNK = 16384
+
+_local = threading.local()
+
+
+def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any]:
+    """A C-contiguous ``(rows, m)`` array reused by every call with the same ``key``.
+
+    The content is undefined. Two arrays from the same ``key`` alias each other, so a
+    kernel uses one key for itself and never calls another kernel with the same key while
+    its arrays are live. One set of buffers per thread.
+    """
+    pool: dict[tuple[str, str], NDArray[Any]] | None = getattr(_local, "pool", None)
+    if pool is None:
+        pool = _local.pool = {}
+    dt = np.dtype(dtype)
+    need = rows * m
+    buf = pool.get((key, dt.str))
+    if buf is None or buf.shape[0] < need:
+        buf = np.empty(max(need, 1), dtype=dt)
+        pool[(key, dt.str)] = buf
+    return buf[:need].reshape(rows, m)
+
+
+class Rows:
+    """Hands out the rows of a scratch array one by one (``next_row()``)."""
+
+    __slots__ = ("_arr", "_i")
+
+    def __init__(self, arr: NDArray[Any]) -> None:
+        self._arr = arr
+        self._i = 0
+
+    def __call__(self) -> NDArray[Any]:
+        """The next unused row (a contiguous ``(m,)`` view)."""
+        row = self._arr[self._i]
+        self._i += 1
+        return row
+
+
+def chunks(m: int) -> list[slice]:
+    """Slices of at most :data:`CHUNK` of ``range(m)`` (one empty slice when ``m == 0``)."""
+    if m <= CHUNK:
+        return [slice(0, m)]
+    return [slice(s, min(s + CHUNK, m)) for s in range(0, m, CHUNK)]
