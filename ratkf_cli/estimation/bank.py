@@ -278,13 +278,17 @@ class LandmarkFilterBank:
             x_out=out[0:3],
             P_out=out[3:9],
         )
+        self._scatter_components(rows, out)
+        return res
+
+    def _scatter_components(self, rows: NDArray[np.intp], out: NDArray[np.float64]) -> None:
+        """Store ``out`` (``(9, M)``: 3 state rows, 6 upper-triangle rows) into ``rows``."""
         for k in range(3):
             self._xc[k][rows] = out[k]
         for k, c in enumerate(_UPPER):
             self._Pc[c][rows] = out[3 + k]
         for c, k in _MIRROR:
             self._Pc[c][rows] = out[3 + k]
-        return res
 
     def _positions_covariances(
         self, rows: NDArray[np.intp]

@@ -31,12 +31,20 @@ from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.rational import rational_coefficients
 from ratkf_cli.estimation.records import (
-    FLAG_CHEIRALITY_GUARD,
-    FLAG_CORRECTED,
-    FLAG_GATED,
     FLAG_NEGATIVE_DEPTH,
 )
-from ratkf_cli.estimation.update import StepResult
+from ratkf_cli.estimation.scratch import Rows, chunks, scratch
+from ratkf_cli.estimation.update import (
+    _FULL,
+    _UPPER,
+    ComponentStep,
+    StepResult,
+    _lin2,
+    _lin3,
+    apply_step,
+    kalman_gain,
+    pose_noise,
+)
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["IdpFilterBank", "idp_batch_update", "idp_to_xyz", "xyz_to_idp"]
@@ -140,33 +148,103 @@ def idp_batch_update(
         ``covariances`` hold the stored ``y`` and its covariance (not Cartesian);
         ``depth_*`` and ``sigma_depth`` are Cartesian depths in the current camera.
     """
+    y_a = np.asarray(y, dtype=np.float64)
+    M = y_a.shape[0]
+    P_a = np.asarray(Py, dtype=np.float64).reshape(M, 9)
+    step = idp_batch_update_components(
+        np.ascontiguousarray(y_a.T),
+        np.ascontiguousarray(P_a[:, _UPPER].T),
+        np.ascontiguousarray(np.asarray(R0, dtype=np.float64).reshape(M, 9).T),
+        np.ascontiguousarray(np.asarray(c0, dtype=np.float64).T),
+        np.ascontiguousarray(np.asarray(z_px, dtype=np.float64).T),
+        K,
+        pose,
+        params,
+        rational=rational,
+        n_updates=n_updates,
+        pixel_var_px2=pixel_var_px2,
+    )
+    return StepResult(
+        positions_xyz=np.ascontiguousarray(step.state_xyz.T),
+        covariances=np.ascontiguousarray(step.state_cov[_FULL].T).reshape(M, 3, 3),
+        applied=step.applied,
+        diverged=step.diverged,
+        innovation=step.innovation,
+        nis=step.nis,
+        r_dims=step.r_dims,
+        r=step.r,
+        depth_before=step.depth_before,
+        depth_after=step.depth_after,
+        sigma_depth=step.sigma_depth,
+        flags=step.flags,
+    )
+
+
+def idp_batch_update_components(
+    yc: NDArray[np.float64],
+    Pc: NDArray[np.float64],
+    R0c: NDArray[np.float64],
+    c0c: NDArray[np.float64],
+    zc: NDArray[np.float64],
+    K: NDArray[np.float64],
+    pose: CameraPose,
+    params: FilterParams,
+    *,
+    rational: bool,
+    n_updates: NDArray[np.integer] | None = None,
+    pixel_var_px2: NDArray[np.float64] | None = None,
+    y_out: NDArray[np.float64] | None = None,
+    P_out: NDArray[np.float64] | None = None,
+) -> ComponentStep:
+    """:func:`idp_batch_update` on component rows (the storage layout of the bank).
+
+    Args:
+        yc: ``(3, M)`` rows ``α, β, ρ``; ``Pc``: ``(6, M)`` upper triangle of their
+            covariance (``P00 P01 P02 P11 P12 P22``).
+        R0c: ``(9, M)`` anchor rotations, row ``3 k + j`` = ``R0[k, j]``.
+        c0c: ``(3, M)`` anchor centres.
+        zc: ``(2, M)`` undistorted observed pixels.
+        K, pose, params, rational, n_updates, pixel_var_px2: as :func:`idp_batch_update`.
+        y_out: ``(3, M)`` array receiving the stored ``y`` (new when ``None``).
+        P_out: ``(6, M)`` array receiving the stored covariance (new when ``None``).
+
+    Returns:
+        A :class:`~ratkf_cli.estimation.update.ComponentStep` (state in ``y``).
+    """
+    M = yc.shape[1]
     Kc = check_intrinsics(K)
     R, t, cov, pivot = check_pose(pose)
+    out = ComponentStep(
+        state_xyz=np.empty((3, M)) if y_out is None else y_out,
+        state_cov=np.empty((6, M)) if P_out is None else P_out,
+        applied=np.empty(M, dtype=bool),
+        diverged=np.empty(M, dtype=bool),
+        innovation=np.empty((M, 2)),
+        nis=np.empty(M),
+        r_dims=np.empty((M, 2)),
+        r=np.empty(M),
+        depth_before=np.empty(M),
+        depth_after=np.empty(M),
+        sigma_depth=np.empty(M),
+        flags=np.empty(M, dtype=np.uint8),
+    )
+    var_px = None if pixel_var_px2 is None else np.asarray(pixel_var_px2, dtype=np.float64)
+    upd = None if n_updates is None else np.asarray(n_updates)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _idp_update(
-            np.asarray(y, dtype=np.float64),
-            np.asarray(Py, dtype=np.float64),
-            np.asarray(R0, dtype=np.float64),
-            np.asarray(c0, dtype=np.float64),
-            np.asarray(z_px, dtype=np.float64),
-            Kc,
-            R,
-            t,
-            cov,
-            pivot,
-            params,
-            rational,
-            n_updates,
-            pixel_var_px2,
-        )
+        for s in chunks(M):
+            _idp_chunk(
+                s, yc, Pc, R0c, c0c, zc, Kc, R, t, cov, pivot, params, rational, upd, var_px, out
+            )
+    return out
 
 
-def _idp_update(
-    y: NDArray[np.float64],
-    Py: NDArray[np.float64],
-    R0: NDArray[np.float64],
-    c0: NDArray[np.float64],
-    z: NDArray[np.float64],
+def _idp_chunk(
+    s: slice,
+    yc: NDArray[np.float64],
+    Pc: NDArray[np.float64],
+    R0c: NDArray[np.float64],
+    c0c: NDArray[np.float64],
+    zc: NDArray[np.float64],
     Kc: NDArray[np.float64],
     R: NDArray[np.float64],
     t: NDArray[np.float64],
@@ -174,166 +252,211 @@ def _idp_update(
     pivot: NDArray[np.float64],
     params: FilterParams,
     rational: bool,
-    n_updates: NDArray[np.integer] | None,
-    pixel_var_px2: NDArray[np.float64] | None,
-) -> StepResult:
-    M = y.shape[0]
-    var_px: Any = float(params.pixel_sigma_px) ** 2 if pixel_var_px2 is None else pixel_var_px2
+    n_updates_all: NDArray[np.integer] | None,
+    var_all: NDArray[np.float64] | None,
+    res: ComponentStep,
+) -> None:
+    """One chunk of :func:`idp_batch_update_components` (element-wise on ``(m,)`` rows)."""
+    m = s.stop - s.start
+    new = Rows(scratch("idp", 96, m))
+    newb = Rows(scratch("idp-bool", 14, m, np.bool_))
+    tmp, tmp2 = new(), new()
+    bt = newb()
+    y = (yc[0, s], yc[1, s], yc[2, s])
+    al, be, rho = y
+    P6 = tuple(Pc[k, s] for k in range(6))
+    R0 = [R0c[k, s] for k in range(9)]  # R0[k, j] = R0[3 k + j]
+    zu, zv = zc[0, s], zc[1, s]
+    yo = [res.state_xyz[k, s] for k in range(3)]
+    Po = [res.state_cov[k, s] for k in range(6)]
+    nis, r, depth = res.nis[s], res.r[s], res.depth_before[s]
+    applied, diverged, flags = res.applied[s], res.diverged[s], res.flags[s]
+    var_px: Any = float(params.pixel_sigma_px) ** 2 if var_all is None else var_all[s]
     KR = Kc @ R.T
-    a = R[:, 2]
-    # Element-wise on contiguous (M,) components (no stacked matmul: several times faster).
-    R0c = np.ascontiguousarray(R0.reshape(M, 9).T)  # (9, M): R0[k, j] = R0c[3 k + j]
     kr = KR.tolist()
+    a0, a1, a2 = R[:, 2].tolist()
     # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o.
     W = [
-        [kr[i][0] * R0c[j] + kr[i][1] * R0c[3 + j] + kr[i][2] * R0c[6 + j] for j in range(3)]
+        [
+            _lin3(new(), tmp, kr[i][0], R0[j], kr[i][1], R0[3 + j], kr[i][2], R0[6 + j])
+            for j in range(3)
+        ]
         for i in range(3)
     ]
-    dc = np.ascontiguousarray((c0 - t).T)  # (3, M)
-    kb = [kr[i][0] * dc[0] + kr[i][1] * dc[1] + kr[i][2] * dc[2] for i in range(3)]  # K b
-    yc = np.ascontiguousarray(y.T)
-    al, be, rho = yc[0], yc[1], yc[2]
+    dc = [np.subtract(c0c[k, s], t[k], out=new()) for k in range(3)]  # c0 − t
+    kb = [
+        _lin3(new(), tmp, kr[i][0], dc[0], kr[i][1], dc[1], kr[i][2], dc[2]) for i in range(3)
+    ]  # K b
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
     C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
-    Nu, Nv, D = (C[i][0] * al + C[i][1] * be + W[i][2] + C[i][2] * rho for i in range(3))
+    ND = []
+    for i in range(3):
+        n_i = _lin2(new(), tmp, C[i][0], al, C[i][1], be)
+        n_i += W[i][2]
+        n_i += np.multiply(C[i][2], rho, out=tmp)
+        ND.append(n_i)
+    Nu, Nv, D = ND
     # optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t)
-    a0, a1, a2 = a.tolist()
-    aR0 = [a0 * R0c[j] + a1 * R0c[3 + j] + a2 * R0c[6 + j] for j in range(3)]  # a·R0_j
-    gz_m = aR0[0] * al + aR0[1] * be + aR0[2]  # a·(R0 m)
-    ac = a0 * dc[0] + a1 * dc[1] + a2 * dc[2]
-    ok = (rho > 0.0) & (D > 0.0) & np.isfinite(D)
-    inv_rho = 1.0 / np.where(ok, rho, 1.0)
-    depth = gz_m * inv_rho + ac
-    ok &= depth > params.min_depth_m
-    inv_D = 1.0 / np.where(ok, D, 1.0)
-    hu, hv = Nu * inv_D, Nv * inv_D
+    aR0 = [_lin3(new(), tmp, a0, R0[j], a1, R0[3 + j], a2, R0[6 + j]) for j in range(3)]
+    gz_m = _lin2(new(), tmp, aR0[0], al, aR0[1], be)  # a·(R0 m)
+    gz_m += aR0[2]
+    ac = _lin3(new(), tmp, a0, dc[0], a1, dc[1], a2, dc[2])
+    ok = np.greater(rho, 0.0, out=newb())
+    ok &= np.greater(D, 0.0, out=bt)
+    ok &= np.isfinite(D, out=bt)
+    inv_rho = new()
+    inv_rho.fill(1.0)
+    np.divide(1.0, rho, out=inv_rho, where=ok)
+    np.multiply(gz_m, inv_rho, out=depth)
+    depth += ac
+    ok &= np.greater(depth, params.min_depth_m, out=bt)
+    inv_D = new()
+    inv_D.fill(1.0)
+    np.divide(1.0, D, out=inv_D, where=ok)
+    hu = np.multiply(Nu, inv_D, out=new())
+    hv = np.multiply(Nv, inv_D, out=new())
     # H = (1/D) [C1 − h_u C3; C2 − h_v C3]
-    Hu = [(C[0][j] - hu * C[2][j]) * inv_D for j in range(3)]
-    Hv = [(C[1][j] - hv * C[2][j]) * inv_D for j in range(3)]
-    Pc = np.ascontiguousarray(Py.reshape(M, 9).T)  # (9, M)
-    p = [[Pc[3 * i + j] for j in range(3)] for i in range(3)]
-    pu = [p[i][0] * Hu[0] + p[i][1] * Hu[1] + p[i][2] * Hu[2] for i in range(3)]  # P Hᵀ
-    pv = [p[i][0] * Hv[0] + p[i][1] * Hv[1] + p[i][2] * Hv[2] for i in range(3)]
-    rz00: Any = var_px
-    rz01: Any = 0.0
-    rz11: Any = var_px
+    H = []
+    for h, Ci in ((hu, C[0]), (hv, C[1])):
+        for j in range(3):
+            row = np.multiply(h, C[2][j], out=new())
+            np.subtract(Ci[j], row, out=row)
+            row *= inv_D
+            H.append(row)
+    rz = None
     if cov is not None:
         # pose noise through the Cartesian projection Jacobian H_X at X = c0 + R0 m / ρ
-        m = np.column_stack((al, be, np.ones(M)))
-        X = c0 + np.einsum("mij,mj->mi", R0, m) * inv_rho[:, None]
-        inv_DX = rho * inv_D  # 1 / D_X, D_X = D / ρ
-        HXu = (KR[0][None, :] - hu[:, None] * KR[2][None, :]) * inv_DX[:, None]
-        HXv = (KR[1][None, :] - hv[:, None] * KR[2][None, :]) * inv_DX[:, None]
-        e = X - pivot
-        Ju = np.concatenate((-HXu, np.cross(HXu, e)), axis=1)  # (M, 6) ∂h_u/∂(δt, δθ)
-        Jv = np.concatenate((-HXv, np.cross(HXv, e)), axis=1)
-        Ju_c, Jv_c = Ju @ cov, Jv @ cov
-        rz00 = var_px + (Ju_c * Ju).sum(axis=1)
-        rz01 = (Ju_c * Jv).sum(axis=1)
-        rz11 = var_px + (Jv_c * Jv).sum(axis=1)
-    s00 = Hu[0] * pu[0] + Hu[1] * pu[1] + Hu[2] * pu[2] + rz00  # S = H P Hᵀ + Rz
-    s01 = Hu[0] * pv[0] + Hu[1] * pv[1] + Hu[2] * pv[2] + rz01
-    s11 = Hv[0] * pv[0] + Hv[1] * pv[1] + Hv[2] * pv[2] + rz11
-    det = s00 * s11 - s01 * s01
-    ok &= np.isfinite(det) & (det > 0.0)
-    inv_det = 1.0 / np.where(ok, det, 1.0)
-    i00, i11, i01 = s11 * inv_det, s00 * inv_det, -s01 * inv_det
-    du = np.where(ok, z[:, 0] - hu, 0.0)  # Δ = z − h
-    dv = np.where(ok, z[:, 1] - hv, 0.0)
-    w0 = i00 * du + i01 * dv
-    w1 = i01 * du + i11 * dv
-    nis = du * w0 + dv * w1
-    sx = [pu[i] * w0 + pv[i] * w1 for i in range(3)]  # s = G Δ
-    dND = [C[i][0] * sx[0] + C[i][1] * sx[1] + C[i][2] * sx[2] for i in range(3)]
+        X = []
+        for k in range(3):
+            xk = _lin2(new(), tmp, R0[3 * k], al, R0[3 * k + 1], be)
+            xk += R0[3 * k + 2]
+            xk *= inv_rho
+            xk += c0c[k, s]
+            X.append(xk)
+        inv_DX = np.multiply(rho, inv_D, out=new())  # 1 / D_X, D_X = D / ρ
+        J = scratch("pose-j", 12, m).reshape(2, 6, m)
+        for i, h in ((0, hu), (1, hv)):
+            for j in range(3):
+                row = J[i, j]
+                np.multiply(h, kr[2][j], out=row)
+                np.subtract(kr[i][j], row, out=row)
+                row *= inv_DX
+        rz = pose_noise(new, tmp, J, (X[0], X[1], X[2]), pivot, cov)
+    g = kalman_gain(new, tmp, bt, newb(), H, P6, rz, var_px, zu, zv, hu, hv, ok, nis)
+    sx = g.sx
+    dND = [_lin3(new(), tmp, C[i][0], sx[0], C[i][1], sx[1], C[i][2], sx[2]) for i in range(3)]
+    guarded = newb()
+    ru, rv = res.r_dims[s, 0], res.r_dims[s, 1]
     if rational:
-        ru = np.where(ok, rational_coefficients(z[:, 0], Nu, D, dND[0], dND[2]), 1.0)
-        rv = np.where(ok, rational_coefficients(z[:, 1], Nv, D, dND[1], dND[2]), 1.0)
-        r = np.minimum(ru, rv)  # r = min_i min(1, τ_i)   (paper eq. 10)
+        r_u = rational_coefficients(zu, Nu, D, dND[0], dND[2], out=new(), work=(tmp, tmp2))
+        r_v = rational_coefficients(zv, Nv, D, dND[1], dND[2], out=new(), work=(tmp, tmp2))
+        np.copyto(r_u, 1.0, where=g.not_ok)
+        np.copyto(r_v, 1.0, where=g.not_ok)
+        r0 = np.minimum(r_u, r_v, out=new())  # r = min_i min(1, τ_i)   (paper eq. 10)
+        r[...] = r0
         f = params.guard_depth_fraction
-        r_new = r
         for val, step in ((D, dND[2]), (rho, sx[2])):  # keep D and ρ ≥ f × their value
-            hit = ok & (val + r_new * step < f * val)
-            r_new = np.where(hit, (f - 1.0) * val / np.where(hit, step, -1.0), r_new)
-        guarded = ok & (r_new < r)
-        r = r_new
-        r_dims = np.column_stack((ru, rv))
+            np.multiply(r, step, out=tmp)
+            tmp += val
+            np.multiply(val, f, out=tmp2)
+            np.less(tmp, tmp2, out=bt)  # hit = ok & (val + r step < f val)
+            bt &= ok
+            np.multiply(val, f - 1.0, out=tmp)
+            np.divide(tmp, step, out=r, where=bt)  # r = (f − 1) val / step
+        np.less(r, r0, out=guarded)
+        guarded &= ok
+        ru[...] = r_u
+        rv[...] = r_v
     else:
-        guarded = np.zeros(M, dtype=bool)
-        r = np.ones(M)
-        r_dims = np.ones((M, 2))
-    gated = np.zeros(M, dtype=bool)
-    if params.gate_nis is not None:
-        eligible = (
-            np.full(M, params.gate_min_updates == 0)
-            if n_updates is None
-            else np.asarray(n_updates) >= params.gate_min_updates
-        )
-        gated = ok & eligible & ~(nis <= params.gate_nis)
-    applied = ok & ~gated
-    r = np.where(applied, r, 0.0)
-    flags = (
-        (applied & (r < 1.0)).view(np.uint8) * np.uint8(FLAG_CORRECTED)
-        | (applied & guarded).view(np.uint8) * np.uint8(FLAG_CHEIRALITY_GUARD)
-        | gated.view(np.uint8) * np.uint8(FLAG_GATED)
+        guarded.fill(False)
+        r.fill(1.0)
+        res.r_dims[s] = 1.0
+    n_upd = None if n_updates_all is None else n_updates_all[s]
+    store, finite = apply_step(
+        new,
+        newb,
+        tmp,
+        tmp2,
+        bt,
+        g,
+        y,
+        P6,
+        ok,
+        guarded,
+        nis,
+        r,
+        params,
+        n_upd,
+        applied,
+        flags,
+        yo,
+        Po,
     )
-    yn = [y[:, i] + r * sx[i] for i in range(3)]  # y⁺ = y + r G Δ   (paper eq. 11)
-    gu = [pu[i] * i00 + pv[i] * i01 for i in range(3)]  # G columns
-    gv = [pu[i] * i01 + pv[i] * i11 for i in range(3)]
-    # P⁺ = (1 − r) P + r P_J, P_J the Joseph form of P − G H P (see update.batch_update)
-    AP = [[p[i][j] - gu[i] * pu[j] - gv[i] * pv[j] for j in range(3)] for i in range(3)]
-    alpha = [
-        rz00 * gu[i] + rz01 * gv[i] - (AP[i][0] * Hu[0] + AP[i][1] * Hu[1] + AP[i][2] * Hu[2])
-        for i in range(3)
-    ]
-    beta = [
-        rz01 * gu[i] + rz11 * gv[i] - (AP[i][0] * Hv[0] + AP[i][1] * Hv[1] + AP[i][2] * Hv[2])
-        for i in range(3)
-    ]
-    one_minus_r = 1.0 - r
-    q = {
-        (i, j): one_minus_r * p[i][j] + r * (AP[i][j] + alpha[i] * gu[j] + beta[i] * gv[j])
-        for i in range(3)
-        for j in range(i, 3)
-    }
-    D_new = C[2][0] * yn[0] + C[2][1] * yn[1] + C[2][2] * yn[2] + W[2][2]
-    total = yn[0] + yn[1] + yn[2]
-    for v in q.values():
-        total = total + v
-    finite = np.isfinite(total)
-    store = applied & finite
-    behind = store & ~((D_new > 0.0) & (yn[2] > 0.0))
-    diverged = ~ok | (applied & ~finite) | behind
-    y_out = np.empty((M, 3))
-    Pu = np.empty((9, M))
-    for i in range(3):
-        y_out[:, i] = np.where(store, yn[i], yc[i])
-        for j in range(i, 3):
-            Pu[3 * i + j] = np.where(store, q[(i, j)], Pc[3 * i + j])
-            Pu[3 * j + i] = Pu[3 * i + j]
-    P_out = Pu.T.reshape(M, 3, 3)
-    flags |= (behind | (~ok & ~(D > 0.0))).view(np.uint8) * np.uint8(FLAG_NEGATIVE_DEPTH)
+    # behind the current camera (D⁺ ≤ 0) or the anchor (ρ⁺ ≤ 0) after the update
+    D_new = _lin3(new(), tmp, C[2][0], yo[0], C[2][1], yo[1], C[2][2], yo[2])
+    D_new += W[2][2]
+    behind = np.greater(D_new, 0.0, out=newb())
+    behind &= np.greater(yo[2], 0.0, out=bt)
+    np.logical_not(behind, out=behind)
+    behind &= store
+    np.logical_not(finite, out=bt)
+    bt &= applied
+    np.logical_or(g.not_ok, bt, out=diverged)
+    diverged |= behind
+    np.greater(D, 0.0, out=bt)
+    np.logical_not(bt, out=bt)
+    bt &= g.not_ok
+    bt |= behind
+    u8 = bt.view(np.uint8)
+    flags |= np.multiply(u8, np.uint8(FLAG_NEGATIVE_DEPTH), out=u8)
     # Cartesian depth in the current camera after the update, and its σ (J P Jᵀ)
-    rho_o = y_out[:, 2]
-    pos = rho_o > 0.0
-    safe = np.where(pos, rho_o, 1.0)
-    gz_o = aR0[0] * y_out[:, 0] + aR0[1] * y_out[:, 1] + aR0[2]
-    depth_after = np.where(pos, gz_o / safe + ac, -1.0)
-    jd = (aR0[0] / safe, aR0[1] / safe, -gz_o / (safe * safe))
-    var_depth = sum(jd[i] * jd[j] * Pu[3 * i + j] for i in range(3) for j in range(3))
-    return StepResult(
-        positions_xyz=y_out,
-        covariances=P_out,
-        applied=applied,
-        diverged=diverged,
-        innovation=np.column_stack((du, dv)),
-        nis=nis,
-        r_dims=r_dims,
-        r=r,
-        depth_before=np.where(np.isfinite(depth), depth, 0.0),
-        depth_after=np.where(np.isfinite(depth_after), depth_after, -1.0),
-        sigma_depth=np.sqrt(np.where(np.isfinite(var_depth), np.maximum(var_depth, 0.0), 0.0)),
-        flags=flags,
-    )
+    rho_o = yo[2]
+    pos = np.greater(rho_o, 0.0, out=newb())
+    safe = new()
+    safe.fill(1.0)
+    np.copyto(safe, rho_o, where=pos)
+    inv_safe = np.divide(1.0, safe, out=safe)
+    gz_o = _lin2(new(), tmp, aR0[0], yo[0], aR0[1], yo[1])
+    gz_o += aR0[2]
+    depth_after = res.depth_after[s]
+    np.multiply(gz_o, inv_safe, out=depth_after)
+    depth_after += ac
+    np.logical_not(pos, out=pos)
+    np.copyto(depth_after, -1.0, where=pos)
+    jd0 = np.multiply(aR0[0], inv_safe, out=new())
+    jd1 = np.multiply(aR0[1], inv_safe, out=new())
+    jd2 = np.multiply(gz_o, inv_safe, out=new())
+    jd2 *= inv_safe
+    np.negative(jd2, out=jd2)
+    # aᵀ-like quadratic form jdᵀ P⁺ jd (upper triangle, off-diagonal terms twice)
+    var = new()
+    np.multiply(jd0, jd0, out=var)
+    var *= Po[0]
+    for ja, jb, Pk, twice in (
+        (jd1, jd1, Po[3], False),
+        (jd2, jd2, Po[5], False),
+        (jd0, jd1, Po[1], True),
+        (jd0, jd2, Po[2], True),
+        (jd1, jd2, Po[4], True),
+    ):
+        np.multiply(ja, jb, out=tmp)
+        tmp *= Pk
+        if twice:
+            tmp *= 2.0
+        var += tmp
+    np.isfinite(var, out=bt)
+    np.maximum(var, 0.0, out=var)
+    np.logical_not(bt, out=bt)
+    np.copyto(var, 0.0, where=bt)
+    np.sqrt(var, out=res.sigma_depth[s])
+    np.isfinite(depth_after, out=bt)
+    np.logical_not(bt, out=bt)
+    np.copyto(depth_after, -1.0, where=bt)
+    np.isfinite(depth, out=bt)
+    np.logical_not(bt, out=bt)
+    np.copyto(depth, 0.0, where=bt)
+    res.innovation[s, 0] = g.du
+    res.innovation[s, 1] = g.dv
 
 
 class IdpFilterBank(LandmarkFilterBank):
@@ -354,13 +477,14 @@ class IdpFilterBank(LandmarkFilterBank):
         self._rational = method == "idp-rational"
 
     def _allocate(self, capacity: int) -> None:
-        old = getattr(self, "_R0", None)
+        old = getattr(self, "_R0c", None)
         n = self._n
         super()._allocate(capacity)
-        R0 = np.zeros((capacity, 3, 3))
+        R0c = np.zeros((9, capacity))  # component rows, like the state (see the base class)
         if old is not None:
-            R0[:n] = old[:n]
-        self._R0: NDArray[np.float64] = R0
+            R0c[:, :n] = old[:, :n]
+        self._R0c: NDArray[np.float64] = R0c
+        self._R0: NDArray[np.float64] = R0c.reshape(3, 3, capacity).transpose(2, 0, 1)
 
     def _initial_state(
         self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
@@ -405,6 +529,47 @@ class IdpFilterBank(LandmarkFilterBank):
             n_updates=np.take(self._updates, rows),
             pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
         )
+
+    def _step_store(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> StepResult | ComponentStep:
+        """:meth:`_step` and the store on component rows (1-D takes and puts)."""
+        M = rows.shape[0]
+        g = scratch("bank-gather", 23, M)
+        for k in range(3):
+            np.take(self._xc[k], rows, out=g[k], mode="clip")
+            np.take(self._anchor_center_c[k], rows, out=g[18 + k], mode="clip")
+        for k, c in enumerate(_UPPER):
+            np.take(self._Pc[c], rows, out=g[3 + k], mode="clip")
+        for k in range(9):
+            np.take(self._R0c[k], rows, out=g[9 + k], mode="clip")
+        g[21:23] = z.T
+        var_px = None
+        if float(self.params.tracker_drift_px) != 0.0:
+            var_px = pixel_variance(self.params, np.take(self._sightings, rows) - 1)
+        n_updates = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        out = scratch("bank-store", 9, M)
+        res = idp_batch_update_components(
+            g[0:3],
+            g[3:9],
+            g[9:18],
+            g[18:21],
+            g[21:23],
+            K,
+            pose,
+            self.params,
+            rational=self._rational,
+            n_updates=n_updates,
+            pixel_var_px2=var_px,
+            y_out=out[0:3],
+            P_out=out[3:9],
+        )
+        self._scatter_components(rows, out)
+        return res
 
     def _positions_covariances(
         self, rows: NDArray[np.intp]
