@@ -65,7 +65,7 @@ class RosbagsBackend:
                 )
                 self._reader = AnyReader([path], default_typestore=get_typestore(DEFAULT_TYPESTORE))
                 self._reader.open()
-        except (AnyReaderError, OSError, ValueError, KeyError) as err:
+        except (AnyReaderError, OSError, ValueError, KeyError, AssertionError) as err:
             raise _open_error(path, err) from err
         except Exception as err:
             if not _is_library_error(err):
@@ -190,7 +190,8 @@ class RosbagsBackend:
                     serialization=_serialization(conn),
                     channel_id=conn.id,
                 )
-        except (AnyReaderError, OSError, ValueError, KeyError, EOFError) as err:
+        except (AnyReaderError, OSError, ValueError, KeyError, EOFError, AssertionError) as err:
+            # rosbags' ROS 1 reader checks a damaged chunk with assert statements
             raise LogReadError(
                 f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
             ) from err

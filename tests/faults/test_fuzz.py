@@ -16,7 +16,7 @@ from .fuzzing import fuzz
 def tiny_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     root = tmp_path_factory.mktemp("fuzz_src")
     logs = []
-    for name, fmt in (("tiny.mcap", "mcap"), ("tiny_db3", "db3")):
+    for name, fmt in (("tiny.mcap", "mcap"), ("tiny_db3", "db3"), ("tiny.bag", "bag")):
         out = root / name
         args = ["simulate", str(out), "--seconds", "1", "--format", fmt]
         result = CliRunner().invoke(main, args)
