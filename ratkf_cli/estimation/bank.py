@@ -36,6 +36,9 @@ __all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
 METHODS: tuple[str, ...] = ("ekf", "rational")
 
 _INITIAL_CAPACITY = 256
+#: The direct id → row table is kept while the largest id is below this many times the
+#: number of landmarks (plus the initial capacity): at most 8 bytes × that per landmark.
+_DENSE_FACTOR = 8
 
 #: Rows of the (9, capacity) covariance storage (flat 3×3 index) holding the upper
 #: triangle P00 P01 P02 P11 P12 P22 (the component order of ``batch_update_components``).
@@ -106,6 +109,10 @@ class LandmarkFilterBank:
         self._diverged_total = 0
         self._sorted_ids = np.empty(0, dtype=np.uint64)
         self._sorted_rows = np.empty(0, dtype=np.intp)
+        # Track ids are usually small consecutive integers: then a direct id → row table
+        # (−1 = unknown) answers a lookup with one take instead of a binary search per id.
+        # Dropped for good when the ids become sparse (see _index_dense).
+        self._row_of_id: NDArray[np.intp] | None = np.full(_INITIAL_CAPACITY, -1, np.intp)
         self._allocate(_INITIAL_CAPACITY)
 
     # -- storage ---------------------------------------------------------------------
@@ -166,11 +173,34 @@ class LandmarkFilterBank:
                 capacity *= 2
             self._allocate(capacity)
 
+    def _index_dense(self, new_ids: NDArray[np.uint64], rows: NDArray[np.intp]) -> None:
+        """Enter new ids into the direct table, or drop it when the ids are too sparse."""
+        table = self._row_of_id
+        if table is None:
+            return
+        hi = int(new_ids.max())
+        if hi >= _DENSE_FACTOR * (self._n + _INITIAL_CAPACITY):
+            self._row_of_id = None  # sparse ids: the sorted index alone
+            return
+        if hi >= table.shape[0]:
+            grown = np.full(max(2 * table.shape[0], hi + 1), -1, np.intp)
+            grown[: table.shape[0]] = table
+            table = self._row_of_id = grown
+        table[new_ids] = rows
+
     def _lookup(self, ids: NDArray[np.uint64]) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
         """``(known (M,) bool, rows (M,))``; ``rows`` is meaningless where not known."""
         n = self._n
         if n == 0:
             return np.zeros(ids.shape[0], dtype=bool), np.zeros(ids.shape[0], dtype=np.intp)
+        table = self._row_of_id
+        if table is not None:
+            # mode="clip": ids beyond the table (or ≥ 2⁶³, negative as intp) read an entry
+            # that is then discarded by the range test.
+            rows = np.take(table, ids, mode="clip")
+            known = rows >= 0
+            known &= ids < np.uint64(table.shape[0])
+            return known, rows
         pos = np.minimum(np.searchsorted(self._sorted_ids, ids), n - 1)
         known = self._sorted_ids[pos] == ids
         return known, self._sorted_rows[pos]
@@ -374,6 +404,7 @@ class LandmarkFilterBank:
         self._on_created(rows, z[keep], Kc, pose)
         self._n += k
 
+        self._index_dense(new_ids, rows)
         order = np.argsort(new_ids, kind="stable")
         sorted_new = new_ids[order]
         if self._sorted_ids.shape[0] == 0 or sorted_new[0] > self._sorted_ids[-1]:

@@ -355,11 +355,10 @@ def pose_noise(
             np.multiply(hb, ea, out=tmp)
             row -= tmp
     SJ = np.matmul(cov, J, out=scratch("pose-sj", 12, m).reshape(2, 6, m))  # Σ Jᵀ
-    prod = scratch("pose-prod", 6, m)
     rz = []
     for Ja, SJb in ((J[0], SJ[0]), (J[0], SJ[1]), (J[1], SJ[1])):
-        np.multiply(Ja, SJb, out=prod)  # (J Σ Jᵀ)_ab = Σ_k J_a,k (Σ J_b)_k
-        rz.append(np.add.reduce(prod, axis=0, out=new()))
+        # (J Σ Jᵀ)_ab = Σ_k J_a,k (Σ J_b)_k  (einsum: no (6, m) temporary)
+        rz.append(np.einsum("km,km->m", Ja, SJb, out=new()))
     return rz[0], rz[1], rz[2]
 
 
