@@ -48,19 +48,30 @@ def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any
 
 
 class Rows:
-    """Hands out the rows of a scratch array one by one (``next_row()``)."""
+    """Hands out the rows of a scratch array; rows given back with :meth:`free` are reused.
 
-    __slots__ = ("_arr", "_i")
+    Reuse keeps the set of rows a kernel touches small, so more of them stay in cache
+    (the last freed row is handed out first: it is the most recently used).
+    """
+
+    __slots__ = ("_arr", "_free", "_i")
 
     def __init__(self, arr: NDArray[Any]) -> None:
         self._arr = arr
         self._i = 0
+        self._free: list[NDArray[Any]] = []
 
     def __call__(self) -> NDArray[Any]:
-        """The next unused row (a contiguous ``(m,)`` view)."""
+        """An unused row (a contiguous ``(m,)`` view); its content is undefined."""
+        if self._free:
+            return self._free.pop()
         row = self._arr[self._i]
         self._i += 1
         return row
+
+    def free(self, *rows: NDArray[Any]) -> None:
+        """Give rows back (they must come from this object and not be used afterwards)."""
+        self._free.extend(rows)
 
 
 def chunks(m: int) -> list[slice]:

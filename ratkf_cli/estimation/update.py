@@ -354,6 +354,7 @@ def pose_noise(
             np.multiply(ha, eb, out=row)
             np.multiply(hb, ea, out=tmp)
             row -= tmp
+    new.free(e0, e1, e2)
     SJ = np.matmul(cov, J, out=scratch("pose-sj", 12, m).reshape(2, 6, m))  # Σ Jᵀ
     rz = []
     for Ja, SJb in ((J[0], SJ[0]), (J[0], SJ[1]), (J[1], SJ[1])):
@@ -410,6 +411,7 @@ def kalman_gain(
         s00 += rz[0]
         s01 += rz[1]
         s11 += rz[2]
+        new.free(*rz)
     det = np.multiply(s00, s11, out=new())
     det -= np.multiply(s01, s01, out=tmp)
     ok &= np.isfinite(det, out=bt)
@@ -422,6 +424,7 @@ def kalman_gain(
     i11 = np.multiply(s00, inv_det, out=new())
     i01 = np.multiply(s01, inv_det, out=new())
     np.negative(i01, out=i01)
+    new.free(det, inv_det)
     du = np.subtract(zu, hu, out=new())  # Δ = z − h (0 where not defined)
     dv = np.subtract(zv, hv, out=new())
     np.copyto(du, 0.0, where=not_ok)
@@ -430,6 +433,7 @@ def kalman_gain(
     w1 = _lin2(new(), tmp, i01, du, i11, dv)
     _lin2(nis, tmp, du, w0, dv, w1)  # NIS = Δᵀ S⁻¹ Δ
     sx = tuple(_lin2(new(), tmp, pu[i], w0, pv[i], w1) for i in range(3))  # s = G Δ
+    new.free(w0, w1)
     return _Gain(
         pu=pu,
         pv=pv,
@@ -527,6 +531,7 @@ def apply_step(
         q -= _lin2(tmp2, tmp, eu[i], gu[j], ev[i], gv[j])  # − e_i·g_j
         q *= r
         np.subtract(P6[k], q, out=q)  # P − r (P − P_J)
+    new.free(*gu, *gv, *eu, *ev)
 
     total = np.add(yo[0], yo[1], out=tmp)
     for arr in (yo[2], *Po):
@@ -585,6 +590,7 @@ def _update_chunk(
     Nv = _lin3(new(), tmp, k10, d0, k11, d1, k12, d2)
     D = _lin3(new(), tmp, k20, d0, k21, d1, k22, d2)  # D = K3 Rᵀ (X − t)
     _lin3(depth, tmp, a0, d0, a1, d1, a2, d2)  # optical z in the current camera
+    new.free(d0, d1, d2)
     # A point at (or behind) the image plane has no usable projection: not updated.
     ok = np.greater(depth, params.min_depth_m, out=newb())
     ok &= np.greater(D, 0.0, out=bt)
@@ -612,6 +618,7 @@ def _update_chunk(
         np.subtract(kk, row, out=row)
         row *= inv_D
         H.append(row)
+    new.free(inv_D)
     rz = None if J is None or cov is None else pose_noise(new, tmp, J, x, pivot, cov)
     g = kalman_gain(new, tmp, bt, newb(), H, P6, rz, var_px, zu, zv, hu, hv, ok, nis)
     not_ok = g.not_ok
@@ -626,6 +633,7 @@ def _update_chunk(
         for zi, Ni, ki in ((zu, Nu, (k00, k01, k02)), (zv, Nv, (k10, k11, k12))):
             dN = _lin3(new(), tmp, ki[0], sx0, ki[1], sx1, ki[2], sx2)  # K_i Rᵀ s
             r_i.append(rational_coefficients(zi, Ni, D, dN, dD, out=new(), work=(tmp, tmp2)))
+            new.free(dN)
         r_u, r_v = r_i
         np.copyto(r_u, 1.0, where=not_ok)
         np.copyto(r_v, 1.0, where=not_ok)
@@ -641,10 +649,12 @@ def _update_chunk(
         np.divide(floor, ds, out=r, where=guarded)  # r = (floor − depth) / ds
         ru[...] = r_u
         rv[...] = r_v
+        new.free(ds, dD, r_u, r_v, floor)
     else:
         guarded.fill(False)
         r.fill(1.0)
         res.r_dims[s] = 1.0
+    new.free(Nu, Nv, D, hu, hv)
 
     n_upd = None if n_updates_all is None else n_updates_all[s]
     store, finite = apply_step(
