@@ -7,7 +7,8 @@ Usage::
 For each method of ``ratkf_cli.estimation.METHODS`` and each batch size ``N``: a bank of
 ``N`` landmarks is initialised undelayed (3 m on the ray, as ``ratkf run``) from one
 camera, then updated with the images of a camera moving sideways (pixel noise 1 px, an
-odometry covariance, so the pose-noise term is computed too). The figure is
+odometry covariance, so the pose-noise term is computed too), with the tracker drift of
+``ratkf run`` (0.2 px/image: a per-landmark pixel variance) and without it (0). The figure is
 ``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls (id
 lookup, gather, the vectorised update and the scatter back: what the pipeline pays per
 image), and for the bare :func:`ratkf_cli.estimation.update.batch_update` core.
@@ -101,9 +102,9 @@ def best_of(fn: Callable[[], object], repeats: int) -> float:
     return best
 
 
-def bank_rate(method: str, scene: Scene, repeats: int) -> tuple[float, float]:
+def bank_rate(method: str, scene: Scene, repeats: int, drift: float) -> tuple[float, float]:
     """``(bank updates/s, core updates/s)`` of ``method`` on ``scene``."""
-    params = FilterParams()
+    params = FilterParams(tracker_drift_px=drift)
     n = scene.ids.shape[0]
     banks = []
     for _ in range(repeats):
@@ -177,9 +178,16 @@ def main() -> None:
     parser.add_argument("--sizes", default="100,1000,10000")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--filterpy-limit", type=int, default=2000, help="landmarks in its loop")
+    parser.add_argument(
+        "--drifts",
+        default="0.2,0",
+        help="tracker drifts (px/image) to measure; 0.2 is the default of ratkf run, 0 = "
+        "white pixel noise only (FilterParams' default)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    drifts = [float(d) for d in args.drifts.split(",")]
     pinned = pin_one_cpu()
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {pinned}, "
@@ -190,24 +198,33 @@ def main() -> None:
         if method not in METHODS:
             print(f"# {method}: not in METHODS yet, skipped")
     results: dict[str, dict[str, float]] = {}
-    print(f"{'method':<14}{'N':>7}{'bank upd/s':>14}{'core upd/s':>14}{'x filterpy':>12}")
+    print(
+        f"{'method':<14}{'N':>7}{'drift':>7}{'bank upd/s':>14}{'core upd/s':>14}{'x filterpy':>12}"
+    )
     for n in sizes:
         scene = Scene(n, frames=args.repeats + 2)
         ref = filterpy_rate(scene, args.filterpy_limit)
         results.setdefault("filterpy", {})[str(n)] = ref
-        print(f"{'filterpy-loop':<14}{n:>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
-        for method in METHODS:
-            rate, core = bank_rate(method, scene, args.repeats)
-            results.setdefault(method, {})[str(n)] = rate
-            results.setdefault(f"{method}-core", {})[str(n)] = core
-            core_txt = f"{core:>14,.0f}" if np.isfinite(core) else f"{'':>14}"
-            print(f"{method:<14}{n:>7}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
+        print(f"{'filterpy-loop':<14}{n:>7}{'0':>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
+        for drift in drifts:
+            for method in METHODS:
+                rate, core = bank_rate(method, scene, args.repeats, drift)
+                key = method if drift == drifts[0] else f"{method}@drift={drift:g}"
+                results.setdefault(key, {})[str(n)] = rate
+                results.setdefault(f"{key}-core", {})[str(n)] = core
+                core_txt = f"{core:>14,.0f}" if np.isfinite(core) else f"{'':>14}"
+                print(f"{method:<14}{n:>7}{drift:>7g}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
     big = str(max(sizes))
     if "rational" in results:
-        for method in METHODS:
-            if method != "rational":
-                cost = results["rational"][big] / results[method][big]
-                print(f"# {method}: {cost:.2f} x rational's cost per update at N={big}")
+        for drift in drifts:
+            sfx = "" if drift == drifts[0] else f"@drift={drift:g}"
+            for method in METHODS:
+                if method != "rational":
+                    cost = results[f"rational{sfx}"][big] / results[f"{method}{sfx}"][big]
+                    print(
+                        f"# {method}: {cost:.2f} x rational's cost per update at N={big}, "
+                        f"drift {drift:g}"
+                    )
     if args.json:
         print(json.dumps(results, indent=1, sort_keys=True))
 
