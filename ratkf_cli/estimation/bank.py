@@ -448,22 +448,31 @@ class LandmarkFilterBank:
         m = ids_a.shape[0]
         z = _as_px("z_px", z_px, m)
         keep = _first_occurrences(ids_a)
-        known, rows = self._lookup(ids_a[keep])
-        keep, rows = keep[known], rows[known]
+        known, rows = self._lookup(ids_a if keep.shape[0] == m else ids_a[keep])
+        if not known.all():
+            keep, rows = keep[known], rows[known]
         status = self._status[rows]
-        self._sightings[rows[status != STATUS_DIVERGED]] += 1
-        tracked = status == STATUS_TRACKED
-        keep, rows = keep[tracked], rows[tracked]
+        if STATUS_TRACKED != 0 or status.any():  # some LOST or DIVERGED (TRACKED is 0)
+            self._sightings[rows[status != STATUS_DIVERGED]] += 1
+            tracked = status == STATUS_TRACKED
+            keep, rows = keep[tracked], rows[tracked]
+        else:
+            self._sightings[rows] += 1
         if rows.shape[0] == 0:
             check_intrinsics(K)
             check_pose(pose)
             return _empty_batch()
 
         res = self._step_store(rows, z if keep.shape[0] == m else np.take(z, keep, axis=0), K, pose)
-        applied_rows = rows[res.applied]
-        self._updates[applied_rows] += 1
-        self._last_r[applied_rows] = res.r[res.applied]
-        self._nis[applied_rows] = res.nis[res.applied]
+        if res.applied.all():
+            self._updates[rows] += 1
+            self._last_r[rows] = res.r
+            self._nis[rows] = res.nis
+        else:
+            applied_rows = rows[res.applied]
+            self._updates[applied_rows] += 1
+            self._last_r[applied_rows] = res.r[res.applied]
+            self._nis[applied_rows] = res.nis[res.applied]
         diverged = int(np.count_nonzero(res.diverged))
         if diverged:
             self._status[rows[res.diverged]] = STATUS_DIVERGED
