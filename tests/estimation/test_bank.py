@@ -348,3 +348,24 @@ def test_cheirality_guard_keeps_a_depth_margin(fraction: float) -> None:
         assert 0 < batch.r[0] < r_paper
         assert batch.depth_after[0] == pytest.approx(fraction * 10.0, rel=1e-9)
     assert bank.table().status[0] == STATUS_TRACKED
+
+
+@pytest.mark.parametrize("method", ["rational", "idp-rational"])
+def test_lookup_same_for_dense_and_sparse_ids(method: str) -> None:
+    """The direct id → row table (dense ids) and the sorted index (sparse) agree."""
+    pose0 = make_pose(IDENTITY, [0.0, 0.0, 0.0])
+    pose1 = make_pose(IDENTITY, [0.1, 0.0, 0.0], stamp_ns=1)
+    z0 = np.array([[300.0, 200.0], [340.0, 260.0], [320.0, 240.0]])
+    results = []
+    for big in (7, 2**40):  # 7: table kept; 2⁴⁰: ids too sparse, table dropped
+        bank = _bank(method)
+        bank.initialize(_ids(1, 3), z0[:2], z0[:2], K_VGA, pose0)
+        bank.initialize(np.array([big], dtype=np.uint64), z0[2:], z0[2:], K_VGA, pose0)
+        assert (bank._row_of_id is None) == (big != 7)
+        ids = np.array([big, 2**64 - 1, 3, 2, 1, 2**63 + 1], dtype=np.uint64)
+        z = np.array([[321.0, 240.0], [0, 0], [341.0, 260.0], [0, 0], [301.0, 200.0], [0, 0]])
+        batch = bank.update(ids, z, K_VGA, pose1)
+        assert batch.landmark_ids.tolist() == [big, 3, 1]
+        results.append(bank.table(_ids(1, 3)))
+    np.testing.assert_array_equal(results[0].positions_xyz, results[1].positions_xyz)
+    np.testing.assert_array_equal(results[0].sightings, [2, 2])
