@@ -315,14 +315,22 @@ def _lin2(
     return out
 
 
+@dataclass(slots=True, eq=False)
 class _Gain:
     """Work rows of one chunk shared by the Kalman steps (see :func:`kalman_gain`)."""
 
-    __slots__ = ("du", "dv", "i00", "i01", "i11", "not_ok", "pu", "pv", "s00", "s01", "s11", "sx")
-
-    def __init__(self, **rows: Any) -> None:
-        for k, v in rows.items():
-            setattr(self, k, v)
+    pu: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    pv: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    s00: NDArray[np.float64]
+    s01: NDArray[np.float64]
+    s11: NDArray[np.float64]
+    i00: NDArray[np.float64]
+    i01: NDArray[np.float64]
+    i11: NDArray[np.float64]
+    du: NDArray[np.float64]
+    dv: NDArray[np.float64]
+    sx: tuple[NDArray[np.float64], ...]
+    not_ok: NDArray[np.bool_]
 
 
 def pose_noise(
