@@ -30,6 +30,28 @@ def _timed_batch(logs: list[Path], outdir: Path, *executor: str) -> float:
     return time.perf_counter() - started
 
 
+def _burn(n: int) -> int:
+    total = 0
+    for i in range(n):
+        total += i * i
+    return total
+
+
+def _cpu_ceiling(n: int = 20_000_000) -> float:
+    """Speed-up of 2 processes over 1 on pure CPU work: what this machine can give at best."""
+    import multiprocessing
+
+    started = time.perf_counter()
+    _burn(n)
+    _burn(n)
+    serial = time.perf_counter() - started
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        started = time.perf_counter()
+        pool.map(_burn, [n, n])
+        parallel = time.perf_counter() - started
+    return serial / parallel
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--logs", type=int, default=4, help="number of logs (default 4)")
@@ -44,6 +66,7 @@ def main() -> None:
             _ratkf("simulate", str(log), "--seconds", str(args.seconds), "--seed", str(i))
             logs.append(log)
         print(f"{args.logs} corridor logs of {args.seconds:g} s, {os.cpu_count()} CPUs")
+        print(f"machine ceiling: 2 processes of pure CPU work run {_cpu_ceiling():.2f}x one")
         rows = [("process pool", [], ["--workers"])]
         try:
             import distributed  # noqa: F401
