@@ -6,14 +6,14 @@ import math
 import numbers
 from dataclasses import dataclass
 
-from scipy.stats import chi2
-
 from ratkf_cli.errors import ConfigError
 
 __all__ = ["DEFAULT_GATE_NIS", "FilterParams"]
 
 #: Default NIS gate: the 99.99 % quantile of χ² with 2 degrees of freedom (≈ 18.42).
-DEFAULT_GATE_NIS: float = float(chi2.ppf(0.9999, 2))
+# χ² with 2 degrees of freedom has the closed-form quantile −2 ln(1 − p), which equals
+# scipy.stats.chi2.ppf(p, 2) (tested) and keeps scipy.stats (1 s to import) off start-up.
+DEFAULT_GATE_NIS: float = -2.0 * math.log(1.0 - 0.9999)
 
 
 def _positive_finite(name: str, value: object) -> None:

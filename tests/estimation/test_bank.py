@@ -369,3 +369,11 @@ def test_lookup_same_for_dense_and_sparse_ids(method: str) -> None:
         results.append(bank.table(_ids(1, 3)))
     np.testing.assert_array_equal(results[0].positions_xyz, results[1].positions_xyz)
     np.testing.assert_array_equal(results[0].sightings, [2, 2])
+
+
+def test_default_gate_is_the_chi2_quantile() -> None:
+    from scipy.stats import chi2
+
+    from ratkf_cli.estimation.params import DEFAULT_GATE_NIS
+
+    assert abs(DEFAULT_GATE_NIS - chi2.ppf(0.9999, 2)) < 1e-9
