@@ -11,13 +11,25 @@ from rosbags.typesys import Stores
 from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
 
 __all__ = [
+    "READ_LIBRARIES",
     "ROS2_TYPESTORE",
     "LogBackend",
+    "is_read_library_error",
     "Ros1ToCdr",
     "ros1_type_name",
     "ros2_type_name",
     "topics_from_channels",
 ]
+
+#: Modules whose exceptions mean damaged input (sqlite through apsw or sqlite3,
+#: compression, MCAP records), not a bug of ratkf.
+READ_LIBRARIES = ("rosbags", "mcap", "zstandard", "lz4", "backports", "apsw", "sqlite3", "bz2")
+
+
+def is_read_library_error(err: BaseException) -> bool:
+    """Whether ``err`` was raised by a library reading damaged bytes (see READ_LIBRARIES)."""
+    return type(err).__module__.startswith(READ_LIBRARIES)
+
 
 #: ROS 2 distribution whose definitions ROS 1 messages are converted into (CDR copies).
 ROS2_TYPESTORE = Stores.ROS2_HUMBLE

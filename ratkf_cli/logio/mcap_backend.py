@@ -22,7 +22,7 @@ from mcap.stream_reader import StreamReader
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr, ros2_type_name
+from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error, ros2_type_name
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["JsonMessage", "McapBackend", "is_plain_ros2_mcap"]
@@ -120,7 +120,7 @@ class McapBackend:
             raise LogReadError(f"{path}: cannot open MCAP: {err}") from err
         except Exception as err:
             self._file.close()
-            if type(err).__module__.startswith(("mcap", "zstandard", "lz4", "backports")):
+            if is_read_library_error(err):
                 raise LogReadError(f"{path}: cannot open MCAP: {err}") from err
             raise
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -344,7 +344,7 @@ class McapBackend:
                 f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
             ) from err
         except Exception as err:
-            if type(err).__module__.startswith(("mcap", "zstandard", "lz4", "backports")):
+            if is_read_library_error(err):
                 raise LogReadError(
                     f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
                 ) from err

@@ -8,6 +8,7 @@ with its byte range and log times, so no data disappears silently.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +19,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr
+from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error
 from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
 from ratkf_cli.logio.records import RawMessage
 
@@ -41,9 +42,9 @@ class Loss:
 
 def _decode_error(err: Exception) -> bool:
     """Whether ``err`` comes from reading damaged MCAP bytes (not from a bug of ours)."""
-    return isinstance(err, (ValueError, KeyError, EOFError, OSError, MemoryError)) or type(
-        err
-    ).__module__.startswith(("mcap", "zstandard", "lz4", "backports", "struct"))
+    return isinstance(
+        err, (ValueError, KeyError, EOFError, OSError, MemoryError, struct.error)
+    ) or is_read_library_error(err)
 
 
 class RecoveringMcapBackend(McapBackend):

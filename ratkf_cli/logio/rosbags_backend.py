@@ -13,7 +13,7 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRo
 from rosbags.typesys import Stores, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr, ros1_type_name
+from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error, ros1_type_name
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
@@ -35,15 +35,6 @@ def _open_error(path: Path, err: Exception) -> LogReadError:
             f"'rosbag reindex {path.name}' rebuilds it from the readable chunks"
         )
     return LogReadError(f"{path}: cannot open log: {text}")
-
-
-#: Modules whose exceptions mean damaged input (sqlite through apsw or sqlite3,
-#: compression, MCAP records), not a bug of ratkf.
-_READ_LIBRARIES = ("rosbags", "mcap", "zstandard", "lz4", "backports", "apsw", "sqlite3", "bz2")
-
-
-def _is_library_error(err: Exception) -> bool:
-    return type(err).__module__.startswith(_READ_LIBRARIES)
 
 
 class RosbagsBackend:
@@ -68,7 +59,7 @@ class RosbagsBackend:
         except (AnyReaderError, OSError, ValueError, KeyError, AssertionError) as err:
             raise _open_error(path, err) from err
         except Exception as err:
-            if not _is_library_error(err):
+            if not is_read_library_error(err):
                 raise
             raise _open_error(path, err) from err
         self._by_topic: dict[str, list[Connection]] = {}
@@ -196,7 +187,7 @@ class RosbagsBackend:
                 f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
             ) from err
         except Exception as err:
-            if _is_library_error(err):
+            if is_read_library_error(err):
                 raise LogReadError(
                     f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
                 ) from err
