@@ -22,8 +22,9 @@ POSITIVE = click.FloatRange(min=0.0, min_open=True)
 def load_config_file(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
     """Eager ``--config FILE`` callback: a TOML table of option defaults.
 
-    Keys are flag names without dashes (``init-depth = 10`` or ``init_depth = 10``);
-    flags on the command line win over the file.
+    Keys are flag names without the leading dashes (``init-depth = 10``,
+    ``method = ["ekf", "rational"]``; underscores work too), at the top level or in a
+    table named after the command (``[run]``); flags on the command line win over the file.
     """
     if value is None:
         return
@@ -34,14 +35,20 @@ def load_config_file(ctx: click.Context, param: click.Parameter, value: str | No
         raise click.BadParameter(f"{path}: no such file", ctx=ctx, param=param) from err
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise click.BadParameter(f"{path}: {err}", ctx=ctx, param=param) from err
-    table = data.get("run", data)
-    known = {p.name for p in ctx.command.params if p.name}
+    table = data.get(ctx.command.name or "", data)
+    # a key is a flag name (``method``, ``init-depth``) or the parameter's own name
+    by_key: dict[str, click.Parameter] = {}
+    for p in ctx.command.params:
+        if isinstance(p, click.Option) and p.name and p.name != "config":
+            by_key[p.name] = p
+            for opt in p.opts:
+                by_key[opt.lstrip("-").replace("-", "_")] = p
     defaults: dict[str, Any] = {}
     for key, val in table.items():
-        name = key.replace("-", "_")
-        if name not in known or name == "config":
+        option = by_key.get(key.replace("-", "_"))
+        if option is None or option.name is None:
             raise click.BadParameter(f"{path}: unknown option {key!r}", ctx=ctx, param=param)
-        if name == "method" and isinstance(val, str):
+        if option.multiple and not isinstance(val, list):
             val = [val]
-        defaults[name] = val
+        defaults[option.name] = val
     ctx.default_map = {**(ctx.default_map or {}), **defaults}
