@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
 from rosbags.typesys import Stores
 
+from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
 
 __all__ = [
     "READ_LIBRARIES",
     "ROS2_TYPESTORE",
     "LogBackend",
-    "is_read_library_error",
+    "is_damaged_input_error",
+    "read_failure",
     "Ros1ToCdr",
     "ros1_type_name",
     "ros2_type_name",
@@ -26,9 +29,20 @@ __all__ = [
 READ_LIBRARIES = ("rosbags", "mcap", "zstandard", "lz4", "backports", "apsw", "sqlite3", "bz2")
 
 
-def is_read_library_error(err: BaseException) -> bool:
-    """Whether ``err`` was raised by a library reading damaged bytes (see READ_LIBRARIES)."""
-    return type(err).__module__.startswith(READ_LIBRARIES)
+#: Built-in exceptions that the readers raise on damaged bytes (rosbags' ROS 1 reader
+#: checks chunks with ``assert``; a garbled record length can exhaust memory).
+_DAMAGE_TYPES = (OSError, ValueError, KeyError, EOFError, AssertionError, MemoryError, struct.error)
+
+
+def is_damaged_input_error(err: BaseException) -> bool:
+    """Whether ``err``, raised while a reader library decodes a log, means damaged bytes
+    (not a bug of ratkf): a built-in decoding error or one from a READ_LIBRARIES module."""
+    return isinstance(err, _DAMAGE_TYPES) or type(err).__module__.startswith(READ_LIBRARIES)
+
+
+def read_failure(path: Path, last_ns: int, err: BaseException) -> LogReadError:
+    """The one-line error for a log that fails while its messages are streamed."""
+    return LogReadError(f"{path}: cannot read messages after log time {last_ns} ns: {err}")
 
 
 #: ROS 2 distribution whose definitions ROS 1 messages are converted into (CDR copies).

@@ -22,7 +22,12 @@ from mcap.stream_reader import StreamReader
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error, ros2_type_name
+from ratkf_cli.logio.backend import (
+    Ros1ToCdr,
+    is_damaged_input_error,
+    read_failure,
+    ros2_type_name,
+)
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["JsonMessage", "McapBackend", "is_plain_ros2_mcap"]
@@ -115,14 +120,11 @@ class McapBackend:
             else:
                 self._warnings.append(f"{path}: MCAP has no summary; scanned the whole file")
                 self._scan()
-        except (McapError, OSError, ValueError, EOFError, KeyError) as err:
-            self._file.close()
-            raise LogReadError(f"{path}: cannot open MCAP: {err}") from err
         except Exception as err:
             self._file.close()
-            if is_read_library_error(err):
-                raise LogReadError(f"{path}: cannot open MCAP: {err}") from err
-            raise
+            if not is_damaged_input_error(err):
+                raise
+            raise LogReadError(f"{path}: cannot open MCAP: {err}") from err
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._stores: dict[int, Any] = {}
         self._ros1 = Ros1ToCdr()
@@ -339,13 +341,7 @@ class McapBackend:
                     publish_time_ns=int(message.publish_time),
                     sequence=int(message.sequence),
                 )
-        except (McapError, OSError, ValueError, KeyError, EOFError) as err:
-            raise LogReadError(
-                f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
-            ) from err
         except Exception as err:
-            if is_read_library_error(err):
-                raise LogReadError(
-                    f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
-                ) from err
-            raise
+            if not is_damaged_input_error(err):
+                raise
+            raise read_failure(self.path, last_ns, err) from err

@@ -8,7 +8,6 @@ with its byte range and log times, so no data disappears silently.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +18,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schem
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error
+from ratkf_cli.logio.backend import Ros1ToCdr, is_damaged_input_error
 from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
 from ratkf_cli.logio.records import RawMessage
 
@@ -38,13 +37,6 @@ class Loss:
 
     reason: str
     detail: str
-
-
-def _decode_error(err: Exception) -> bool:
-    """Whether ``err`` comes from reading damaged MCAP bytes (not from a bug of ours)."""
-    return isinstance(
-        err, (ValueError, KeyError, EOFError, OSError, MemoryError, struct.error)
-    ) or is_read_library_error(err)
 
 
 class RecoveringMcapBackend(McapBackend):
@@ -94,7 +86,7 @@ class RecoveringMcapBackend(McapBackend):
         try:
             summary = make_reader(self._file).get_summary()
         except Exception as err:
-            if not _decode_error(err):
+            if not is_damaged_input_error(err):
                 raise
             return
         if summary is not None:
@@ -121,7 +113,7 @@ class RecoveringMcapBackend(McapBackend):
             except StopIteration:
                 return
             except Exception as err:
-                if not _decode_error(err):
+                if not is_damaged_input_error(err):
                     raise
                 if start == 0:
                     raise LogReadError(f"{self.path}: not an MCAP file: {err}") from err
@@ -148,7 +140,7 @@ class RecoveringMcapBackend(McapBackend):
                 try:
                     inner = breakup_chunk(record, validate_crc=True)
                 except Exception as err:
-                    if not _decode_error(err):
+                    if not is_damaged_input_error(err):
                         raise
                     if scan:
                         self._losses.append(

@@ -13,7 +13,12 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRo
 from rosbags.typesys import Stores, get_typestore
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.backend import Ros1ToCdr, is_read_library_error, ros1_type_name
+from ratkf_cli.logio.backend import (
+    Ros1ToCdr,
+    is_damaged_input_error,
+    read_failure,
+    ros1_type_name,
+)
 from ratkf_cli.logio.records import ChannelInfo, RawMessage
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
@@ -56,10 +61,8 @@ class RosbagsBackend:
                 )
                 self._reader = AnyReader([path], default_typestore=get_typestore(DEFAULT_TYPESTORE))
                 self._reader.open()
-        except (AnyReaderError, OSError, ValueError, KeyError, AssertionError) as err:
-            raise _open_error(path, err) from err
         except Exception as err:
-            if not is_read_library_error(err):
+            if not is_damaged_input_error(err):
                 raise
             raise _open_error(path, err) from err
         self._by_topic: dict[str, list[Connection]] = {}
@@ -181,17 +184,10 @@ class RosbagsBackend:
                     serialization=_serialization(conn),
                     channel_id=conn.id,
                 )
-        except (AnyReaderError, OSError, ValueError, KeyError, EOFError, AssertionError) as err:
-            # rosbags' ROS 1 reader checks a damaged chunk with assert statements
-            raise LogReadError(
-                f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
-            ) from err
         except Exception as err:
-            if is_read_library_error(err):
-                raise LogReadError(
-                    f"{self.path}: cannot read messages after log time {last_ns} ns: {err}"
-                ) from err
-            raise
+            if not is_damaged_input_error(err):
+                raise
+            raise read_failure(self.path, last_ns, err) from err
 
     def decode(self, msg: RawMessage) -> Any:
         """Deserialise a raw message to a rosbags message object.
