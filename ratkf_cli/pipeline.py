@@ -140,6 +140,7 @@ class _Run:
         self.pose_cov = config.pose_sigma_covariance
         self.intrinsics: CameraModel | None = None
         self.extrinsic: RigidTransform | None = config.extrinsic_transform
+        self.extrinsic_problem = "no /tf_static chain to the camera frame yet"
         self.world_frame = ""
         self.pending: deque[_PendingImage] = deque()
         self.last_image_ns: int | None = None
@@ -251,8 +252,8 @@ class _Run:
             return
         try:
             self.extrinsic = self.tf.lookup(child_frame, camera_frame)
-        except SyncError:
-            self.extrinsic = None
+        except SyncError as err:
+            self.extrinsic_problem = str(err)  # reported with each image it costs
 
     def drain(self, final: bool) -> None:
         """Process the pending images whose pose bracket is complete (all of them if final)."""
@@ -281,9 +282,9 @@ class _Run:
             self.summary.skip(lookup.status.value, f"{where}: no pose to interpolate")
             return
         if self.extrinsic is None:
-            self._resolve_extrinsic_once(self._pose_child_frame())
+            self._resolve_extrinsic_once(self.poses.child_frame_id)
             if self.extrinsic is None:
-                self.summary.skip("no_extrinsic", f"{where}: {self._extrinsic_problem()}")
+                self.summary.skip("no_extrinsic", f"{where}: {self.extrinsic_problem}")
                 return
         try:
             gray = adapters.gray_from_image(msg)
@@ -310,17 +311,6 @@ class _Run:
             pivot_w=base.translation.copy(),
         )
         self.step(image.topic, gray, pose, self.camera)
-
-    def _pose_child_frame(self) -> str:
-        return self.poses.child_frame_id
-
-    def _extrinsic_problem(self) -> str:
-        camera_frame = self.camera.frame_id if self.camera is not None else ""
-        try:
-            self.tf.lookup(self._pose_child_frame(), camera_frame)
-        except SyncError as err:
-            return str(err)
-        return "no extrinsic"
 
     # -- estimation -----------------------------------------------------------------------
     def step(

@@ -197,3 +197,14 @@ def test_a_pose_gap_longer_than_the_limit_skips_the_images_inside(
     assert summary["images_processed"] == 30 - gap
     # a larger limit interpolates across the same gap
     assert "pose_gap" not in _run(bad, tmp_path, "--max-pose-gap", "2", "--force")["skipped"]
+
+
+def test_no_camera_mount_names_the_missing_chain(jpeg_log: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "no_tf.mcap"
+    rewrite_log(jpeg_log, bad, lambda t, i, m: None if t == "/tf_static" else m)
+    result = CliRunner().invoke(main, ["run", str(bad), "-o", str(tmp_path / "o.mcap"), *FAST])
+    assert result.exit_code == 1
+    (line,) = result.output.strip().splitlines()
+    assert line.startswith(f"Error: {bad}: no image could be used (30 skipped as no_extrinsic")
+    assert "no /tf_static chain from 'base_link' to 'camera_optical_frame'" in line
+    assert "--extrinsics" in line
