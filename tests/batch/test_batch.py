@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -128,12 +129,11 @@ def test_output_names_are_unique_and_independent_of_order(tmp_path: Path) -> Non
     c = tmp_path / "b" / "run.mcap"
     d = tmp_path / "bag_dir"
     names = _output_names([a, b, c, d])
-    assert names == [
-        "a__run.mcap",
-        f"b__run.mcap__{names[1].split('__')[-1]}"[:0] or names[1],
-        names[2],
-        "bag_dir.mcap",
-    ]
+    # three inputs named "run": qualified by their folder; b/run.bag and b/run.mcap still
+    # collide, so both get a hash of their absolute path
+    assert names[0] == "a__run.mcap" and names[3] == "bag_dir.mcap"
+    assert re.fullmatch(r"b__run__[0-9a-f]{8}\.mcap", names[1])
+    assert re.fullmatch(r"b__run__[0-9a-f]{8}\.mcap", names[2])
     assert len(set(names)) == 4
     assert _output_names([d, c, b, a]) == list(reversed(names))
 
