@@ -45,3 +45,23 @@ def test_time_going_backwards_is_reported() -> None:
     assert buf.add(_pose(50, 0.0, 0.0)) == "pose_out_of_order"
     assert buf.add(_pose(100, 0.0, 0.0)) == "pose_duplicate"
     assert len(buf) == 1
+
+
+def test_rotation_interpolation_equals_scipy_slerp_on_any_pair() -> None:
+    from scipy.spatial.transform import Slerp
+
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        qa, qb = Rotation.random(2, random_state=rng).as_quat()
+        if k % 3 == 0:
+            qb = -qb  # the same rotation written with the other sign
+        stamp = int(rng.integers(0, 1001))
+        buf = PoseBuffer(max_gap_ns=10**9)
+        buf.add(PoseSample(0, "odom", "base", np.zeros(3), qa, None))
+        buf.add(PoseSample(1000, "odom", "base", np.ones(3), qb, None))
+        found = buf.lookup(stamp)
+        assert found.transform is not None
+        slerp = Slerp([0.0, 1.0], Rotation.from_quat(np.stack([qa, qb])))
+        expected = slerp([stamp / 1000])[0]
+        angle = (found.transform.rotation.inv() * expected).magnitude()
+        assert angle < 1e-9
