@@ -7,6 +7,7 @@ click's usage errors exit with 2.
 
 from __future__ import annotations
 
+import importlib
 import signal
 import sys
 import threading
@@ -36,12 +37,36 @@ def _raise_stopped(signum: int, frame: object) -> None:
     raise _Stopped(signum)
 
 
+#: command name -> (module, attribute): a command's module is imported when it is used, so
+#: ``ratkf run`` does not pay for importing ``eval`` (scipy.stats), ``paper`` or ``batch``
+COMMANDS: dict[str, tuple[str, str]] = {
+    "batch": ("ratkf_cli.cli.batch", "batch"),
+    "convert": ("ratkf_cli.cli.convert", "convert"),
+    "eval": ("ratkf_cli.cli.eval", "eval_command"),
+    "info": ("ratkf_cli.cli.info", "info"),
+    "paper": ("ratkf_cli.cli.paper", "paper"),
+    "run": ("ratkf_cli.cli.run", "run"),
+    "simulate": ("ratkf_cli.cli.simulate", "simulate"),
+}
+
+
 class RatkfGroup(click.Group):
     """A group that turns library errors into one-line ``Error:`` messages.
 
     Ctrl-C exits with 130 and SIGTERM with 143; in both cases the writers' context
-    managers have removed their ``.partial`` files before the exit.
+    managers have removed their ``.partial`` files before the exit. The commands of
+    :data:`COMMANDS` are imported on first use.
     """
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            module_name, attribute = COMMANDS[cmd_name]
+            command = getattr(importlib.import_module(module_name), attribute)
+            self.add_command(command, cmd_name)
+        return super().get_command(ctx, cmd_name)
 
     def invoke(self, ctx: click.Context) -> Any:
         in_main_thread = threading.current_thread() is threading.main_thread()
@@ -82,26 +107,6 @@ def main() -> None:
       ratkf run corridor.mcap -o out.mcap --method ekf --method rational
     """
 
-
-def _register() -> None:
-    from ratkf_cli.cli.batch import batch
-    from ratkf_cli.cli.convert import convert
-    from ratkf_cli.cli.eval import eval_command
-    from ratkf_cli.cli.info import info
-    from ratkf_cli.cli.paper import paper
-    from ratkf_cli.cli.run import run
-    from ratkf_cli.cli.simulate import simulate
-
-    main.add_command(run)
-    main.add_command(info)
-    main.add_command(simulate)
-    main.add_command(batch)
-    main.add_command(paper)
-    main.add_command(eval_command)
-    main.add_command(convert)
-
-
-_register()
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -6,12 +6,13 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from ratkf_cli.cli import main
+from ratkf_cli.cli import COMMANDS, main
 
 
-@pytest.mark.parametrize("name", sorted(main.commands))
+@pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_command_help_documents_every_flag(name: str) -> None:
-    command = main.commands[name]
+    command = main.get_command(click.Context(main), name)
+    assert command is not None
     result = CliRunner().invoke(main, [name, "--help"])
     assert result.exit_code == 0
     assert "Example" in result.output
@@ -34,3 +35,32 @@ def test_module_entry_point() -> None:
         [sys.executable, "-m", "ratkf_cli", "--help"], capture_output=True, text=True, check=True
     )
     assert "rational" in out.stdout
+
+
+def test_group_help_lists_every_command() -> None:
+    result = CliRunner().invoke(main, ["--help"])
+    assert result.exit_code == 0
+    for name in COMMANDS:
+        assert f"  {name} " in result.output
+
+
+def test_run_imports_neither_the_other_commands_nor_scipy_stats() -> None:
+    """Start-up: ``ratkf run`` loads its own command only (scipy.stats alone takes ~0.5 s)."""
+    import json
+    import subprocess
+    import sys
+
+    code = """
+import json, sys, click
+from ratkf_cli.cli import main
+main.get_command(click.Context(main), "run")
+prefixes = ("scipy.stats", "ratkf_cli.cli.", "ratkf_cli.evaluation", "ratkf_cli.paper",
+            "ratkf_cli.simulate", "ratkf_cli.batch", "matplotlib", "dask")
+print(json.dumps(sorted(m for m in sys.modules if m.startswith(prefixes))))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == [
+        "ratkf_cli.cli.options",
+        "ratkf_cli.cli.run",
+        "ratkf_cli.cli.table",
+    ]
