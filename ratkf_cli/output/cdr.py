@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
@@ -44,15 +44,24 @@ from ratkf_cli.output import messages
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
+    from ratkf_cli.geometry.pose import CameraPose
+
 __all__ = [
+    "diagnostics_array_cdr",
     "ellipsoid_markers_cdr",
     "frame_diagnostics_cdr",
     "landmark_array_cdr",
+    "pose_messages_cdr",
     "track_annotations_cdr",
 ]
 
 #: CDR encapsulation header: plain CDR, little endian.
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"
+
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")  # builtin_interfaces/Time: sec int32, nanosec uint32
+_ZEROS = tuple(b"\0" * i for i in range(8))
+_POSE_F64 = struct.Struct("<7d")  # Point/Vector3 x y z, then Quaternion x y z w
 
 _BASE_DTYPES: dict[str, str] = {
     "bool": "u1",
@@ -75,6 +84,44 @@ _MAX_ALIGN = 8
 
 def _align(pos: int, size: int) -> int:
     return (pos + size - 1) & -size
+
+
+class _Stream:
+    """A little-endian CDR message written piece by piece (the small fixed parts).
+
+    ``pos`` counts from the end of the encapsulation header, as the CDR alignment does.
+    Each piece is aligned to the size of its first primitive; a piece must be laid out
+    so that its own later primitives are aligned too (e.g. several ``float64`` after an
+    8-aligned start, or ``uint32`` values only).
+    """
+
+    __slots__ = ("_parts", "pos")
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = [_CDR_LE_HEADER]
+        self.pos = 0
+
+    def put(self, data: bytes, align: int) -> None:
+        """Append ``data`` after zero padding to a multiple of ``align`` (1, 2, 4 or 8)."""
+        pad = -self.pos % align
+        if pad:
+            self._parts.append(_ZEROS[pad])
+        self._parts.append(data)
+        self.pos += pad + len(data)
+
+    def string(self, text: str) -> None:
+        """A ``string``: ``uint32`` length counting the NUL, the UTF-8 bytes, the NUL."""
+        raw = text.encode("utf-8")
+        self.put(b"".join((_U32.pack(len(raw) + 1), raw, b"\0")), 4)
+
+    def header(self, sec: int, nanosec: int, frame_id: str) -> None:
+        """A ``std_msgs/Header`` (``builtin_interfaces/Time`` then ``frame_id``)."""
+        raw = frame_id.encode("utf-8")
+        self.put(b"".join((_TIME.pack(sec, nanosec), _U32.pack(len(raw) + 1), raw, b"\0")), 4)
+
+    def getvalue(self) -> bytes:
+        """The message: encapsulation header and every piece."""
+        return b"".join(self._parts)
 
 
 class _Layout:
@@ -282,6 +329,75 @@ def _element_align(typestore: Typestore, element_type: str) -> int:
 
 
 # -- the messages -------------------------------------------------------------------------
+
+
+def pose_messages_cdr(
+    stamp_ns: int, world_frame: str, camera_frame: str, pose: CameraPose
+) -> tuple[bytes, bytes] | None:
+    """CDR bytes of :func:`ratkf_cli.output.messages.camera_pose_stamped` and
+    :func:`ratkf_cli.output.messages.tf_message` (same values, one quaternion for both).
+
+    Args:
+        stamp_ns: image stamp, ns (header stamps).
+        world_frame: header frame_id (parent frame of the transform).
+        camera_frame: ``child_frame_id`` of the transform (camera optical frame).
+        pose: camera pose (``rotation_wc`` ``(3, 3)`` camera → world, ``center_w``
+            ``(3,)`` m).
+
+    Returns:
+        ``(pose_stamped_cdr, tf_message_cdr)``, each equal to ``serialize_cdr`` of the
+        builder's message, or ``None`` when the pose holds a non-finite value (both
+        builders then return ``None``).
+
+    Raises:
+        StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
+    """
+    parts = messages._pose_parts(pose)
+    if parts is None:
+        return None
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    values = _POSE_F64.pack(*parts[0], *parts[1])  # x y z, qx qy qz qw
+    stamped = _Stream()
+    stamped.header(sec, nanosec, world_frame)
+    stamped.put(values, 8)
+    tf = _Stream()
+    tf.put(_U32.pack(1), 4)  # one TransformStamped
+    tf.header(sec, nanosec, world_frame)
+    tf.string(camera_frame)
+    tf.put(values, 8)
+    return stamped.getvalue(), tf.getvalue()
+
+
+def diagnostics_array_cdr(
+    stamp_ns: int,
+    image_topic: str,
+    entries: Sequence[tuple[str, FrameCounts, int, int]],
+    skipped: Mapping[str, int] | None = None,
+) -> bytes:
+    """CDR bytes of :func:`ratkf_cli.output.messages.diagnostics_array` (same arguments
+    but the type store).
+
+    Returns:
+        The bytes, equal to ``serialize_cdr`` of the builder's message.
+
+    Raises:
+        StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
+    """
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    statuses = messages.diagnostic_statuses(image_topic, entries, skipped)
+    out = _Stream()
+    out.header(sec, nanosec, "")
+    out.put(_U32.pack(len(statuses)), 4)
+    for level, name, message, hardware_id, values in statuses:
+        out.put(bytes((level,)), 1)
+        out.string(name)
+        out.string(message)
+        out.string(hardware_id)
+        out.put(_U32.pack(len(values)), 4)
+        for key, value in values:
+            out.string(key)
+            out.string(value)
+    return out.getvalue()
 
 
 def landmark_array_cdr(

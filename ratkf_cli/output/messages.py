@@ -49,6 +49,7 @@ __all__ = [
     "camera_pose_stamped",
     "cloud",
     "diagnostic_status_level",
+    "diagnostic_statuses",
     "diagnostics_array",
     "ellipsoid_geometry",
     "ellipsoid_markers",
@@ -806,45 +807,71 @@ def diagnostics_array(
     types = typestore.types
     status_cls: Any = types["diagnostic_msgs/msg/DiagnosticStatus"]
     kv_cls: Any = types["diagnostic_msgs/msg/KeyValue"]
-    statuses = []
+    statuses = [
+        status_cls(
+            level=level,
+            name=name,
+            message=message,
+            hardware_id=hardware_id,
+            values=[kv_cls(key=k, value=v) for k, v in values],
+        )
+        for level, name, message, hardware_id, values in diagnostic_statuses(
+            image_topic, entries, skipped
+        )
+    ]
+    return types["diagnostic_msgs/msg/DiagnosticArray"](
+        header=_header(typestore, stamp_ns, ""), status=statuses
+    )
+
+
+def diagnostic_statuses(
+    image_topic: str,
+    entries: Sequence[tuple[str, FrameCounts, int, int]],
+    skipped: Mapping[str, int] | None = None,
+) -> list[tuple[int, str, str, str, list[tuple[str, str]]]]:
+    """The statuses of :func:`diagnostics_array` as plain values (same arguments).
+
+    Returns:
+        One ``(level, name, message, hardware_id, [(key, value), ...])`` per status, in
+        message order.
+    """
+    statuses: list[tuple[int, str, str, str, list[tuple[str, str]]]] = []
     for method, counts, total, dropped in entries:
         diverged = int(counts.diverged_total)
         fraction = diverged / total if total > 0 else 0.0
         level = diagnostic_status_level(diverged, total)
-        values = {
-            "image_topic": image_topic,
-            "tracked": str(int(counts.tracked)),
-            "initialized": str(int(counts.initialized)),
-            "updated": str(int(counts.updated)),
-            "corrected": str(int(counts.corrected)),
-            "rejected": str(int(counts.rejected)),
-            "diverged_total": str(diverged),
-            "landmarks_total": str(int(total)),
-            "diverged_fraction": f"{fraction:.6g}",
-            "mean_nis": f"{_finite_or(counts.mean_nis, 0.0):.6g}",
-            "mean_r": f"{_finite_or(counts.mean_r, 1.0):.6g}",
-            "nonfinite_dropped": str(int(dropped)),
-        }
+        values = [
+            ("image_topic", image_topic),
+            ("tracked", str(int(counts.tracked))),
+            ("initialized", str(int(counts.initialized))),
+            ("updated", str(int(counts.updated))),
+            ("corrected", str(int(counts.corrected))),
+            ("rejected", str(int(counts.rejected))),
+            ("diverged_total", str(diverged)),
+            ("landmarks_total", str(int(total))),
+            ("diverged_fraction", f"{fraction:.6g}"),
+            ("mean_nis", f"{_finite_or(counts.mean_nis, 0.0):.6g}"),
+            ("mean_r", f"{_finite_or(counts.mean_r, 1.0):.6g}"),
+            ("nonfinite_dropped", str(int(dropped))),
+        ]
         statuses.append(
-            status_cls(
-                level=level,
-                name=f"ratkf/{method}",
-                message=(f"{diverged} of {total} landmarks diverged ({100.0 * fraction:.1f}%)"),
-                hardware_id="ratkf",
-                values=[kv_cls(key=k, value=v) for k, v in values.items()],
+            (
+                level,
+                f"ratkf/{method}",
+                f"{diverged} of {total} landmarks diverged ({100.0 * fraction:.1f}%)",
+                "ratkf",
+                values,
             )
         )
     if skipped is not None:
         total_skipped = sum(skipped.values())
         statuses.append(
-            status_cls(
-                level=1 if total_skipped else 0,
-                name="ratkf/input",
-                message=f"{total_skipped} input messages skipped",
-                hardware_id="ratkf",
-                values=[kv_cls(key=k, value=str(int(v))) for k, v in sorted(skipped.items())],
+            (
+                1 if total_skipped else 0,
+                "ratkf/input",
+                f"{total_skipped} input messages skipped",
+                "ratkf",
+                [(k, str(int(v))) for k, v in sorted(skipped.items())],
             )
         )
-    return types["diagnostic_msgs/msg/DiagnosticArray"](
-        header=_header(typestore, stamp_ns, ""), status=statuses
-    )
+    return statuses

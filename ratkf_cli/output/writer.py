@@ -470,9 +470,9 @@ class OutputWriter:
     def _build_frame(self, frame: FrameOutput) -> list[tuple[str, str, Any]]:
         """Build ``(topic, msgtype, message)`` for every message of ``frame``.
 
-        ``message`` is a rosbags message object, or its CDR ``bytes`` for the messages that
-        grow with the map or the tracks (the vectorised encoders of :mod:`.cdr`, tested
-        byte for byte against rosbags' ``serialize_cdr`` of the :mod:`.messages` builders).
+        ``message`` is its CDR ``bytes`` from the encoders of :mod:`.cdr` (tested byte for
+        byte against rosbags' ``serialize_cdr`` of the :mod:`.messages` builders), or a
+        rosbags message object (the cloud, whose point data is one array already).
         """
         ts = self._typestore
         stamp = int(frame.stamp_ns)
@@ -480,12 +480,12 @@ class OutputWriter:
         world = frame.world_frame
         pending: list[tuple[str, str, Any]] = []
 
-        pose = messages.camera_pose_stamped(ts, stamp, world, frame.pose)
-        tf = messages.tf_message(ts, stamp, world, frame.camera_frame, frame.pose)
-        if pose is None or tf is None:
+        poses = cdr.pose_messages_cdr(stamp, world, frame.camera_frame, frame.pose)
+        if poses is None:
             self._count(CAMERA_POSE_TOPIC, 1)
             self._count(TF_TOPIC, 1)
         else:
+            pose, tf = poses
             pending.append((TF_TOPIC, _TF, tf))
             pending.append((CAMERA_POSE_TOPIC, _POSE, pose))
 
@@ -530,9 +530,7 @@ class OutputWriter:
             (
                 DIAGNOSTICS_TOPIC,
                 _DIAGNOSTICS,
-                messages.diagnostics_array(
-                    ts, stamp, frame.image_topic, status_entries, frame.skipped
-                ),
+                cdr.diagnostics_array_cdr(stamp, frame.image_topic, status_entries, frame.skipped),
             )
         )
         return pending

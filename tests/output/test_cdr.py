@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from output_helpers import STAMP_NS, random_batch, random_table, random_tracks
+from output_helpers import STAMP_NS, random_batch, random_pose, random_table, random_tracks
 
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.output import cdr, messages, output_typestore
@@ -17,6 +17,8 @@ TS = output_typestore()
 NAMES = st.text(alphabet="abcxyz_/-0", min_size=0, max_size=17)
 METHOD_NAMES = st.text(alphabet="abcxyz_-0", min_size=1, max_size=13)
 STAMPS = st.integers(min_value=0, max_value=messages.MAX_STAMP_NS - 1)
+# strings whose UTF-8 length differs from their length in characters
+TEXTS = st.text(alphabet="abcxyz_/-0 é%", min_size=0, max_size=17)
 
 
 def _reference(msg: object, msgtype: str) -> bytes:
@@ -146,6 +148,81 @@ def test_track_annotations(m: int, k: int, seed: int, stamp: int, repeat_end: bo
     data, fast_dropped = cdr.track_annotations_cdr(TS, stamp, tracks.ids, raw, tails, is_new)
     assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
     assert fast_dropped == dropped
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    world=TEXTS,
+    camera=TEXTS,
+    stamp=STAMPS,
+    bad=st.sampled_from(["none", "center_nan", "center_inf", "rotation_nan", "skewed"]),
+)
+def test_pose_messages(seed: int, world: str, camera: str, stamp: int, bad: str) -> None:
+    rng = np.random.default_rng(seed)
+    pose = random_pose(rng, stamp)
+    if bad == "center_nan":
+        pose.center_w[rng.integers(3)] = np.nan
+    elif bad == "center_inf":
+        pose.center_w[rng.integers(3)] = -np.inf
+    elif bad == "rotation_nan":
+        pose.rotation_wc[rng.integers(3), rng.integers(3)] = np.nan
+    elif bad == "skewed":  # not orthonormal: scipy's nearest rotation, same as the builder
+        pose.rotation_wc[0, 1] += 1e-3
+    stamped = messages.camera_pose_stamped(TS, stamp, world, pose)
+    tf = messages.tf_message(TS, stamp, world, camera, pose)
+    fast = cdr.pose_messages_cdr(stamp, world, camera, pose)
+    if bad.startswith(("center", "rotation")):
+        assert stamped is None and tf is None and fast is None
+        return
+    assert fast is not None
+    assert fast[0] == _reference(stamped, "geometry_msgs/msg/PoseStamped")
+    assert fast[1] == _reference(tf, "tf2_msgs/msg/TFMessage")
+
+
+def test_pose_messages_stamp_range(rng: np.random.Generator) -> None:
+    pose = random_pose(rng, 0)
+    with pytest.raises(messages.StampRangeError):
+        cdr.pose_messages_cdr(messages.MAX_STAMP_NS, "odom", "cam", pose)
+    with pytest.raises(messages.StampRangeError):
+        cdr.pose_messages_cdr(-1, "odom", "cam", pose)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    methods=st.lists(METHOD_NAMES, min_size=0, max_size=3),
+    image_topic=TEXTS,
+    stamp=STAMPS,
+    skipped=st.none() | st.dictionaries(TEXTS, st.integers(0, 2**40), max_size=5),
+    nan_means=st.booleans(),
+)
+def test_diagnostics_array(
+    seed: int,
+    methods: list[str],
+    image_topic: str,
+    stamp: int,
+    skipped: dict[str, int] | None,
+    nan_means: bool,
+) -> None:
+    rng = np.random.default_rng(seed)
+    entries = []
+    for method in methods:
+        total = int(rng.integers(0, 2000))
+        counts = FrameCounts(
+            tracked=int(rng.integers(0, 400)),
+            initialized=int(rng.integers(0, 50)),
+            updated=int(rng.integers(0, 400)),
+            corrected=int(rng.integers(0, 400)),
+            rejected=int(rng.integers(0, 10)),
+            diverged_total=int(rng.integers(0, total + 1)),
+            mean_nis=float("nan") if nan_means else float(rng.exponential(2.0)),
+            mean_r=float("-inf") if nan_means else float(rng.uniform(0.1, 1.0)),
+        )
+        entries.append((method, counts, total, int(rng.integers(0, 100))))
+    expected = messages.diagnostics_array(TS, stamp, image_topic, entries, skipped)
+    data = cdr.diagnostics_array_cdr(stamp, image_topic, entries, skipped)
+    assert data == _reference(expected, "diagnostic_msgs/msg/DiagnosticArray")
 
 
 def test_large_map_every_alignment_phase(rng: np.random.Generator) -> None:
