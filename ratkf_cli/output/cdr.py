@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 import struct
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -62,6 +61,11 @@ _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<iI")  # builtin_interfaces/Time: sec int32, nanosec uint32
 _ZEROS = tuple(b"\0" * i for i in range(8))
 _POSE_F64 = struct.Struct("<7d")  # Point/Vector3 x y z, then Quaternion x y z w
+#: The words after a LINE_STRIP's points: outline_color, an empty outline_colors (count 0
+#: and 4 pad bytes: the bits of +0.0), fill_color (transparent), thickness.
+_STRIP_TRAILER = np.array(
+    [*messages._TAIL_RGBA, 0.0, 0.0, 0.0, 0.0, 0.0, messages._TAIL_THICKNESS_PX]
+)
 
 _BASE_DTYPES: dict[str, str] = {
     "bool": "u1",
@@ -577,82 +581,98 @@ def track_annotations_cdr(
 
     ``ImageAnnotations`` holds ``PointsAnnotation`` elements of different lengths (one
     ``POINTS`` of every track, then one ``LINE_STRIP`` per tail), so this one is laid out
-    by hand: every element starts 8-aligned and is ``96 + 16·points + 32·colours`` bytes
-    (``sec nanosec type pad count | points | outline_color count pad | colours |
-    fill_color thickness``).
+    by hand in 8-byte words: every element starts 8-aligned and is
+    ``12 + 2·points + 4·colours`` words (``sec nanosec | type pad count | points |
+    outline_color | count pad | colours | fill_color | thickness``).
+
+    The strips are first written as one ``(M, 2K + 14)`` word table, one row per track
+    with every tail entry and the current pixel in place; one boolean mask then keeps,
+    row after row, the drawn tracks' head words, finite points and trailing words.
+
+    Args:
+        typestore: the output type store.
+        stamp_ns: image stamp, ns.
+        ids: ``(M,)`` track ids (only their count is used).
+        raw_px: ``(M, 2)`` current raw pixels ``u, v`` (OpenCV centre convention).
+        tails_px: ``(M, K, 2)`` recent raw pixels, oldest → newest, NaN-padded.
+        is_new: ``(M,)`` tracks born at this image.
 
     Returns:
         ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+
+    Raises:
+        StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
     """
     sec, nanosec = messages.split_stamp_ns(stamp_ns)
     cls: Any = typestore.types["foxglove_msgs/msg/PointsAnnotation"]
-    parts = _track_parts(ids, raw_px, tails_px, is_new)
-    strip_points, strip_counts = parts.strip_points, parts.strip_counts
-    k = strip_counts.shape[0] + 1  # the POINTS annotation first
-    n_points = np.concatenate([[parts.current.shape[0]], strip_counts]).astype(np.intp)
-    n_colours = np.zeros(k, dtype=np.intp)
-    n_colours[0] = parts.current.shape[0]
-    sizes = 96 + 16 * n_points + 32 * n_colours
-    starts = 8 + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-    total = 8 + int(sizes.sum()) + 4
-    buf = np.zeros(total + 4, dtype=np.uint8)  # + 4: whole 8-byte words
-    buf[4:8] = np.frombuffer(struct.pack("<I", k), dtype=np.uint8)  # circles: 0, points: k
+    m = int(np.asarray(ids).shape[0])
+    raw = np.asarray(raw_px, dtype=np.float64).reshape(m, 2)
+    tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
+    new = np.asarray(is_new, dtype=bool).reshape(m)
+    finite_now = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
+    if not finite_now.all():  # tracks without a finite current pixel are left out
+        idx = np.flatnonzero(finite_now)
+        raw, tails, new = raw[idx], tails[idx], new[idx]
+    c, k = tails.shape[0], tails.shape[1]
+    stamp_word = sec | nanosec << 32
+    offset = messages._PIXEL_CORNER_OFFSET
 
-    head = np.zeros(
-        k, dtype=[("sec", "<i4"), ("nsec", "<u4"), ("type", "u1"), ("pad", "V3"), ("count", "<u4")]
-    )
-    head["sec"], head["nsec"] = sec, nanosec
-    head["type"] = cls.LINE_STRIP
-    head["type"][0] = cls.POINTS
-    head["count"] = n_points
-    _scatter(buf, starts, head.view(np.uint8).reshape(k, 16))
+    # the POINTS annotation: every current pixel, one colour each
+    head = np.empty(12 + 6 * c, dtype="<f8")
+    head_words = head.view("<u8")
+    head_words[0] = stamp_word
+    head_words[1] = cls.POINTS | c << 32
+    current = head[2 : 2 + 2 * c].reshape(c, 2)
+    np.add(raw, offset, out=current)
+    head[2 + 2 * c : 6 + 2 * c] = messages._TRACK_OLD_RGBA
+    head_words[6 + 2 * c] = c  # outline_colors count, then 4 zero pad bytes
+    colours = head[7 + 2 * c : 7 + 6 * c].reshape(c, 4)
+    colours[:] = messages._TRACK_OLD_RGBA
+    colours[new] = messages._TRACK_NEW_RGBA
+    head[7 + 6 * c : 11 + 6 * c] = messages._TRACK_OLD_RGBA
+    head[11 + 6 * c] = messages._TRACK_POINT_PX
 
-    points = np.concatenate([parts.current, strip_points]).astype("<f8")
-    point_starts = np.repeat(starts + 16, n_points) + 16 * _ranks(n_points)
-    _scatter(buf, point_starts, points.view(np.uint8).reshape(-1, 16))
+    # one LINE_STRIP row per track: head words, K tail points, the current pixel, trailer
+    table = np.empty((c, 2 * k + 14), dtype="<f8")
+    words = table.view("<u8")
+    tail_xy = table[:, 2 : 2 + 2 * k]
+    np.add(tails.reshape(c, 2 * k), offset, out=tail_xy)
+    table[:, 2 + 2 * k : 4 + 2 * k] = current
+    table[:, 4 + 2 * k :] = _STRIP_TRAILER
+    finite = np.isfinite(tail_xy[:, 0::2]) & np.isfinite(tail_xy[:, 1::2])  # (c, K)
+    n_tail = np.count_nonzero(finite, axis=1)
+    if k:
+        # the last finite tail entry (column K-1 where there is none, then unused)
+        last = (k - 1) - np.argmax(finite[:, ::-1], axis=1)
+        rows = np.arange(c)
+        same = (table[rows, 2 + 2 * last] == current[:, 0]) & (
+            table[rows, 3 + 2 * last] == current[:, 1]
+        )
+        append = (n_tail == 0) | ~same
+    else:
+        append = np.ones(c, dtype=bool)
+    counts = n_tail + append
+    drawn = counts >= 2
+    words[:, 0] = stamp_word
+    words[:, 1] = np.uint64(cls.LINE_STRIP) | counts.astype(np.uint64) << np.uint64(32)
+    keep = np.empty(table.shape, dtype=bool)
+    keep[:, :2] = drawn[:, None]
+    keep[:, 2 : 2 + 2 * k].reshape(c, k, 2)[:] = (finite & drawn[:, None])[:, :, None]
+    keep[:, 2 + 2 * k : 4 + 2 * k] = (append & drawn)[:, None]
+    keep[:, 4 + 2 * k :] = drawn[:, None]
+    strips = words[keep]
 
-    mid = np.zeros(k, dtype=[("outline", "<f8", 4), ("count", "<u4"), ("pad", "V4")])
-    mid["outline"] = messages._TAIL_RGBA
-    mid["outline"][0] = messages._TRACK_OLD_RGBA
-    mid["count"] = n_colours
-    mid_starts = starts + 16 + 16 * n_points
-    _scatter(buf, mid_starts, mid.view(np.uint8).reshape(k, 40))
-
-    colours = np.where(
-        parts.current_new[:, None], messages._TRACK_NEW_RGBA, messages._TRACK_OLD_RGBA
-    ).astype("<f8")
-    _scatter(
-        buf,
-        starts[0] + 56 + 16 * n_points[0] + 32 * np.arange(n_colours[0]),
-        colours.view(np.uint8).reshape(-1, 32),
-    )
-
-    tail = np.zeros(k, dtype=[("fill", "<f8", 4), ("thickness", "<f8")])
-    tail["fill"] = (0.0, 0.0, 0.0, 0.0)
-    tail["fill"][0] = messages._TRACK_OLD_RGBA
-    tail["thickness"] = messages._TAIL_THICKNESS_PX
-    tail["thickness"][0] = messages._TRACK_POINT_PX
-    _scatter(buf, mid_starts + 40 + 32 * n_colours, tail.view(np.uint8).reshape(k, 40))
-    return _CDR_LE_HEADER + buf[:total].tobytes(), parts.dropped
-
-
-def _ranks(counts: NDArray[np.intp]) -> NDArray[np.intp]:
-    """``0 … c-1`` for each count ``c``, concatenated."""
-    total = int(counts.sum())
-    firsts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
-    return np.arange(total, dtype=np.intp) - np.repeat(firsts, counts)
-
-
-def _scatter(buf: NDArray[np.uint8], starts: NDArray[np.intp], rows: NDArray[np.uint8]) -> None:
-    """``buf[starts[i] : starts[i] + w] = rows[i]`` for every row (``rows`` is ``(n, w)``).
-
-    Every start and ``w`` are multiples of 8 here, so the copy goes by 8-byte words.
-    """
-    if rows.shape[0]:
-        words = buf.view(np.uint64)
-        cols = rows.shape[1] // 8
-        src = np.ascontiguousarray(rows).view(np.uint64).reshape(rows.shape[0], cols)
-        words[(starts // 8)[:, None] + np.arange(cols)] = src
+    n_annotations = 1 + int(np.count_nonzero(drawn))
+    return b"".join(
+        (
+            _CDR_LE_HEADER,
+            _U32.pack(0),  # circles
+            _U32.pack(n_annotations),
+            head.tobytes(),
+            strips.tobytes(),
+            _U32.pack(0),  # texts
+        )
+    ), m - c
 
 
 def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -661,61 +681,3 @@ def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:
     for value, rgba in messages._STATUS_RGBA.items():
         lut[value] = rgba
     return lut[np.asarray(status, dtype=np.uint8)]
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class _TrackParts:
-    """The drawn geometry of :func:`track_annotations`, in Foxglove pixel coordinates.
-
-    Attributes:
-        current: ``(M', 2)`` finite current pixels.
-        current_new: ``(M',)`` those tracks born at this image.
-        strip_points: ``(P, 2)`` points of every drawn strip, strip after strip.
-        strip_counts: ``(S,)`` points per strip (each at least 2).
-        dropped: tracks without a finite current pixel.
-    """
-
-    current: NDArray[np.float64]
-    current_new: NDArray[np.bool_]
-    strip_points: NDArray[np.float64]
-    strip_counts: NDArray[np.intp]
-    dropped: int
-
-
-def _track_parts(
-    ids: NDArray[np.uint64],
-    raw_px: NDArray[np.float32],
-    tails_px: NDArray[np.float32],
-    is_new: NDArray[np.bool_],
-) -> _TrackParts:
-    """The builder's per-track loop of :func:`messages.track_annotations`, vectorised.
-
-    A strip is the track's finite tail pixels then its current pixel unless the last
-    finite tail pixel already equals it; strips of fewer than two points are not drawn.
-    """
-    m = int(np.asarray(ids).shape[0])
-    raw = np.asarray(raw_px, dtype=np.float64).reshape(m, 2)
-    tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
-    new = np.asarray(is_new, dtype=bool).reshape(m)
-    idx = np.flatnonzero(np.isfinite(raw).all(axis=1))
-    offset = messages._PIXEL_CORNER_OFFSET
-    current = raw[idx] + offset
-    tails = tails[idx] + offset
-    finite = np.asarray(np.isfinite(tails).all(axis=2))  # (M', K)
-    n_tail = finite.sum(axis=1)
-    k = tails.shape[1]
-    # last finite tail entry of each track (index 0 where there is none, then unused)
-    last = (k - 1) - np.argmax(finite[:, ::-1], axis=1) if k else np.zeros(idx.size, np.intp)
-    last_px = tails[np.arange(idx.size), last] if k else np.zeros((idx.size, 2))
-    append = (n_tail == 0) | (last_px != current).any(axis=1)
-    counts = n_tail + append
-    drawn = counts >= 2
-    points = np.concatenate([tails, current[:, None, :]], axis=1)
-    mask = np.concatenate([finite, append[:, None]], axis=1) & drawn[:, None]
-    return _TrackParts(
-        current=current,
-        current_new=new[idx],
-        strip_points=points[mask].reshape(-1, 2),
-        strip_counts=counts[drawn].astype(np.intp),
-        dropped=m - int(idx.size),
-    )

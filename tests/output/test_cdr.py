@@ -150,6 +150,25 @@ def test_track_annotations(m: int, k: int, seed: int, stamp: int, repeat_end: bo
     assert fast_dropped == dropped
 
 
+def test_track_annotations_compare_after_the_pixel_offset() -> None:
+    """``2⁵³ − 1`` and ``2⁵³`` differ but both round to ``2⁵³`` once 0.5 px is added: the
+    builder compares the shifted pixels, so the end is not repeated; float64 input, big
+    values and a lone finite tail entry in the middle of NaNs too."""
+    raw = np.array([[2.0**53, 7.0], [3.0, 4.0], [1e300, -1e300]])
+    tails = np.full((3, 4, 2), np.nan)
+    tails[0, -1] = (2.0**53 - 1.0, 7.0)
+    tails[1, 1] = (3.0, 4.0)  # equal to the current pixel: one point, no strip
+    tails[2, 0] = (1e300, 1e300)
+    tails[2, 2] = (-np.inf, 1.0)
+    ids = np.arange(3, dtype=np.uint64)
+    is_new = np.array([False, True, False])
+    expected, dropped = messages.track_annotations(TS, STAMP_NS, ids, raw, tails, is_new)
+    data, fast_dropped = cdr.track_annotations_cdr(TS, STAMP_NS, ids, raw, tails, is_new)
+    assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
+    assert fast_dropped == dropped == 0
+    assert [len(a.points) for a in expected.points] == [3, 2]
+
+
 @settings(max_examples=80, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
