@@ -58,6 +58,7 @@ __all__ = [
     "frame_diagnostics",
     "landmark_array",
     "marker_ids",
+    "rotation_quat_xyzw",
     "split_stamp_ns",
     "tf_message",
     "track_annotations",
@@ -416,10 +417,74 @@ def ellipsoid_geometry(
     sym = 0.5 * (cov + np.swapaxes(cov, 1, 2))
     eigenvalues, vectors = np.linalg.eigh(sym)
     eigenvalues = np.clip(eigenvalues, 0.0, None)
-    flip = np.linalg.det(vectors) < 0.0
+    # det = ±1 for the orthonormal eigenvector frames: the sign of the triple product is
+    # the sign of det (and cheaper than LU)
+    flip = _det3(vectors) < 0.0
     vectors[flip, :, 2] *= -1.0  # an eigenvector's sign is free: make the frame right-handed
-    quat_xyzw = Rotation.from_matrix(vectors).as_quat()
+    quat_xyzw = rotation_quat_xyzw(vectors)
     return eigenvalues, quat_xyzw, np.sqrt(eigenvalues[:, 2])
+
+
+#: Largest |M Mᵀ − I| entry for which :func:`rotation_quat_xyzw` skips scipy's checks:
+#: scipy keeps a matrix unchanged (no SVD projection) up to 1e-12, so below 1e-13 its
+#: validated and unvalidated conversions give the same bits.
+_ORTHONORMAL_TOL = 1e-13
+
+
+def _det3(m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(N,)`` determinants of ``(N, 3, 3)`` matrices (triple product of the columns)."""
+    c0, c1, c2 = m[:, :, 0], m[:, :, 1], m[:, :, 2]
+    cross = np.empty_like(c1)
+    cross[:, 0] = c1[:, 1] * c2[:, 2] - c1[:, 2] * c2[:, 1]
+    cross[:, 1] = c1[:, 2] * c2[:, 0] - c1[:, 0] * c2[:, 2]
+    cross[:, 2] = c1[:, 0] * c2[:, 1] - c1[:, 1] * c2[:, 0]
+    return np.einsum("ni,ni->n", c0, cross)
+
+
+def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``Rotation.from_matrix(matrices).as_quat()``, bit for bit, without its overhead.
+
+    scipy checks every matrix (determinant, orthonormality) and projects a matrix that is
+    not orthonormal onto the nearest rotation. When every matrix is already a rotation to
+    well within scipy's tolerance (eigenvector frames, pose rotations), the check is done
+    here in two numpy operations and scipy converts with ``assume_valid=True``; any
+    other input goes through scipy's full path.
+
+    Args:
+        matrices: ``(N, 3, 3)`` or ``(3, 3)`` rotation matrices.
+
+    Returns:
+        ``(N, 4)`` or ``(4,)`` quaternions ``x y z w`` (scipy's, not canonicalised).
+
+    Raises:
+        ValueError: a matrix with a non-positive determinant (scipy's error).
+    """
+    m = np.asarray(matrices, dtype=np.float64)
+    if m.shape == (3, 3):  # one pose: Python floats beat numpy's per-call overhead
+        a, b, c = m.tolist()
+        gram = (
+            a[0] * a[0] + a[1] * a[1] + a[2] * a[2] - 1.0,
+            b[0] * b[0] + b[1] * b[1] + b[2] * b[2] - 1.0,
+            c[0] * c[0] + c[1] * c[1] + c[2] * c[2] - 1.0,
+            a[0] * b[0] + a[1] * b[1] + a[2] * b[2],
+            a[0] * c[0] + a[1] * c[1] + a[2] * c[2],
+            b[0] * c[0] + b[1] * c[1] + b[2] * c[2],
+        )
+        det = (
+            a[0] * (b[1] * c[2] - b[2] * c[1])
+            - a[1] * (b[0] * c[2] - b[2] * c[0])
+            + a[2] * (b[0] * c[1] - b[1] * c[0])
+        )
+        valid = max(map(abs, gram)) <= _ORTHONORMAL_TOL and det > 0.0
+    else:
+        stack = m.reshape(-1, 3, 3)
+        grams = np.matmul(stack, np.swapaxes(stack, 1, 2))
+        grams[:, (0, 1, 2), (0, 1, 2)] -= 1.0
+        valid = bool(np.abs(grams).max(initial=0.0) <= _ORTHONORMAL_TOL) and bool(
+            (_det3(stack) > 0.0).all()
+        )
+    quat: NDArray[np.float64] = Rotation.from_matrix(m, assume_valid=valid).as_quat()
+    return quat
 
 
 def marker_ids(ids: NDArray[np.uint64]) -> NDArray[np.int32]:
@@ -696,7 +761,7 @@ def _pose_parts(pose: CameraPose) -> tuple[list[float], list[float]] | None:
     rotation = np.asarray(pose.rotation_wc, dtype=np.float64).reshape(3, 3)
     if not (np.isfinite(center).all() and np.isfinite(rotation).all()):
         return None
-    return center.tolist(), Rotation.from_matrix(rotation).as_quat().tolist()
+    return center.tolist(), rotation_quat_xyzw(rotation).tolist()
 
 
 def camera_pose_stamped(
