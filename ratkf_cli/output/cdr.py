@@ -61,6 +61,8 @@ _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<iI")  # builtin_interfaces/Time: sec int32, nanosec uint32
 _ZEROS = tuple(b"\0" * i for i in range(8))
 _POSE_F64 = struct.Struct("<7d")  # Point/Vector3 x y z, then Quaternion x y z w
+_COUNTS = struct.Struct("<6I")  # FrameDiagnostics tracked … diverged_total
+_MEANS = struct.Struct("<2d")  # FrameDiagnostics mean_nis, mean_r
 #: The words after a LINE_STRIP's points: outline_color, an empty outline_colors (count 0
 #: and 4 pad bytes: the bits of +0.0), fill_color (transparent), thickness.
 _STRIP_TRAILER = np.array(
@@ -196,6 +198,8 @@ class _Block:
 
     ``dtype`` has the fields ``"k/path"`` of the block's k-th element; ``stride`` is the
     byte distance to the next block, ``ends[k]`` the end of element k in the block.
+    ``template`` is one block's bytes with the constants (strings, empty-sequence counts)
+    in place and zero padding, copied into every block before the values are assigned.
     """
 
     def __init__(self, layouts: list[_Layout], start: int, stride: int) -> None:
@@ -204,6 +208,7 @@ class _Block:
         self.ends = [layout.end - start for layout in layouts]
         self.paths = [p for p in layouts[0].leaves if p not in layouts[0].consts]
         self.consts = layouts[0].consts
+        self.names = [[f"{k}/{path}" for path in self.paths] for k in range(self.size)]
         names, formats, offsets = [], [], []
         for k, layout in enumerate(layouts):
             for path, (dtype, offset) in layout.leaves.items():
@@ -213,6 +218,11 @@ class _Block:
         self.dtype = np.dtype(
             {"names": names, "formats": formats, "offsets": offsets, "itemsize": stride}
         )
+        template = np.zeros(1, dtype=self.dtype)
+        for k in range(self.size):
+            for path, value in self.consts.items():
+                template[f"{k}/{path}"] = value
+        self.template = template.view(np.uint8)
 
     def encode(
         self, n: int, values: Mapping[str, Any], first: int, *, padded: bool = False
@@ -222,21 +232,24 @@ class _Block:
         ``padded``: keep the padding after the last element (more elements follow).
         """
         size = self.size
-        blocks = np.zeros(-(-n // size), dtype=self.dtype)
+        n_blocks = -(-n // size)
+        raw = np.empty((n_blocks, self.stride), dtype=np.uint8)
+        raw[:] = self.template
+        blocks = raw.view(self.dtype).reshape(n_blocks)
         for k in range(size):
             rows = len(range(k, n, size))
-            for path, value in self.consts.items():
-                blocks[f"{k}/{path}"][:rows] = value
-            for path in self.paths:
+            for path, name in zip(self.paths, self.names[k], strict=True):
                 value = values[path]
                 if np.ndim(value) == 0:
-                    blocks[f"{k}/{path}"][:rows] = value
+                    blocks[name][:rows] = value
+                elif size == 1:
+                    blocks[name] = value[first : first + n]
                 else:
-                    blocks[f"{k}/{path}"][:rows] = value[first + k : first + n : size]
+                    blocks[name][:rows] = value[first + k : first + n : size]
         if padded:
-            return blocks.tobytes()
+            return raw.tobytes()
         last = n - 1
-        return blocks.tobytes()[: (last // size) * self.stride + self.ends[last % size]]
+        return raw.reshape(-1)[: (last // size) * self.stride + self.ends[last % size]].tobytes()
 
 
 class _SequenceLayout:
@@ -294,36 +307,27 @@ def _sequence_layout(
     return _SequenceLayout(typestore, msgtype, start, dict(strings))
 
 
-def _with_sequence(
+def _put_sequence(
+    out: _Stream,
     typestore: Typestore,
-    prefix_msg: Any,
-    msgtype: str,
     element_type: str,
     n: int,
     values: Mapping[str, Any],
     strings: Mapping[str, str] | None = None,
-) -> bytes:
-    """CDR of ``prefix_msg`` (its last field an empty sequence) with ``n`` elements.
-
-    The prefix (everything before the sequence) is rosbags' own serialisation.
-    """
-    prefix = bytes(typestore.serialize_cdr(prefix_msg, msgtype))
+) -> None:
+    """Append a sequence of ``n`` fixed-size ``element_type`` elements to ``out``: the
+    ``uint32`` count, the padding to the first element, the elements."""
+    out.put(_U32.pack(n), 4)
     if n == 0:
-        return prefix
-    body = prefix[:-4]  # drop the empty sequence's count
-    count_end = len(body) - len(_CDR_LE_HEADER) + 4
+        return
+    align = _element_align(typestore, element_type)
     layout = _sequence_layout(
         typestore,
         element_type,
-        _element_start(typestore, element_type, count_end),
-        tuple(sorted((strings or {}).items())),
+        _align(out.pos, align),
+        tuple(sorted((strings or {}).items())) if strings else (),
     )
-    pad = layout.start - count_end
-    return b"".join((body, struct.pack("<I", n), b"\0" * pad, layout.encode(n, values)))
-
-
-def _element_start(typestore: Typestore, element_type: str, pos: int) -> int:
-    return _align(pos, _element_align(typestore, element_type))
+    out.put(layout.encode(n, values), align)
 
 
 @functools.cache
@@ -416,38 +420,54 @@ def landmark_array_cdr(
 
     Returns:
         ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+
+    Raises:
+        StampRangeError: a stamp does not fit ``builtin_interfaces/Time``.
+        ValueError: the table's arrays disagree in length (a programming error).
     """
-    types = typestore.types
     if keep is None:
         keep = messages.finite_landmark_mask(table)
-    idx = np.flatnonzero(keep)
-    n = int(idx.size)
-    prefix = types["ratkf_msgs/msg/LandmarkArray"](
-        header=messages._header(typestore, stamp_ns, world_frame), method=method, landmarks=[]
-    )
-    positions = table.positions_xyz[idx]
-    first_sec, first_nsec = np.divmod(np.asarray(table.first_stamp_ns, dtype=np.int64)[idx], 10**9)
-    first_uv = table.first_uv[idx]
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    total = len(table)
+    n = int(np.count_nonzero(keep))
+    columns = [
+        table.ids,
+        table.positions_xyz,
+        table.covariances,
+        table.status,
+        table.sightings,
+        table.updates,
+        table.first_stamp_ns,
+        table.first_uv,
+        table.last_r,
+        table.nis,
+    ]
+    if n != total:
+        idx = np.flatnonzero(keep)
+        columns = [column[idx] for column in columns]
+    ids, positions, covariances, status, sightings, updates, stamps, uv, last_r, nis = columns
+    first_sec, first_nsec = np.divmod(np.asarray(stamps, dtype=np.int64), 10**9)
     values = {
-        "id": table.ids[idx],
+        "id": ids,
         "position.x": positions[:, 0],
         "position.y": positions[:, 1],
         "position.z": positions[:, 2],
-        "covariance": table.covariances[idx].reshape(n, 9),
-        "status": table.status[idx],
-        "sightings": table.sightings[idx],
-        "updates": table.updates[idx],
+        "covariance": covariances.reshape(n, 9),
+        "status": status,
+        "sightings": sightings,
+        "updates": updates,
         "first_stamp.sec": first_sec,
         "first_stamp.nanosec": first_nsec,
-        "first_u": first_uv[:, 0],
-        "first_v": first_uv[:, 1],
-        "last_r": table.last_r[idx],
-        "nis": table.nis[idx],
+        "first_u": uv[:, 0],
+        "first_v": uv[:, 1],
+        "last_r": last_r,
+        "nis": nis,
     }
-    data = _with_sequence(
-        typestore, prefix, "ratkf_msgs/msg/LandmarkArray", "ratkf_msgs/msg/Landmark", n, values
-    )
-    return data, len(table) - n
+    out = _Stream()
+    out.header(sec, nanosec, world_frame)
+    out.string(method)
+    _put_sequence(out, typestore, "ratkf_msgs/msg/Landmark", n, values)
+    return out.getvalue(), total - n
 
 
 def frame_diagnostics_cdr(
@@ -462,44 +482,64 @@ def frame_diagnostics_cdr(
 
     Returns:
         ``(cdr, dropped)``, equal to ``serialize_cdr`` of the builder's message.
+
+    Raises:
+        StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
+        ValueError: the batch's arrays disagree in length (a programming error).
     """
-    empty = UpdateBatch(
-        landmark_ids=batch.landmark_ids[:0],
-        innovation=np.zeros((0, 2)),
-        nis=batch.nis[:0],
-        r_dims=np.zeros((0, 2)),
-        r=batch.r[:0],
-        depth_before=batch.depth_before[:0],
-        depth_after=batch.depth_after[:0],
-        sigma_depth=batch.sigma_depth[:0],
-        flags=batch.flags[:0],
+    keep = messages.finite_update_mask(batch)
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    mean_nis, mean_r, replaced = messages.frame_means(counts)
+    total = len(batch)
+    n = int(np.count_nonzero(keep))
+    columns = [
+        batch.landmark_ids,
+        batch.innovation,
+        batch.nis,
+        batch.r_dims,
+        batch.r,
+        batch.depth_before,
+        batch.depth_after,
+        batch.sigma_depth,
+        batch.flags,
+    ]
+    if n != total:
+        idx = np.flatnonzero(keep)
+        columns = [column[idx] for column in columns]
+    values = dict(
+        zip(
+            (
+                "landmark_id",
+                "innovation",
+                "nis",
+                "r_dims",
+                "r",
+                "depth_before",
+                "depth_after",
+                "sigma_depth",
+                "flags",
+            ),
+            columns,
+            strict=True,
+        )
     )
-    # the prefix and the replaced means come from the builder itself
-    prefix, dropped = messages.frame_diagnostics(
-        typestore, stamp_ns, camera_frame, method, counts, empty
+    out = _Stream()
+    out.header(sec, nanosec, camera_frame)
+    out.string(method)
+    out.put(
+        _COUNTS.pack(
+            int(counts.tracked),
+            int(counts.initialized),
+            int(counts.updated),
+            int(counts.corrected),
+            int(counts.rejected),
+            int(counts.diverged_total),
+        ),
+        4,
     )
-    idx = np.flatnonzero(messages.finite_update_mask(batch))
-    dropped += len(batch) - int(idx.size)
-    values = {
-        "landmark_id": batch.landmark_ids[idx],
-        "innovation": batch.innovation[idx],
-        "nis": batch.nis[idx],
-        "r_dims": batch.r_dims[idx],
-        "r": batch.r[idx],
-        "depth_before": batch.depth_before[idx],
-        "depth_after": batch.depth_after[idx],
-        "sigma_depth": batch.sigma_depth[idx],
-        "flags": batch.flags[idx],
-    }
-    data = _with_sequence(
-        typestore,
-        prefix,
-        "ratkf_msgs/msg/FrameDiagnostics",
-        "ratkf_msgs/msg/UpdateDiagnostics",
-        int(idx.size),
-        values,
-    )
-    return data, dropped
+    out.put(_MEANS.pack(mean_nis, mean_r), 8)
+    _put_sequence(out, typestore, "ratkf_msgs/msg/UpdateDiagnostics", n, values)
+    return out.getvalue(), total - n + replaced
 
 
 def ellipsoid_markers_cdr(
@@ -557,16 +597,9 @@ def ellipsoid_markers_cdr(
     for i, channel in enumerate("rgba"):
         values[f"color.{channel}"] = colours[:, i]
     strings = {"header.frame_id": world_frame, "ns": method, "texture.header.frame_id": world_frame}
-    prefix = typestore.types["visualization_msgs/msg/MarkerArray"](markers=[])
-    return _with_sequence(
-        typestore,
-        prefix,
-        "visualization_msgs/msg/MarkerArray",
-        "visualization_msgs/msg/Marker",
-        n,
-        values,
-        strings,
-    )
+    out = _Stream()
+    _put_sequence(out, typestore, "visualization_msgs/msg/Marker", n, values, strings)
+    return out.getvalue()
 
 
 def track_annotations_cdr(

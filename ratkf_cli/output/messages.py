@@ -56,6 +56,7 @@ __all__ = [
     "finite_landmark_mask",
     "finite_update_mask",
     "frame_diagnostics",
+    "frame_means",
     "landmark_array",
     "marker_ids",
     "rotation_quat_xyzw",
@@ -169,6 +170,16 @@ def _check_lengths(name: str, n: int, arrays: dict[str, NDArray[Any]]) -> None:
             raise ValueError(f"{name}.{field} has {array.shape[0]} rows, expected {n}")
 
 
+def _all_finite(*arrays: NDArray[Any]) -> bool:
+    """Whether every value of every array is finite (the fast path of the row masks).
+
+    A finite sum means every term is finite (a NaN or an infinity makes any sum NaN or
+    infinite); a sum that overflows only sends the caller to its row by row test.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return bool(np.isfinite(sum(float(np.asarray(a).sum()) for a in arrays)))
+
+
 def finite_landmark_mask(table: LandmarkTable) -> NDArray[np.bool_]:
     """Rows of ``table`` whose every floating-point field is finite.
 
@@ -203,6 +214,8 @@ def finite_landmark_mask(table: LandmarkTable) -> NDArray[np.bool_]:
     if n and (stamps.min() < 0 or stamps.max() >= MAX_STAMP_NS):
         bad = stamps[(stamps < 0) | (stamps >= MAX_STAMP_NS)][0]
         raise StampRangeError(f"first_stamp {int(bad)!r} ns does not fit builtin_interfaces/Time")
+    if _all_finite(table.positions_xyz, table.covariances, table.first_uv, table.last_r, table.nis):
+        return np.ones(n, dtype=bool)
     return (
         np.isfinite(table.positions_xyz).all(axis=1)
         & np.isfinite(table.covariances.reshape(n, 9)).all(axis=1)
@@ -310,6 +323,16 @@ def finite_update_mask(batch: UpdateBatch) -> NDArray[np.bool_]:
             "flags": batch.flags,
         },
     )
+    if _all_finite(
+        batch.innovation,
+        batch.nis,
+        batch.r_dims,
+        batch.r,
+        batch.depth_before,
+        batch.depth_after,
+        batch.sigma_depth,
+    ):
+        return np.ones(m, dtype=bool)
     return (
         np.isfinite(batch.innovation).all(axis=1)
         & np.isfinite(batch.nis)
@@ -374,11 +397,8 @@ def frame_diagnostics(
         )
         for i, (lid, nis, r, d0, d1, sd, flags) in enumerate(rows)
     ]
-    dropped = m - int(idx.size)
-    mean_nis = _finite_or(counts.mean_nis, 0.0)
-    mean_r = _finite_or(counts.mean_r, 1.0)
-    if int(counts.updated) > 0:  # with no update a NaN mean is expected, not an anomaly
-        dropped += int(not np.isfinite(counts.mean_nis)) + int(not np.isfinite(counts.mean_r))
+    mean_nis, mean_r, replaced = frame_means(counts)
+    dropped = m - int(idx.size) + replaced
     msg = types["ratkf_msgs/msg/FrameDiagnostics"](
         header=_header(typestore, stamp_ns, camera_frame),
         method=method,
@@ -393,6 +413,26 @@ def frame_diagnostics(
         updates=updates,
     )
     return msg, dropped
+
+
+def frame_means(counts: FrameCounts) -> tuple[float, float, int]:
+    """The ``mean_nis`` and ``mean_r`` written by :func:`frame_diagnostics`.
+
+    Args:
+        counts: the image's counts.
+
+    Returns:
+        ``(mean_nis, mean_r, replaced)``: a non-finite ``mean_nis`` becomes 0 and a
+        non-finite ``mean_r`` 1 (the values of "no update"); ``replaced`` counts the
+        means replaced although ``counts.updated > 0`` (with no update a NaN mean is
+        expected, not an anomaly).
+    """
+    mean_nis = _finite_or(counts.mean_nis, 0.0)
+    mean_r = _finite_or(counts.mean_r, 1.0)
+    replaced = 0
+    if int(counts.updated) > 0:
+        replaced = int(not np.isfinite(counts.mean_nis)) + int(not np.isfinite(counts.mean_r))
+    return mean_nis, mean_r, replaced
 
 
 def ellipsoid_geometry(

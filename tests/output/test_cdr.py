@@ -244,6 +244,58 @@ def test_diagnostics_array(
     assert data == _reference(expected, "diagnostic_msgs/msg/DiagnosticArray")
 
 
+def _reference_landmark_mask(table: LandmarkTable) -> np.ndarray:
+    n = len(table)
+    return (
+        np.isfinite(table.positions_xyz).all(axis=1)
+        & np.isfinite(table.covariances.reshape(n, 9)).all(axis=1)
+        & np.isfinite(table.first_uv).all(axis=1)
+        & np.isfinite(table.last_r)
+        & np.isfinite(table.nis)
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(0, 20),
+    seed=st.integers(0, 2**32 - 1),
+    bad=st.sampled_from([np.nan, np.inf, -np.inf, 1e308, -3e38]),
+    field=st.sampled_from(["positions_xyz", "covariances", "first_uv", "last_r", "nis"]),
+    both_signs=st.booleans(),
+)
+def test_finite_masks_fast_path(
+    n: int, seed: int, bad: float, field: str, both_signs: bool
+) -> None:
+    """The all-finite shortcut (a finite sum) never changes a mask: huge finite values whose
+    sum overflows, +inf and -inf whose sum is NaN, float32 fields."""
+    rng = np.random.default_rng(seed)
+    table = random_table(rng, n)
+    if n:
+        with np.errstate(over="ignore"):
+            column = getattr(table, field).reshape(n, -1)
+            column[rng.integers(n), rng.integers(column.shape[1])] = bad
+            if both_signs:
+                column[rng.integers(n), rng.integers(column.shape[1])] = -bad
+    np.testing.assert_array_equal(
+        messages.finite_landmark_mask(table), _reference_landmark_mask(table)
+    )
+    batch = random_batch(rng, table.ids)
+    if n:
+        batch.innovation[rng.integers(n), 0] = bad
+        if both_signs:
+            batch.sigma_depth[rng.integers(n)] = -bad
+    reference = (
+        np.isfinite(batch.innovation).all(axis=1)
+        & np.isfinite(batch.nis)
+        & np.isfinite(batch.r_dims).all(axis=1)
+        & np.isfinite(batch.r)
+        & np.isfinite(batch.depth_before)
+        & np.isfinite(batch.depth_after)
+        & np.isfinite(batch.sigma_depth)
+    )
+    np.testing.assert_array_equal(messages.finite_update_mask(batch), reference)
+
+
 def test_large_map_every_alignment_phase(rng: np.random.Generator) -> None:
     """Frame ids of lengths 0-8 put the first element at every offset mod 8."""
     table = random_table(rng, 1001)
