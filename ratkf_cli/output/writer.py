@@ -200,6 +200,8 @@ class OutputWriter:
         self._channels: dict[tuple[str, int], int] = {}
         self._sequence: dict[int, int] = {}
         self._own_schemas: dict[str, str] = {}
+        self._own_channels: dict[tuple[str, str], int] = {}  # (topic, msgtype) of write_frame
+        self._method_topics: dict[str, dict[str, str]] = {}
         self._landmarks_total: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
 
@@ -344,9 +346,13 @@ class OutputWriter:
             for topic, msgtype, msg in pending
         ]
         stamp = int(frame.stamp_ns)
+        own_channels = self._own_channels
         with self._writing(f"image at {stamp} ns"):
             for topic, msgtype, data in encoded:
-                channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
+                channel_id = own_channels.get((topic, msgtype))
+                if channel_id is None:
+                    channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
+                    own_channels[(topic, msgtype)] = channel_id
                 self._add(channel_id, stamp, data, stamp)
 
     def close(self) -> None:
@@ -499,10 +505,12 @@ class OutputWriter:
         status_entries: list[tuple[str, FrameCounts, int, int]] = []
         for result in frame.methods:
             method = result.method
-            topic = {
-                leaf: method_topic(method, leaf)
-                for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
-            }
+            topic = self._method_topics.get(method)
+            if topic is None:
+                topic = self._method_topics[method] = {
+                    leaf: method_topic(method, leaf)
+                    for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
+                }
             msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.updated)
             self._count(topic["landmarks"], dropped)
             pending.append((topic["landmarks"], _LANDMARKS, msg))
