@@ -139,3 +139,19 @@ def make_frame(
         tracks=random_tracks(rng, 20),
         methods=results,
     )
+
+
+def reference_ellipsoid_geometry(
+    covariances: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The plain ellipsoid geometry: numpy eigh, LU determinant, scipy's validated
+    ``Rotation.from_matrix`` (what :func:`messages.ellipsoid_geometry` must equal bit for bit)."""
+    cov = np.asarray(covariances, dtype=np.float64)
+    if cov.shape[0] == 0:
+        return np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0)
+    sym = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    eigenvalues, vectors = np.linalg.eigh(sym)
+    eigenvalues = np.clip(eigenvalues, 0.0, None)
+    flip = np.linalg.det(vectors) < 0.0
+    vectors[flip, :, 2] *= -1.0
+    return eigenvalues, Rotation.from_matrix(vectors).as_quat(), np.sqrt(eigenvalues[:, 2])

@@ -8,27 +8,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from output_helpers import reference_ellipsoid_geometry
 from scipy.spatial.transform import Rotation
 
 from ratkf_cli.output import messages
 
 
-def _reference_geometry(
-    covariances: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """The former implementation: eigh, LU determinant, scipy's validated from_matrix."""
-    cov = np.asarray(covariances, dtype=np.float64)
-    sym = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    eigenvalues, vectors = np.linalg.eigh(sym)
-    eigenvalues = np.clip(eigenvalues, 0.0, None)
-    flip = np.linalg.det(vectors) < 0.0
-    vectors[flip, :, 2] *= -1.0
-    return eigenvalues, Rotation.from_matrix(vectors).as_quat(), np.sqrt(eigenvalues[:, 2])
-
-
 def _assert_same_geometry(covariances: NDArray[np.float64]) -> None:
     for fast, reference in zip(
-        messages.ellipsoid_geometry(covariances), _reference_geometry(covariances), strict=True
+        messages.ellipsoid_geometry(covariances),
+        reference_ellipsoid_geometry(covariances),
+        strict=True,
     ):
         np.testing.assert_array_equal(fast, reference)
         assert fast.tobytes() == reference.tobytes()  # signed zeros too
