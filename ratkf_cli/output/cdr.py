@@ -1,18 +1,21 @@
-"""Vectorised CDR encoders of the large output messages (a measured hot path).
+"""CDR encoders of the per-image output messages (a measured hot path).
 
-The output writer serialises every message with rosbags' ``serialize_cdr`` except the
-few whose size grows with the map or the track count: ``LandmarkArray`` (``/landmarks``,
-``/map``), ``FrameDiagnostics`` (one ``UpdateDiagnostics`` per update), ``MarkerArray``
-(``/ellipsoids``) and ``ImageAnnotations`` (``/ratkf/tracks``). Built as rosbags message
-objects, one Python object per row, a 10,000-landmark map costs about 0.5 s per write
-(``benchmarks/``); the encoders here write the same bytes with numpy structured arrays in
-a few milliseconds.
+The output writer serialises every message it writes at each image here, except the
+``PointCloud2`` (one byte array already, serialised by rosbags): ``LandmarkArray``
+(``/landmarks``, ``/map``), ``FrameDiagnostics`` (one ``UpdateDiagnostics`` per update),
+``MarkerArray`` (``/ellipsoids``), ``ImageAnnotations`` (``/ratkf/tracks``), and the small
+fixed ones ``PoseStamped`` (``/ratkf/camera_pose``), ``TFMessage`` (``/tf``) and
+``DiagnosticArray`` (``/diagnostics``). Built as rosbags message objects, one Python
+object per row, a 10,000-landmark map costs about 0.5 s per write (``benchmarks/``) and
+even the fixed messages cost tens of microseconds each; the encoders here write the same
+bytes with numpy structured arrays and ``struct`` in a fraction of that.
 
 They are the narrow fast path of ``STYLE.md``: rosbags stays the reference. The builders
 of :mod:`ratkf_cli.output.messages` keep building the message objects, and
-``tests/output/test_cdr.py`` checks, on random inputs (empty arrays, odd string lengths,
-non-finite rows, every alignment phase), that each encoder's bytes equal
-``serialize_cdr`` of the builder's message byte for byte.
+``tests/output/test_cdr.py`` checks, on random inputs (empty arrays, odd and UTF-8 string
+lengths, non-finite rows and poses, every alignment phase), that each encoder's bytes
+equal ``serialize_cdr`` of the builder's message byte for byte;
+``tests/output/test_write_frame_bytes.py`` checks whole frames written by the writer.
 
 How: the fixed-size elements of a sequence (a ``Landmark``, an ``UpdateDiagnostics``, a
 ``Marker`` whose strings are shared by the whole array and whose sequences are empty) are
@@ -22,8 +25,8 @@ encapsulation header, strings as ``uint32`` length including the NUL then the by
 the NUL, sequences as a ``uint32`` count then the elements). The walk gives a numpy
 structured dtype with explicit offsets for a block of elements (more than one when an
 element's size moves the next one to another alignment phase); the columns are assigned
-whole, and the message prefix before the sequence (header, method, counts) is serialised
-by rosbags itself.
+whole. The parts before a sequence (header, method, counts) and the fixed messages are
+written piece by piece with the same rules (:class:`_Stream`).
 """
 
 from __future__ import annotations
