@@ -433,7 +433,7 @@ def landmark_array_cdr(
     sec, nanosec = messages.split_stamp_ns(stamp_ns)
     total = len(table)
     n = int(np.count_nonzero(keep))
-    columns = [
+    columns: list[NDArray[Any]] = [
         table.ids,
         table.positions_xyz,
         table.covariances,
@@ -495,7 +495,7 @@ def frame_diagnostics_cdr(
     mean_nis, mean_r, replaced = messages.frame_means(counts)
     total = len(batch)
     n = int(np.count_nonzero(keep))
-    columns = [
+    columns: list[NDArray[Any]] = [
         batch.landmark_ids,
         batch.innovation,
         batch.nis,
