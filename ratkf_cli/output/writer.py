@@ -4,6 +4,11 @@ The writer writes to ``OUT.partial`` and renames it to ``OUT`` in :meth:`OutputW
 on any error (or :meth:`OutputWriter.abort`) the partial file is removed, so a failed
 run never leaves a half-written ``OUT``. The topics and messages are the output contract
 of ``DESIGN.md`` and are documented field by field in ``formats/README.md``.
+
+Messages are serialised in the caller's thread; the mcap ``Writer`` itself (chunking, zstd,
+file writes) runs on a :class:`~ratkf_cli.output.writer_thread.WriterThread`, in call
+order, with at most 16 MiB of messages waiting. A write error there (e.g. a full disk) is
+raised by the next call of this writer, and aborts it like any other write error.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.output import cdr, messages
 from ratkf_cli.output.typestore import output_typestore, schema_text
+from ratkf_cli.output.writer_thread import WriterThread
 
 __all__ = [
     "CAMERA_POSE_TOPIC",
@@ -194,6 +200,7 @@ class OutputWriter:
         self._force = force
         self._file: IO[bytes] | None = None
         self._mcap: Writer | None = None
+        self._thread: WriterThread | None = None
         self._closed = False
         self._typestore = output_typestore()
         self._schemas: dict[tuple[str, str], int] = {}
@@ -231,6 +238,9 @@ class OutputWriter:
                 profile="ros2", library=f"ratkf {__version__} (mcap-python {mcap.__version__})"
             )
             self._mcap.add_metadata(METADATA_NAME, record)
+        # From here on only this thread touches the mcap Writer and the file: chunk
+        # compression and file writes overlap the next image's tracking.
+        self._thread = WriterThread(name="ratkf-mcap-writer")
 
     # -- context manager -------------------------------------------------------------
 
@@ -311,7 +321,7 @@ class OutputWriter:
                 raise LogWriteError(f"{self._path}: {topic}: {name} {value!r} ns out of range")
         with self._writing(topic):
             channel_id = self._channel(topic, msgtype, schema_text)
-            self._add(channel_id, int(log_time_ns), bytes(data), int(publish))
+            self._add(channel_id, int(log_time_ns), bytes(data), int(publish), topic)
 
     def write_frame(self, frame: FrameOutput) -> None:
         """Write every output message of one image (see ``formats/README.md``).
@@ -347,13 +357,14 @@ class OutputWriter:
         ]
         stamp = int(frame.stamp_ns)
         own_channels = self._own_channels
-        with self._writing(f"image at {stamp} ns"):
+        what = f"image at {stamp} ns"
+        with self._writing(what):
             for topic, msgtype, data in encoded:
                 channel_id = own_channels.get((topic, msgtype))
                 if channel_id is None:
                     channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
                     own_channels[(topic, msgtype)] = channel_id
-                self._add(channel_id, stamp, data, stamp)
+                self._add(channel_id, stamp, data, stamp, what)
 
     def close(self) -> None:
         """Finish the MCAP (summary, footer), fsync it and rename it to :attr:`path`.
@@ -368,7 +379,8 @@ class OutputWriter:
             return
         writer, file = self._open_parts()
         with self._writing("finishing"):
-            writer.finish()  # type: ignore[no-untyped-call]
+            self._worker().call(writer.finish)
+            self._stop_thread()
             file.flush()
             os.fsync(file.fileno())
             file.close()
@@ -408,18 +420,33 @@ class OutputWriter:
     def _check_open(self) -> None:
         self._open_parts()
 
+    def _worker(self) -> WriterThread:
+        if self._thread is None:
+            raise RuntimeError(f"{self._path}: output writer is closed")
+        return self._thread
+
+    def _stop_thread(self) -> None:
+        """End the writer thread (queued writes are dropped; the running one finishes)."""
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.stop()
+
     @contextlib.contextmanager
     def _writing(self, what: str) -> Iterator[None]:
         """Turn an ``OSError`` into a :class:`LogWriteError` and discard the partial file."""
         try:
             yield
         except OSError as err:
+            thread = self._thread
+            if thread is not None and thread.error is err and thread.error_label:
+                what = thread.error_label  # raised by an earlier write, on the writer thread
             self._discard()
             raise LogWriteError(f"{self._path}: write failed ({what}): {_reason(err)}") from err
 
     def _discard(self) -> OSError | None:
         """Close and delete the partial file; return the deletion error, if any."""
         self._closed = True
+        self._stop_thread()  # before the file is closed under its feet
         self._mcap = None
         file, self._file = self._file, None
         if file is not None:
@@ -445,23 +472,28 @@ class OutputWriter:
         writer, _file = self._open_parts()
         schema_id = self._schemas.get((msgtype, text))
         if schema_id is None:
-            schema_id = writer.register_schema(
-                name=msgtype, encoding="ros2msg", data=text.encode("utf-8")
+            schema_id = self._worker().call(
+                writer.register_schema, name=msgtype, encoding="ros2msg", data=text.encode()
             )
             self._schemas[(msgtype, text)] = schema_id
         channel_id = self._channels.get((topic, schema_id))
         if channel_id is None:
-            channel_id = writer.register_channel(
-                topic=topic, message_encoding="cdr", schema_id=schema_id
+            channel_id = self._worker().call(
+                writer.register_channel, topic=topic, message_encoding="cdr", schema_id=schema_id
             )
             self._channels[(topic, schema_id)] = channel_id
         return channel_id
 
-    def _add(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
+    def _add(
+        self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int, what: str
+    ) -> None:
         writer, _file = self._open_parts()
         sequence = self._sequence.get(channel_id, 0)
         self._sequence[channel_id] = sequence + 1
-        writer.add_message(
+        self._worker().submit(
+            writer.add_message,
+            nbytes=len(data),
+            label=what,
             channel_id=channel_id,
             log_time=log_time_ns,
             data=data,
