@@ -40,11 +40,11 @@ _INITIAL_CAPACITY = 256
 #: number of landmarks (plus the initial capacity): at most 8 bytes × that per landmark.
 _DENSE_FACTOR = 8
 
-#: Rows of the (9, capacity) covariance storage (flat 3×3 index) holding the upper
-#: triangle P00 P01 P02 P11 P12 P22 (the component order of ``batch_update_components``).
-_UPPER = (0, 1, 2, 4, 5, 8)
-#: The lower-triangle rows and the upper-triangle component each mirrors.
-_MIRROR = ((3, 1), (6, 2), (7, 4))
+#: Flat 3×3 indices of the upper triangle P00 P01 P02 P11 P12 P22: the six rows of the
+#: covariance storage (the component order of ``batch_update_components``).
+_UPPER = np.array([0, 1, 2, 4, 5, 8])
+#: For each of the 9 flat entries of a symmetric 3×3 matrix, its row in the storage.
+_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:
@@ -135,19 +135,24 @@ class LandmarkFilterBank:
             return arr
 
         # Positions, covariances and anchors are stored as component rows ((3, capacity),
-        # (9, capacity)), the layout of the element-wise update: gathering and scattering
-        # a batch is then a few 1-D takes and puts. ``_x``, ``_P``, ``_anchor_center`` and
-        # ``_anchor_axis`` are (capacity, 3) / (capacity, 3, 3) views of the same memory.
+        # (6, capacity)), the layout of the element-wise update: gathering and scattering
+        # a batch is then a few 1-D takes and puts. Every method keeps a symmetric
+        # covariance, so only its upper triangle is stored (:meth:`_get_P`, :meth:`_set_P`).
+        # ``_x``, ``_anchor_center`` and ``_anchor_axis`` are (capacity, 3) views of the
+        # same memory. ``_anchor_offset`` is ``a·c`` (axis a, centre c of the anchor camera):
+        # the anchor depth of a point X is ``a·X − a·c``.
         self._xc: NDArray[np.float64] = grow_rows(None if first else self._xc, 3)
-        self._Pc: NDArray[np.float64] = grow_rows(None if first else self._Pc, 9)
+        self._Pc: NDArray[np.float64] = grow_rows(None if first else self._Pc, 6)
         self._anchor_center_c: NDArray[np.float64] = grow_rows(
             None if first else self._anchor_center_c, 3
         )
         self._anchor_axis_c: NDArray[np.float64] = grow_rows(
             None if first else self._anchor_axis_c, 3
         )
+        self._anchor_offset: NDArray[np.float64] = grow(
+            None if first else self._anchor_offset, (), np.float64
+        )
         self._x: NDArray[np.float64] = self._xc.T
-        self._P: NDArray[np.float64] = self._Pc.reshape(3, 3, capacity).transpose(2, 0, 1)
         self._anchor_center: NDArray[np.float64] = self._anchor_center_c.T
         self._anchor_axis: NDArray[np.float64] = self._anchor_axis_c.T
         self._ids: NDArray[np.uint64] = grow(None if first else self._ids, (), np.uint64)
@@ -164,6 +169,15 @@ class LandmarkFilterBank:
         )
         self._last_r: NDArray[np.float64] = grow(None if first else self._last_r, (), np.float64)
         self._nis: NDArray[np.float64] = grow(None if first else self._nis, (), np.float64)
+
+    def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
+        """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""
+        upper = np.take(self._Pc, rows, axis=1)
+        return np.ascontiguousarray(upper[_FULL].T).reshape(-1, 3, 3)
+
+    def _set_P(self, rows: NDArray[np.intp], P: NDArray[np.float64]) -> None:
+        """Store ``(M, 3, 3)`` symmetric covariances (their upper triangle) into ``rows``."""
+        self._Pc[:, rows] = np.asarray(P, dtype=np.float64).reshape(-1, 9)[:, _UPPER].T
 
     def _reserve(self, extra: int) -> None:
         need = self._n + extra
@@ -235,7 +249,7 @@ class LandmarkFilterBank:
         # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
         return batch_update(
             np.take(self._x, rows, axis=0),
-            np.take(self._P, rows, axis=0),
+            self._get_P(rows),
             z,
             K,
             pose,
@@ -253,18 +267,46 @@ class LandmarkFilterBank:
         z: NDArray[np.float64],
         K: NDArray[np.float64],
         pose: CameraPose,
+        sightings: NDArray[np.uint32] | None = None,
+        n_updates: NDArray[np.uint32] | None = None,
     ) -> StepResult | ComponentStep:
         """Update the landmarks in ``rows`` and store their new state.
 
         A subclass that overrides :meth:`_step` gets its result stored here; the Cartesian
         methods of this class take the component fast path (:meth:`_step_components`).
+        ``sightings`` and ``n_updates`` (``(M,)``, optional) are the already gathered
+        ``_sightings[rows]`` and ``_updates[rows]``.
         """
         if type(self)._step is LandmarkFilterBank._step:
-            return self._step_components(rows, z, K, pose)
+            return self._step_components(rows, z, K, pose, sightings, n_updates)
         res = self._step(rows, z, K, pose)
         self._x[rows] = res.positions_xyz
-        self._P[rows] = res.covariances
+        self._set_P(rows, res.covariances)
         return res
+
+    def _gather_noise(
+        self,
+        rows: NDArray[np.intp],
+        var_out: NDArray[np.float64],
+        sightings: NDArray[np.uint32] | None,
+        n_updates: NDArray[np.uint32] | None,
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.uint32] | None]:
+        """Per-landmark pixel variance (into ``var_out``, or ``None``) and updates so far."""
+        var_px = None
+        drift = float(self.params.tracker_drift_px)
+        if drift != 0.0:  # σ² + (δ k)², k = sightings − 1   (noise.pixel_variance)
+            var_px = var_out
+            if sightings is None:
+                sightings = np.take(self._sightings, rows)
+            np.subtract(sightings, 1, out=var_px)
+            var_px *= drift
+            np.square(var_px, out=var_px)
+            var_px += float(self.params.pixel_sigma_px) ** 2
+        if self.params.gate_nis is None:
+            n_updates = None
+        elif n_updates is None:
+            n_updates = np.take(self._updates, rows)
+        return var_px, n_updates
 
     def _step_components(
         self,
@@ -272,26 +314,20 @@ class LandmarkFilterBank:
         z: NDArray[np.float64],
         K: NDArray[np.float64],
         pose: CameraPose,
+        sightings: NDArray[np.uint32] | None = None,
+        n_updates: NDArray[np.uint32] | None = None,
     ) -> ComponentStep:
         """:meth:`_step` and the store on component rows: 1-D takes, one update, 1-D puts."""
         M = rows.shape[0]
-        g = scratch("bank-gather", 18, M)
+        g = scratch("bank-gather", 16, M)
         for k in range(3):
             np.take(self._xc[k], rows, out=g[k], mode="clip")
-            np.take(self._anchor_center_c[k], rows, out=g[11 + k], mode="clip")
-            np.take(self._anchor_axis_c[k], rows, out=g[14 + k], mode="clip")
-        for k, c in enumerate(_UPPER):
-            np.take(self._Pc[c], rows, out=g[3 + k], mode="clip")
+            np.take(self._anchor_axis_c[k], rows, out=g[11 + k], mode="clip")
+        for k in range(6):
+            np.take(self._Pc[k], rows, out=g[3 + k], mode="clip")
+        np.take(self._anchor_offset, rows, out=g[14], mode="clip")
         g[9:11] = z.T
-        var_px = None
-        drift = float(self.params.tracker_drift_px)
-        if drift != 0.0:  # σ² + (δ k)², k = sightings − 1   (noise.pixel_variance)
-            var_px = g[17]
-            np.subtract(np.take(self._sightings, rows), 1, out=var_px)
-            var_px *= drift
-            np.square(var_px, out=var_px)
-            var_px += float(self.params.pixel_sigma_px) ** 2
-        n_updates = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
         out = scratch("bank-store", 9, M)
         res = batch_update_components(
             g[0:3],
@@ -302,8 +338,8 @@ class LandmarkFilterBank:
             self.params,
             rational=self._rational,
             n_updates=n_updates,
-            anchor_center_c=g[11:14],
-            anchor_axis_c=g[14:17],
+            anchor_axis_c=g[11:14],
+            anchor_offset=g[14],
             pixel_var_px2=var_px,
             x_out=out[0:3],
             P_out=out[3:9],
@@ -315,16 +351,14 @@ class LandmarkFilterBank:
         """Store ``out`` (``(9, M)``: 3 state rows, 6 upper-triangle rows) into ``rows``."""
         for k in range(3):
             self._xc[k][rows] = out[k]
-        for k, c in enumerate(_UPPER):
-            self._Pc[c][rows] = out[3 + k]
-        for c, k in _MIRROR:
-            self._Pc[c][rows] = out[3 + k]
+        for k in range(6):
+            self._Pc[k][rows] = out[3 + k]
 
     def _positions_covariances(
         self, rows: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World positions ``(M, 3)`` and their covariances ``(M, 3, 3)`` of ``rows``."""
-        return self._x[rows], self._P[rows]
+        return self._x[rows], self._get_P(rows)
 
     # -- public API ------------------------------------------------------------------
 
@@ -391,7 +425,7 @@ class LandmarkFilterBank:
         rows = np.arange(self._n, self._n + k)
         self._ids[rows] = new_ids
         self._x[rows] = x0
-        self._P[rows] = P0
+        self._set_P(rows, P0)
         self._status[rows] = STATUS_TRACKED
         self._sightings[rows] = 1
         self._updates[rows] = 0
@@ -401,6 +435,9 @@ class LandmarkFilterBank:
         self._nis[rows] = 0.0
         self._anchor_center[rows] = t
         self._anchor_axis[rows] = R[:, 2]
+        a0, a1, a2 = R[:, 2].tolist()
+        t0, t1, t2 = t.tolist()
+        self._anchor_offset[rows] = a0 * t0 + a1 * t1 + a2 * t2  # a·c
         self._on_created(rows, z[keep], Kc, pose)
         self._n += k
 
@@ -448,24 +485,39 @@ class LandmarkFilterBank:
         m = ids_a.shape[0]
         z = _as_px("z_px", z_px, m)
         keep = _first_occurrences(ids_a)
-        known, rows = self._lookup(ids_a if keep.shape[0] == m else ids_a[keep])
+        # every id given is new to this image, known and TRACKED (the usual case): no
+        # compaction, and ids_a is the id of every row
+        every = keep.shape[0] == m
+        known, rows = self._lookup(ids_a if every else ids_a[keep])
         if not known.all():
             keep, rows = keep[known], rows[known]
-        status = self._status[rows]
+            every = False
+        sightings = np.take(self._sightings, rows)
+        status = np.take(self._status, rows)
         if STATUS_TRACKED != 0 or status.any():  # some LOST or DIVERGED (TRACKED is 0)
-            self._sightings[rows[status != STATUS_DIVERGED]] += 1
+            seen = status != STATUS_DIVERGED
+            self._sightings[rows[seen]] = sightings[seen] + 1
             tracked = status == STATUS_TRACKED
             keep, rows = keep[tracked], rows[tracked]
+            sightings = sightings[tracked] + 1
+            every = False
         else:
-            self._sightings[rows] += 1
+            sightings += 1
+            self._sightings[rows] = sightings
         if rows.shape[0] == 0:
             check_intrinsics(K)
             check_pose(pose)
             return _empty_batch()
 
-        res = self._step_store(rows, z if keep.shape[0] == m else np.take(z, keep, axis=0), K, pose)
+        n_upd = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        res = self._step_store(
+            rows, z if every else np.take(z, keep, axis=0), K, pose, sightings, n_upd
+        )
         if res.applied.all():
-            self._updates[rows] += 1
+            if n_upd is None:
+                self._updates[rows] += 1
+            else:
+                self._updates[rows] = n_upd + 1
             self._last_r[rows] = res.r
             self._nis[rows] = res.nis
         else:
@@ -478,7 +530,7 @@ class LandmarkFilterBank:
             self._status[rows[res.diverged]] = STATUS_DIVERGED
             self._diverged_total += diverged
         return UpdateBatch(
-            landmark_ids=np.take(self._ids, rows),
+            landmark_ids=ids_a.copy() if every else np.take(self._ids, rows),
             innovation=res.innovation,
             nis=res.nis,
             r_dims=res.r_dims,

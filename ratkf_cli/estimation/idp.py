@@ -518,7 +518,7 @@ class IdpFilterBank(LandmarkFilterBank):
     ) -> StepResult:
         return idp_batch_update(
             np.take(self._x, rows, axis=0),
-            np.take(self._P, rows, axis=0),
+            self._get_P(rows),
             np.take(self._R0, rows, axis=0),
             np.take(self._anchor_center, rows, axis=0),
             z,
@@ -536,22 +536,21 @@ class IdpFilterBank(LandmarkFilterBank):
         z: NDArray[np.float64],
         K: NDArray[np.float64],
         pose: CameraPose,
+        sightings: NDArray[np.uint32] | None = None,
+        n_updates: NDArray[np.uint32] | None = None,
     ) -> StepResult | ComponentStep:
         """:meth:`_step` and the store on component rows (1-D takes and puts)."""
         M = rows.shape[0]
-        g = scratch("bank-gather", 23, M)
+        g = scratch("bank-gather", 24, M)
         for k in range(3):
             np.take(self._xc[k], rows, out=g[k], mode="clip")
             np.take(self._anchor_center_c[k], rows, out=g[18 + k], mode="clip")
-        for k, c in enumerate(_UPPER):
-            np.take(self._Pc[c], rows, out=g[3 + k], mode="clip")
+        for k in range(6):
+            np.take(self._Pc[k], rows, out=g[3 + k], mode="clip")
         for k in range(9):
             np.take(self._R0c[k], rows, out=g[9 + k], mode="clip")
         g[21:23] = z.T
-        var_px = None
-        if float(self.params.tracker_drift_px) != 0.0:
-            var_px = pixel_variance(self.params, np.take(self._sightings, rows) - 1)
-        n_updates = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        var_px, n_updates = self._gather_noise(rows, g[23], sightings, n_updates)
         out = scratch("bank-store", 9, M)
         res = idp_batch_update_components(
             g[0:3],
@@ -574,4 +573,6 @@ class IdpFilterBank(LandmarkFilterBank):
     def _positions_covariances(
         self, rows: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        return idp_to_xyz(self._x[rows], self._P[rows], self._R0[rows], self._anchor_center[rows])
+        return idp_to_xyz(
+            self._x[rows], self._get_P(rows), self._R0[rows], self._anchor_center[rows]
+        )

@@ -77,7 +77,7 @@ class PfFilterBank(LandmarkFilterBank):
         K: NDArray[np.float64],
         pose: CameraPose,
     ) -> None:
-        P0 = self._P[rows]
+        P0 = self._get_P(rows)
         jitter = 1e-12 * np.trace(P0, axis1=1, axis2=2)[:, None, None] * np.eye(3)
         L = np.linalg.cholesky(P0 + jitter)
         e = self._rng.standard_normal((rows.shape[0], self._np, 3))
@@ -109,7 +109,7 @@ class PfFilterBank(LandmarkFilterBank):
         p = self.params
         M = rows.shape[0]
         x = self._x[rows]
-        P = self._P[rows]
+        P = self._get_P(rows)
         Xp = self._particles[rows]  # (M, Np, 3)
         logw = self._logw[rows]
         KR = Kc @ R.T

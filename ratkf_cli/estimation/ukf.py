@@ -255,7 +255,7 @@ class UkfFilterBank(LandmarkFilterBank):
     ) -> StepResult:
         return ukf_batch_update(
             np.take(self._x, rows, axis=0),
-            np.take(self._P, rows, axis=0),
+            self._get_P(rows),
             z,
             K,
             pose,

@@ -214,6 +214,7 @@ def batch_update_components(
     pixel_var_px2: NDArray[np.float64] | None = None,
     x_out: NDArray[np.float64] | None = None,
     P_out: NDArray[np.float64] | None = None,
+    anchor_offset: NDArray[np.float64] | None = None,
 ) -> ComponentStep:
     """:func:`batch_update` on component rows (the storage layout of the filter bank).
 
@@ -224,6 +225,9 @@ def batch_update_components(
         K, pose, params, rational, n_updates, pixel_var_px2: as :func:`batch_update`.
         anchor_center_c: ``(3, M)`` anchor camera centres (rows), see :func:`batch_update`.
         anchor_axis_c: ``(3, M)`` anchor optical axes (rows).
+        anchor_offset: ``(M,)`` ``a·c`` of each anchor (axis ``a``, centre ``c``), metres;
+            with ``anchor_axis_c`` it replaces ``anchor_center_c`` (the anchor depth is
+            then ``a·X − a·c`` instead of ``a·(X − c)``).
         x_out: ``(3, M)`` array that receives the state to store (new when ``None``); may
             not overlap the inputs.
         P_out: ``(6, M)`` array that receives the covariance to store (same rules).
@@ -275,6 +279,7 @@ def batch_update_components(
                 upd,
                 anchor_center_c,
                 anchor_axis_c,
+                anchor_offset,
                 var_px,
                 out,
             )
@@ -567,6 +572,7 @@ def _update_chunk(
     n_updates_all: NDArray[np.integer] | None,
     anchor_c_all: NDArray[np.float64] | None,
     anchor_a_all: NDArray[np.float64] | None,
+    anchor_o_all: NDArray[np.float64] | None,
     var_all: NDArray[np.float64] | None,
     res: ComponentStep,
 ) -> None:
@@ -699,12 +705,16 @@ def _update_chunk(
     bt &= applied
     np.logical_or(not_ok, bt, out=diverged)
     diverged |= behind
-    if anchor_c_all is not None and anchor_a_all is not None:
-        for k in range(3):
-            np.subtract(xo[k], anchor_c_all[k, s], out=(e0, e1, e2)[k])
-        adepth = _lin3(
-            new(), tmp, anchor_a_all[0, s], e0, anchor_a_all[1, s], e1, anchor_a_all[2, s], e2
-        )
+    if anchor_a_all is not None and (anchor_c_all is not None or anchor_o_all is not None):
+        aa = (anchor_a_all[0, s], anchor_a_all[1, s], anchor_a_all[2, s])
+        if anchor_o_all is not None:  # a·X − a·c
+            adepth = _lin3(new(), tmp, aa[0], xo[0], aa[1], xo[1], aa[2], xo[2])
+            adepth -= anchor_o_all[s]
+        else:
+            assert anchor_c_all is not None
+            for k in range(3):
+                np.subtract(xo[k], anchor_c_all[k, s], out=(e0, e1, e2)[k])
+            adepth = _lin3(new(), tmp, aa[0], e0, aa[1], e1, aa[2], e2)
         np.greater(adepth, 0.0, out=bt)
         np.logical_not(bt, out=bt)
         bt &= store
