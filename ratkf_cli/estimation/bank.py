@@ -97,6 +97,8 @@ class LandmarkFilterBank:
 
     #: Methods this class implements (subclasses implement the others).
     METHODS: tuple[str, ...] = ("ekf", "rational")
+    #: Rows of the ``(rows, capacity)`` float state array (see :meth:`_allocate`).
+    _STATE_ROWS = 16
 
     def __init__(self, method: str, params: FilterParams) -> None:
         """Empty bank; prefer :func:`make_filter`, which validates ``method``."""
@@ -134,24 +136,23 @@ class LandmarkFilterBank:
                 arr[:, :n] = old[:, :n]
             return arr
 
-        # Positions, covariances and anchors are stored as component rows ((3, capacity),
-        # (6, capacity)), the layout of the element-wise update: gathering and scattering
-        # a batch is then a few 1-D takes and puts. Every method keeps a symmetric
-        # covariance, so only its upper triangle is stored (:meth:`_get_P`, :meth:`_set_P`).
-        # ``_x``, ``_anchor_center`` and ``_anchor_axis`` are (capacity, 3) views of the
-        # same memory. ``_anchor_offset`` is ``a·c`` (axis a, centre c of the anchor camera):
-        # the anchor depth of a point X is ``a·X − a·c``.
-        self._xc: NDArray[np.float64] = grow_rows(None if first else self._xc, 3)
-        self._Pc: NDArray[np.float64] = grow_rows(None if first else self._Pc, 6)
-        self._anchor_center_c: NDArray[np.float64] = grow_rows(
-            None if first else self._anchor_center_c, 3
+        # Positions, covariances and anchors are component rows of one (rows, capacity)
+        # array, the layout of the element-wise update: a batch is gathered with one 2-D
+        # take per run of rows and scattered with 1-D puts. Rows (see _STATE_ROWS):
+        # 0-2 x, 3-8 the covariance's upper triangle (every method keeps P symmetric:
+        # :meth:`_get_P`, :meth:`_set_P`), 9-11 the anchor camera's optical axis a, 12 the
+        # anchor offset a·c (the anchor depth of X is a·X − a·c), 13-15 the anchor centre c,
+        # then the rows of a subclass. ``_x``, ``_anchor_center`` and ``_anchor_axis`` are
+        # (capacity, 3) views of the same memory.
+        self._state: NDArray[np.float64] = grow_rows(
+            None if first else self._state, self._STATE_ROWS
         )
-        self._anchor_axis_c: NDArray[np.float64] = grow_rows(
-            None if first else self._anchor_axis_c, 3
-        )
-        self._anchor_offset: NDArray[np.float64] = grow(
-            None if first else self._anchor_offset, (), np.float64
-        )
+        st = self._state
+        self._xc: NDArray[np.float64] = st[0:3]
+        self._Pc: NDArray[np.float64] = st[3:9]
+        self._anchor_axis_c: NDArray[np.float64] = st[9:12]
+        self._anchor_offset: NDArray[np.float64] = st[12]
+        self._anchor_center_c: NDArray[np.float64] = st[13:16]
         self._x: NDArray[np.float64] = self._xc.T
         self._anchor_center: NDArray[np.float64] = self._anchor_center_c.T
         self._anchor_axis: NDArray[np.float64] = self._anchor_axis_c.T
@@ -320,26 +321,22 @@ class LandmarkFilterBank:
         """:meth:`_step` and the store on component rows: 1-D takes, one update, 1-D puts."""
         M = rows.shape[0]
         g = scratch("bank-gather", 16, M)
-        for k in range(3):
-            np.take(self._xc[k], rows, out=g[k], mode="clip")
-            np.take(self._anchor_axis_c[k], rows, out=g[11 + k], mode="clip")
-        for k in range(6):
-            np.take(self._Pc[k], rows, out=g[3 + k], mode="clip")
-        np.take(self._anchor_offset, rows, out=g[14], mode="clip")
-        g[9:11] = z.T
+        # x, P, anchor axis and offset: state rows 0-12
+        np.take(self._state[0:13], rows, axis=1, out=g[0:13], mode="clip")
+        g[13:15] = z.T
         var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
         out = scratch("bank-store", 9, M)
         res = batch_update_components(
             g[0:3],
             g[3:9],
-            g[9:11],
+            g[13:15],
             K,
             pose,
             self.params,
             rational=self._rational,
             n_updates=n_updates,
-            anchor_axis_c=g[11:14],
-            anchor_offset=g[14],
+            anchor_axis_c=g[9:12],
+            anchor_offset=g[12],
             pixel_var_px2=var_px,
             x_out=out[0:3],
             P_out=out[3:9],

@@ -350,8 +350,9 @@ def _idp_chunk(
     if rational:
         r_u = rational_coefficients(zu, Nu, D, dND[0], dND[2], out=new(), work=(tmp, tmp2))
         r_v = rational_coefficients(zv, Nv, D, dND[1], dND[2], out=new(), work=(tmp, tmp2))
-        np.copyto(r_u, 1.0, where=g.not_ok)
-        np.copyto(r_v, 1.0, where=g.not_ok)
+        if g.any_not_ok:
+            np.copyto(r_u, 1.0, where=g.not_ok)
+            np.copyto(r_v, 1.0, where=g.not_ok)
         r0 = np.minimum(r_u, r_v, out=new())  # r = min_i min(1, τ_i)   (paper eq. 10)
         r[...] = r0
         f = params.guard_depth_fraction
@@ -471,18 +472,16 @@ class IdpFilterBank(LandmarkFilterBank):
     """
 
     METHODS = ("idp", "idp-rational")
+    #: The base rows, then the anchor rotation: row ``16 + 3 k + j`` = ``R0[k, j]``.
+    _STATE_ROWS = 25
 
     def __init__(self, method: str, params: FilterParams) -> None:
         super().__init__(method, params)
         self._rational = method == "idp-rational"
 
     def _allocate(self, capacity: int) -> None:
-        old = getattr(self, "_R0c", None)
-        n = self._n
         super()._allocate(capacity)
-        R0c = np.zeros((9, capacity))  # component rows, like the state (see the base class)
-        if old is not None:
-            R0c[:, :n] = old[:, :n]
+        R0c = self._state[16:25]  # component rows, like the state (see the base class)
         self._R0c: NDArray[np.float64] = R0c
         self._R0: NDArray[np.float64] = R0c.reshape(3, 3, capacity).transpose(2, 0, 1)
 
@@ -542,21 +541,17 @@ class IdpFilterBank(LandmarkFilterBank):
         """:meth:`_step` and the store on component rows (1-D takes and puts)."""
         M = rows.shape[0]
         g = scratch("bank-gather", 24, M)
-        for k in range(3):
-            np.take(self._xc[k], rows, out=g[k], mode="clip")
-            np.take(self._anchor_center_c[k], rows, out=g[18 + k], mode="clip")
-        for k in range(6):
-            np.take(self._Pc[k], rows, out=g[3 + k], mode="clip")
-        for k in range(9):
-            np.take(self._R0c[k], rows, out=g[9 + k], mode="clip")
+        # y and P (state rows 0-8), anchor centre and rotation (rows 13-24)
+        np.take(self._state[0:9], rows, axis=1, out=g[0:9], mode="clip")
+        np.take(self._state[13:25], rows, axis=1, out=g[9:21], mode="clip")
         g[21:23] = z.T
         var_px, n_updates = self._gather_noise(rows, g[23], sightings, n_updates)
         out = scratch("bank-store", 9, M)
         res = idp_batch_update_components(
             g[0:3],
             g[3:9],
-            g[9:18],
-            g[18:21],
+            g[12:21],
+            g[9:12],
             g[21:23],
             K,
             pose,

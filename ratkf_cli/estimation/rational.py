@@ -66,10 +66,10 @@ def rational_coefficients(
             np.multiply(z, step_denom, out=den)
             np.subtract(step_numer, den, out=den)
             np.divide(num, den, out=num)
-        out.fill(1.0)
-        positive = np.greater(num, 0.0)
-        positive &= np.less(num, 1.0)
-        np.copyto(out, num, where=positive)  # NaN compares False: 1
+        np.minimum(num, 1.0, out=out)  # τ ≥ 1 (and +inf): 1; NaN stays NaN
+        bad = np.greater(out, 0.0)
+        np.logical_not(bad, out=bad)  # τ ≤ 0 or NaN (NaN compares False): 1
+        np.copyto(out, 1.0, where=bad)
         return out
     z_a = np.asarray(z, dtype=np.float64)
     d = np.asarray(denom, dtype=np.float64)

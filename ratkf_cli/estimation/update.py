@@ -336,6 +336,7 @@ class _Gain:
     dv: NDArray[np.float64]
     sx: tuple[NDArray[np.float64], ...]
     not_ok: NDArray[np.bool_]
+    any_not_ok: bool
 
 
 def pose_noise(
@@ -440,8 +441,10 @@ def kalman_gain(
     new.free(det, inv_det)
     du = np.subtract(zu, hu, out=new())  # Δ = z − h (0 where not defined)
     dv = np.subtract(zv, hv, out=new())
-    np.copyto(du, 0.0, where=not_ok)
-    np.copyto(dv, 0.0, where=not_ok)
+    any_not_ok = bool(not_ok.any())
+    if any_not_ok:
+        np.copyto(du, 0.0, where=not_ok)
+        np.copyto(dv, 0.0, where=not_ok)
     w0 = _lin2(new(), tmp, i00, du, i01, dv)  # S⁻¹ Δ
     w1 = _lin2(new(), tmp, i01, du, i11, dv)
     _lin2(nis, tmp, du, w0, dv, w1)  # NIS = Δᵀ S⁻¹ Δ
@@ -460,6 +463,7 @@ def kalman_gain(
         dv=dv,
         sx=sx,
         not_ok=not_ok,
+        any_not_ok=any_not_ok,
     )
 
 
@@ -506,7 +510,8 @@ def apply_step(
     np.logical_not(gated, out=applied)
     applied &= ok
     np.logical_not(applied, out=bt)
-    np.copyto(r, 0.0, where=bt)
+    if bt.any():
+        np.copyto(r, 0.0, where=bt)
     # (bit arithmetic on bool arrays: boolean-mask assignment is ~10× slower)
     u8 = bt.view(np.uint8)
     np.less(r, 1.0, out=bt)
@@ -552,8 +557,9 @@ def apply_step(
     finite = np.isfinite(total, out=newb())
     store = np.logical_and(applied, finite, out=newb())
     np.logical_not(store, out=bt)
-    for new_k, old_k in zip((*yo, *Po), (*y, *P6), strict=True):
-        np.copyto(new_k, old_k, where=bt)
+    if bt.any():
+        for new_k, old_k in zip((*yo, *Po), (*y, *P6), strict=True):
+            np.copyto(new_k, old_k, where=bt)
     return store, finite
 
 
@@ -602,8 +608,11 @@ def _update_chunk(
     d2 = np.subtract(x[2], t2, out=new())
     Nu = _lin3(new(), tmp, k00, d0, k01, d1, k02, d2)  # N_i = K_i Rᵀ (X − t)
     Nv = _lin3(new(), tmp, k10, d0, k11, d1, k12, d2)
-    D = _lin3(new(), tmp, k20, d0, k21, d1, k22, d2)  # D = K3 Rᵀ (X − t)
     _lin3(depth, tmp, a0, d0, a1, d1, a2, d2)  # optical z in the current camera
+    # D = K3 Rᵀ (X − t); K3 = (0, 0, 1) (every pinhole K) makes K3 Rᵀ the optical axis
+    # exactly, and D the depth to the last bit
+    d_is_depth = (k20, k21, k22) == (a0, a1, a2)
+    D = depth if d_is_depth else _lin3(new(), tmp, k20, d0, k21, d1, k22, d2)
     new.free(d0, d1, d2)
     # A point at (or behind) the image plane has no usable projection: not updated.
     ok = np.greater(depth, params.min_depth_m, out=newb())
@@ -642,15 +651,16 @@ def _update_chunk(
     ru, rv = res.r_dims[s, 0], res.r_dims[s, 1]  # strided views, written once each
     if rational:
         ds = _lin3(new(), tmp, a0, sx0, a1, sx1, a2, sx2)  # depth change along the full step
-        dD = _lin3(new(), tmp, k20, sx0, k21, sx1, k22, sx2)  # K3 Rᵀ s
+        dD = ds if d_is_depth else _lin3(new(), tmp, k20, sx0, k21, sx1, k22, sx2)  # K3 Rᵀ s
         r_i = []
         for zi, Ni, ki in ((zu, Nu, (k00, k01, k02)), (zv, Nv, (k10, k11, k12))):
             dN = _lin3(new(), tmp, ki[0], sx0, ki[1], sx1, ki[2], sx2)  # K_i Rᵀ s
             r_i.append(rational_coefficients(zi, Ni, D, dN, dD, out=new(), work=(tmp, tmp2)))
             new.free(dN)
         r_u, r_v = r_i
-        np.copyto(r_u, 1.0, where=not_ok)
-        np.copyto(r_v, 1.0, where=not_ok)
+        if g.any_not_ok:
+            np.copyto(r_u, 1.0, where=not_ok)
+            np.copyto(r_v, 1.0, where=not_ok)
         np.minimum(r_u, r_v, out=r)  # r = min_i min(1, τ_i)      (paper eq. 10, Algorithm 1)
         # Cheirality guard: keep depth(X + r s) ≥ floor, with 0 < floor < depth_before.
         floor = np.multiply(depth, params.guard_depth_fraction, out=new())
@@ -663,12 +673,16 @@ def _update_chunk(
         np.divide(floor, ds, out=r, where=guarded)  # r = (floor − depth) / ds
         ru[...] = r_u
         rv[...] = r_v
-        new.free(ds, dD, r_u, r_v, floor)
+        new.free(ds, r_u, r_v, floor)
+        if not d_is_depth:
+            new.free(dD)
     else:
         guarded.fill(False)
         r.fill(1.0)
         res.r_dims[s] = 1.0
-    new.free(Nu, Nv, D, hu, hv)
+    new.free(Nu, Nv, hu, hv)
+    if not d_is_depth:
+        new.free(D)
 
     n_upd = None if n_updates_all is None else n_updates_all[s]
     store, finite = apply_step(
