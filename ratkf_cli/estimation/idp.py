@@ -289,18 +289,29 @@ def _idp_chunk(
     ]  # K b
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
     C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
+    # Optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t). With K3 = (0, 0, 1)
+    # (every pinhole K) the row K3 Rᵀ is the optical axis a to the last bit, so a·R0 is
+    # W[2], a·(c0 − t) is kb[2] and a·(R0 m) is the first part of D.
+    axis_row = kr[2] == [a0, a1, a2]
     ND = []
-    for i in range(3):
+    for i in range(2 if axis_row else 3):
         n_i = _lin2(new(), tmp, C[i][0], al, C[i][1], be)
         n_i += W[i][2]
         n_i += np.multiply(C[i][2], rho, out=tmp)
         ND.append(n_i)
-    Nu, Nv, D = ND
-    # optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t)
-    aR0 = [_lin3(new(), tmp, a0, R0[j], a1, R0[3 + j], a2, R0[6 + j]) for j in range(3)]
-    gz_m = _lin2(new(), tmp, aR0[0], al, aR0[1], be)  # a·(R0 m)
-    gz_m += aR0[2]
-    ac = _lin3(new(), tmp, a0, dc[0], a1, dc[1], a2, dc[2])
+    if axis_row:
+        aR0, ac = W[2], kb[2]
+        gz_m = _lin2(new(), tmp, aR0[0], al, aR0[1], be)  # a·(R0 m)
+        gz_m += aR0[2]
+        D = np.multiply(C[2][2], rho, out=new())
+        D += gz_m
+        Nu, Nv = ND
+    else:
+        Nu, Nv, D = ND
+        aR0 = [_lin3(new(), tmp, a0, R0[j], a1, R0[3 + j], a2, R0[6 + j]) for j in range(3)]
+        ac = _lin3(new(), tmp, a0, dc[0], a1, dc[1], a2, dc[2])
+        gz_m = _lin2(new(), tmp, aR0[0], al, aR0[1], be)  # a·(R0 m)
+        gz_m += aR0[2]
     ok = np.greater(rho, 0.0, out=newb())
     ok &= np.greater(D, 0.0, out=bt)
     ok &= np.isfinite(D, out=bt)
@@ -394,8 +405,14 @@ def _idp_chunk(
         Po,
     )
     # behind the current camera (D⁺ ≤ 0) or the anchor (ρ⁺ ≤ 0) after the update
-    D_new = _lin3(new(), tmp, C[2][0], yo[0], C[2][1], yo[1], C[2][2], yo[2])
+    gz_o = _lin2(new(), tmp, aR0[0], yo[0], aR0[1], yo[1])  # a·(R0 m⁺), less a·(R0 col 2)
+    if axis_row:  # the first two terms of D⁺ are those of gz_o
+        D_new = np.multiply(C[2][2], yo[2], out=new())
+        D_new += gz_o
+    else:
+        D_new = _lin3(new(), tmp, C[2][0], yo[0], C[2][1], yo[1], C[2][2], yo[2])
     D_new += W[2][2]
+    gz_o += aR0[2]
     behind = np.greater(D_new, 0.0, out=newb())
     behind &= np.greater(yo[2], 0.0, out=bt)
     np.logical_not(behind, out=behind)
@@ -417,8 +434,6 @@ def _idp_chunk(
     safe.fill(1.0)
     np.copyto(safe, rho_o, where=pos)
     inv_safe = np.divide(1.0, safe, out=safe)
-    gz_o = _lin2(new(), tmp, aR0[0], yo[0], aR0[1], yo[1])
-    gz_o += aR0[2]
     depth_after = res.depth_after[s]
     np.multiply(gz_o, inv_safe, out=depth_after)
     depth_after += ac
