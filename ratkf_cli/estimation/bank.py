@@ -73,12 +73,12 @@ def _as_px(name: str, px: NDArray[np.floating], m: int) -> NDArray[np.float64]:
     return a
 
 
-def _first_occurrences(ids: NDArray[np.uint64]) -> NDArray[np.intp]:
-    """Indices of the first occurrence of each id, in input order."""
+def _first_occurrences(ids: NDArray[np.uint64]) -> tuple[NDArray[np.intp], bool]:
+    """Indices of the first occurrence of each id, in input order; ids strictly increasing."""
     if ids.shape[0] < 2 or bool(np.all(ids[1:] > ids[:-1])):
-        return np.arange(ids.shape[0])
+        return np.arange(ids.shape[0]), True
     _, first = np.unique(ids, return_index=True)
-    return np.sort(first)
+    return np.sort(first), False
 
 
 class LandmarkFilterBank:
@@ -115,6 +115,8 @@ class LandmarkFilterBank:
         # (−1 = unknown) answers a lookup with one take instead of a binary search per id.
         # Dropped for good when the ids become sparse (see _index_dense).
         self._row_of_id: NDArray[np.intp] | None = np.full(_INITIAL_CAPACITY, -1, np.intp)
+        # (pose, check_pose(pose)) while initialize runs (see _pose_arrays)
+        self._checked_pose: tuple[CameraPose, Any] | None = None
         self._allocate(_INITIAL_CAPACITY)
 
     # -- storage ---------------------------------------------------------------------
@@ -173,6 +175,7 @@ class LandmarkFilterBank:
 
     def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
         """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""
+        # C-contiguous, like the (M, 3, 3) stacks the methods' matmuls were written for
         upper = np.take(self._Pc, rows, axis=1)
         return np.ascontiguousarray(upper[_FULL].T).reshape(-1, 3, 3)
 
@@ -222,11 +225,20 @@ class LandmarkFilterBank:
 
     # -- method hooks (overridden by the other methods' banks) ------------------------
 
+    def _pose_arrays(self, pose: CameraPose) -> tuple[
+        NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64]
+    ]:
+        """:func:`check_pose` of ``pose``; the result of :meth:`initialize`'s own check."""
+        checked = self._checked_pose
+        if checked is not None and checked[0] is pose:
+            return checked[1]
+        return check_pose(pose)
+
     def _initial_state(
         self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """State and covariance of new landmarks (:func:`initial_ray_state`)."""
-        R, t, cov, pivot = check_pose(pose)
+        R, t, cov, pivot = self._pose_arrays(pose)
         x0, P0, _ = initial_ray_state(z, K, R, t, cov, pivot, self.params)
         return x0, P0
 
@@ -408,46 +420,62 @@ class LandmarkFilterBank:
         if raw.shape != (m, 2):
             raise ValueError(f"raw_px must have shape ({m}, 2), got {raw.shape!r}")
         Kc = check_intrinsics(K)
-        R, t, _, _ = check_pose(pose)
-        keep = _first_occurrences(ids_a)
-        known, _ = self._lookup(ids_a[keep])
-        keep = keep[~known]
+        checked = check_pose(pose)
+        R, t, _, _ = checked
+        if m == 0:
+            return 0
+        keep, in_order = _first_occurrences(ids_a)
+        known, _ = self._lookup(ids_a if keep.shape[0] == m else ids_a[keep])
+        if known.any():
+            keep = keep[~known]
         k = keep.shape[0]
         if k == 0:
             return 0
-        new_ids = ids_a[keep]
-        x0, P0 = self._initial_state(z[keep], Kc, pose)
+        every = k == m
+        new_ids = ids_a.copy() if every else ids_a[keep]
+        z_new = z if every else z[keep]
+        self._checked_pose = (pose, checked)
+        try:
+            x0, P0 = self._initial_state(z_new, Kc, pose)
+        finally:
+            self._checked_pose = None
 
         self._reserve(k)
-        rows = np.arange(self._n, self._n + k)
-        self._ids[rows] = new_ids
-        self._x[rows] = x0
-        self._set_P(rows, P0)
-        self._status[rows] = STATUS_TRACKED
-        self._sightings[rows] = 1
-        self._updates[rows] = 0
-        self._first_stamp_ns[rows] = int(pose.stamp_ns)
-        self._first_uv[rows] = raw[keep]
-        self._last_r[rows] = 1.0
-        self._nis[rows] = 0.0
-        self._anchor_center[rows] = t
-        self._anchor_axis[rows] = R[:, 2]
-        a0, a1, a2 = R[:, 2].tolist()
+        n = self._n
+        new = slice(n, n + k)  # the new rows, contiguous: slice assignments
+        rows = np.arange(n, n + k)
+        self._ids[new] = new_ids
+        self._xc[:, new] = x0.T
+        self._Pc[:, new] = P0.reshape(k, 9)[:, _UPPER].T
+        self._status[new] = STATUS_TRACKED
+        self._sightings[new] = 1
+        self._updates[new] = 0
+        self._first_stamp_ns[new] = int(pose.stamp_ns)
+        self._first_uv[new] = raw if every else raw[keep]
+        self._last_r[new] = 1.0
+        self._nis[new] = 0.0
+        self._anchor_center_c[:, new] = t[:, None]
+        a = R[:, 2]
+        self._anchor_axis_c[:, new] = a[:, None]
+        a0, a1, a2 = a.tolist()
         t0, t1, t2 = t.tolist()
-        self._anchor_offset[rows] = a0 * t0 + a1 * t1 + a2 * t2  # a·c
-        self._on_created(rows, z[keep], Kc, pose)
+        self._anchor_offset[new] = a0 * t0 + a1 * t1 + a2 * t2  # a·c
+        self._on_created(rows, z_new, Kc, pose)
         self._n += k
 
         self._index_dense(new_ids, rows)
-        order = np.argsort(new_ids, kind="stable")
-        sorted_new = new_ids[order]
+        if in_order:  # new_ids is strictly increasing already
+            sorted_new, sorted_rows = new_ids, rows
+        else:
+            order = np.argsort(new_ids, kind="stable")
+            sorted_new, sorted_rows = new_ids[order], rows[order]
         if self._sorted_ids.shape[0] == 0 or sorted_new[0] > self._sorted_ids[-1]:
             self._sorted_ids = np.concatenate([self._sorted_ids, sorted_new])
-            self._sorted_rows = np.concatenate([self._sorted_rows, rows[order]])
+            self._sorted_rows = np.concatenate([self._sorted_rows, sorted_rows])
         else:
             at = np.searchsorted(self._sorted_ids, sorted_new)
             self._sorted_ids = np.insert(self._sorted_ids, at, sorted_new)
-            self._sorted_rows = np.insert(self._sorted_rows, at, rows[order])
+            self._sorted_rows = np.insert(self._sorted_rows, at, sorted_rows)
         return int(k)
 
     def update(
@@ -481,7 +509,7 @@ class LandmarkFilterBank:
         ids_a = _as_ids(ids)
         m = ids_a.shape[0]
         z = _as_px("z_px", z_px, m)
-        keep = _first_occurrences(ids_a)
+        keep, _ = _first_occurrences(ids_a)
         # every id given is new to this image, known and TRACKED (the usual case): no
         # compaction, and ids_a is the id of every row
         every = keep.shape[0] == m

@@ -503,7 +503,7 @@ class IdpFilterBank(LandmarkFilterBank):
     def _initial_state(
         self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        R, t, cov, pivot = check_pose(pose)
+        R, t, cov, pivot = self._pose_arrays(pose)
         x0, _, C, ray_c = initial_ray_noise(z, K, R, t, cov, pivot, self.params)
         k = z.shape[0]
         _, Jy = xyz_to_idp(x0, np.broadcast_to(R, (k, 3, 3)), np.broadcast_to(t, (k, 3)))

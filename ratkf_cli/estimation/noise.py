@@ -32,6 +32,21 @@ from ratkf_cli.estimation.params import FilterParams
 
 __all__ = ["initial_ray_noise", "initial_ray_state", "pixel_variance", "skew_rows"]
 
+#: ``K⁻¹`` of the last few intrinsics (one camera per run, so usually one entry): the same
+#: matrix np.linalg.inv gives, without its per-call cost at every image.
+_KINV: dict[bytes, NDArray[np.float64]] = {}
+
+
+def _inverse_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
+    key = np.ascontiguousarray(K, dtype=np.float64).tobytes()
+    Kinv = _KINV.get(key)
+    if Kinv is None:
+        if len(_KINV) >= 8:
+            _KINV.clear()
+        Kinv = _KINV[key] = np.linalg.inv(K)
+        Kinv.setflags(write=False)
+    return Kinv
+
 
 def pixel_variance(params: FilterParams, age: NDArray[np.integer]) -> NDArray[np.float64] | None:
     """Observation variance per pixel coordinate, ``σpx² + (δ k)²``, px².
@@ -95,7 +110,7 @@ def initial_ray_noise(
     """
     k = z_px.shape[0]
     d0 = float(params.init_depth_m)
-    Kinv = np.linalg.inv(K)
+    Kinv = _inverse_intrinsics(K)
     ray_c = np.column_stack([z_px, np.ones(k)]) @ Kinv.T  # K⁻¹ (u, v, 1)
     ray_c /= ray_c[:, 2:3]
     ray_w = ray_c @ R.T
