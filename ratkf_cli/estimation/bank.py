@@ -572,7 +572,10 @@ class LandmarkFilterBank:
         Args:
             ids: ``(M,)`` uint64 track ids; unknown ids are ignored.
         """
-        known, rows = self._lookup(_as_ids(ids))
+        ids_a = _as_ids(ids)
+        if ids_a.shape[0] == 0:
+            return
+        known, rows = self._lookup(ids_a)
         rows = rows[known]
         rows = rows[self._status[rows] == STATUS_TRACKED]
         self._status[rows] = STATUS_LOST
@@ -626,6 +629,13 @@ class LandmarkFilterBank:
         """
         applied = batch.r > 0.0
         n_applied = int(np.count_nonzero(applied))
+        mean_nis, mean_r = 0.0, 1.0
+        if n_applied:  # the mean of numpy (pairwise sum / count), without its overhead
+            every = n_applied == applied.shape[0]
+            nis = batch.nis if every else batch.nis[applied]
+            r = batch.r if every else batch.r[applied]
+            mean_nis = float(np.add.reduce(nis) / n_applied)
+            mean_r = float(np.add.reduce(r) / n_applied)
         return FrameCounts(
             tracked=int(tracked),
             initialized=int(initialized),
@@ -633,8 +643,8 @@ class LandmarkFilterBank:
             corrected=int(np.count_nonzero(batch.flags & FLAG_CORRECTED)),
             rejected=int(np.count_nonzero(batch.flags & FLAG_GATED)),
             diverged_total=self._diverged_total,
-            mean_nis=float(batch.nis[applied].mean()) if n_applied else 0.0,
-            mean_r=float(batch.r[applied].mean()) if n_applied else 1.0,
+            mean_nis=mean_nis,
+            mean_r=mean_r,
         )
 
 
