@@ -321,20 +321,18 @@ class _Run:
         K = camera.K
         self.summary.images_processed += 1
         map_due = self.summary.images_processed % self.config.map_every == 0
+        # the same sightings go to every method
         old = ~tracks.is_new
+        old_ids, old_px = tracks.ids[old], tracks.undistorted_px[old]
+        new = tracks.is_new
+        new_ids, new_px, new_raw = tracks.ids[new], tracks.undistorted_px[new], tracks.raw_px[new]
         frames = []
         for bank in self.banks:
             bank.mark_lost(tracks.lost_ids)
-            batch = bank.update(tracks.ids[old], tracks.undistorted_px[old], K, pose)
-            n_new = bank.initialize(
-                tracks.ids[tracks.is_new],
-                tracks.undistorted_px[tracks.is_new],
-                tracks.raw_px[tracks.is_new],
-                K,
-                pose,
-            )
+            batch = bank.update(old_ids, old_px, K, pose)
+            n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)
             applied = batch.r > 0.0  # gated or too close to the camera: not applied
-            changed = np.concatenate([batch.landmark_ids[applied], tracks.ids[tracks.is_new]])
+            changed = np.concatenate([batch.landmark_ids[applied], new_ids])
             counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
             totals = self.summary.methods[bank.method]
             totals.updates += int(applied.sum())
