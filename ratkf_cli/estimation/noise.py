@@ -39,12 +39,14 @@ _KINV: dict[bytes, NDArray[np.float64]] = {}
 
 def _inverse_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     key = np.ascontiguousarray(K, dtype=np.float64).tobytes()
-    Kinv = _KINV.get(key)
-    if Kinv is None:
-        if len(_KINV) >= 8:
-            _KINV.clear()
-        Kinv = _KINV[key] = np.linalg.inv(K)
-        Kinv.setflags(write=False)
+    cached = _KINV.get(key)
+    if cached is not None:
+        return cached
+    if len(_KINV) >= 8:
+        _KINV.clear()
+    Kinv = np.asarray(np.linalg.inv(K), dtype=np.float64)
+    Kinv.setflags(write=False)
+    _KINV[key] = Kinv
     return Kinv
 
 
