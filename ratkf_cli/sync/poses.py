@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -113,12 +114,22 @@ def _slerp(
 ) -> Rotation:
     """The rotation a fraction ``w`` in [0, 1] of the way from ``a`` to ``b`` (shortest arc).
 
-    The same rotation as ``scipy.spatial.transform.Slerp`` on the two key rotations, in a
-    quarter of its time (no interpolator object per image).
+    The same rotation as ``scipy.spatial.transform.Slerp`` on the two key rotations, with
+    scalar arithmetic on the two unit quaternions (one image needs one interpolation; a
+    ``Slerp`` object costs about 0.2 ms to build).
     """
-    ra = Rotation.from_quat(quat_a_xyzw)
-    delta = (ra.inv() * Rotation.from_quat(quat_b_xyzw)).as_rotvec()
-    return ra * Rotation.from_rotvec(w * delta)
+    qa = [float(v) for v in quat_a_xyzw]
+    qb = [float(v) for v in quat_b_xyzw]
+    cos_angle = sum(x * y for x, y in zip(qa, qb, strict=True))
+    if cos_angle < 0.0:  # q and -q are the same rotation: take the shorter way round
+        qb, cos_angle = [-v for v in qb], -cos_angle
+    if cos_angle > 1.0 - 1e-12:  # (nearly) the same rotation: the chord is the arc
+        wa, wb = 1.0 - w, w
+    else:
+        angle = math.acos(cos_angle)
+        wa = math.sin((1.0 - w) * angle) / math.sin(angle)
+        wb = math.sin(w * angle) / math.sin(angle)
+    return Rotation.from_quat([wa * x + wb * y for x, y in zip(qa, qb, strict=True)])
 
 
 def _transform(p: PoseSample) -> RigidTransform:

@@ -53,6 +53,9 @@ def test_rotation_interpolation_equals_scipy_slerp_on_any_pair() -> None:
     rng = np.random.default_rng(3)
     for k in range(200):
         qa, qb = Rotation.random(2, random_state=rng).as_quat()
+        if k % 5 == 1:  # nearly the same rotation (the chord branch)
+            qb = qa + rng.normal(0.0, 1e-9, 4)
+            qb /= np.linalg.norm(qb)
         if k % 3 == 0:
             qb = -qb  # the same rotation written with the other sign
         stamp = int(rng.integers(0, 1001))
