@@ -3,6 +3,12 @@
 One streaming pass over the log in log-time order with bounded memory: images wait in a
 short queue until a pose after their stamp has arrived, then are decoded, tracked and fed
 to every filter method, and the results are written as they are produced.
+
+Decoding and tracking run on a thread of their own, one image ahead: while OpenCV decodes
+and tracks image k (it releases the GIL), the main thread runs the filters and writes the
+output of image k−1. Every result is consumed in image order on the main thread, so a run
+is as deterministic as a sequential one (the filters, the output and every count see the
+same sequence of events, whatever the timing).
 """
 
 from __future__ import annotations
@@ -12,11 +18,11 @@ import json
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ratkf_cli import __version__
 from ratkf_cli.config import RunConfig
@@ -41,7 +47,7 @@ from ratkf_cli.output.writer import (
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_chain import TfChainPoses
 from ratkf_cli.sync.tf_tree import StaticTfTree
-from ratkf_cli.tracking.klt import FeatureTracker
+from ratkf_cli.tracking.klt import FeatureTracker, TrackFrame
 
 __all__ = ["MethodSummary", "ProgressCallback", "RunSummary", "run"]
 
@@ -50,6 +56,9 @@ ProgressCallback = Callable[[int, int], None]
 
 #: Images waiting for a later pose; older ones are dropped as ``after_pose_range``.
 MAX_PENDING_IMAGES = 256
+
+#: Images decoded and tracked ahead of the one being estimated and written.
+TRACK_AHEAD = 1
 
 
 @dataclass(slots=True)
@@ -149,6 +158,9 @@ class _Run:
         ]
         self.held: FrameOutput | None = None
         self.schemas: dict[str, str] = {}
+        # decoding + tracking, one image ahead of the filters (see the module docstring)
+        self.tracking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-tracker")
+        self.in_flight: deque[_InFlight] = deque()
         for m in config.methods:
             summary.methods[m] = MethodSummary(m)
 
@@ -286,18 +298,6 @@ class _Run:
             if self.extrinsic is None:
                 self.summary.skip("no_extrinsic", f"{where}: {self.extrinsic_problem}")
                 return
-        try:
-            gray = adapters.gray_from_image(msg)
-        except adapters.MessageError as err:
-            self.summary.skip(err.reason, f"{where}: {err}")
-            return
-        if gray.shape != (self.camera.height, self.camera.width):
-            self.summary.skip(
-                "image_size_mismatch",
-                f"{where}: image {gray.shape[1]}x{gray.shape[0]} but CameraInfo "
-                f"{self.camera.width}x{self.camera.height}",
-            )
-            return
         self.last_image_ns = stamp
         self.poses.trim_before(stamp)
         base = lookup.transform
@@ -310,14 +310,20 @@ class _Run:
             covariance=self.pose_cov if self.pose_cov is not None else lookup.covariance,
             pivot_w=base.translation.copy(),
         )
-        self.step(image.topic, gray, pose, self.camera)
+        tracks = self.tracking.submit(_decode_and_track, self.tracker, self.camera, msg)
+        self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks))
+        while len(self.in_flight) > TRACK_AHEAD:
+            self.estimate(self.in_flight.popleft())
 
     # -- estimation -----------------------------------------------------------------------
-    def step(
-        self, image_topic: str, gray: NDArray[np.uint8], pose: CameraPose, camera: CameraModel
-    ) -> None:
-        assert self.tracker is not None  # created together with the camera model
-        tracks = self.tracker.track(gray)
+    def estimate(self, image: _InFlight) -> None:
+        """Run every filter on one tracked image and queue its output (images in order)."""
+        try:
+            tracks = image.tracks.result()
+        except adapters.MessageError as err:  # undecodable, or not the CameraInfo's size
+            self.summary.skip(err.reason, f"{image.where}: {err}")
+            return
+        pose, camera, image_topic = image.pose, image.camera, image.topic
         K = camera.K
         self.summary.images_processed += 1
         map_due = self.summary.images_processed % self.config.map_every == 0
@@ -371,8 +377,14 @@ class _Run:
             self.writer.write_frame(self.held)
         self.held = frame
 
+    def stop_tracking(self) -> None:
+        """End the tracking thread (an image still being tracked is waited for)."""
+        self.tracking.shutdown(wait=True, cancel_futures=True)
+
     def finish(self) -> None:
         self.drain(final=True)
+        while self.in_flight:
+            self.estimate(self.in_flight.popleft())
         if self.held is not None:
             methods = [
                 dataclasses.replace(mf, map=bank.table())
@@ -407,6 +419,33 @@ class _Run:
             raw.topic, raw.msgtype, schema, self.log.to_cdr(raw), raw.log_time_ns
         )
         self.summary.messages_copied += 1
+
+
+def _decode_and_track(tracker: FeatureTracker, camera: CameraModel, msg: Any) -> TrackFrame:
+    """Decode one image to grey and track it (runs on the tracking thread).
+
+    Raises:
+        adapters.MessageError: the image does not decode, or its size is not the
+            CameraInfo's (the tracker is not touched then).
+    """
+    gray = adapters.gray_from_image(msg)
+    if gray.shape != (camera.height, camera.width):
+        raise adapters.MessageError(
+            "image_size_mismatch",
+            f"image {gray.shape[1]}x{gray.shape[0]} but CameraInfo {camera.width}x{camera.height}",
+        )
+    return tracker.track(gray)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _InFlight:
+    """An image handed to the tracking thread, with what its estimation step needs."""
+
+    topic: str
+    where: str
+    pose: CameraPose
+    camera: CameraModel
+    tracks: Future[TrackFrame]
 
 
 @dataclass(frozen=True, slots=True)
@@ -461,24 +500,27 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
         with OutputWriter(config.output_path, metadata=metadata, force=config.force) as writer:
             state = _Run(config, log, writer, summary)
             state.intrinsics = intrinsics
-            handlers = {
-                topics.image_topic: state.on_image,
-                topics.pose_topic: state.on_tf_dynamic if topics.pose_tf else state.on_pose,
-                **{t: state.on_tf_static for t in topics.tf_static_topics},
-            }
-            if topics.camera_info_topic is not None:
-                handlers[topics.camera_info_topic] = state.on_camera_info
-            start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
-            wanted = None if config.copy_input else topics.all_topics
-            for raw in log.messages(wanted):
-                if config.copy_input:
-                    state.copy(raw)
-                handler = handlers.get(raw.topic)
-                if handler is not None:
-                    handler(raw)
-                if progress is not None:
-                    progress(raw.log_time_ns - start, total)
-            state.finish()
+            try:
+                handlers = {
+                    topics.image_topic: state.on_image,
+                    topics.pose_topic: state.on_tf_dynamic if topics.pose_tf else state.on_pose,
+                    **{t: state.on_tf_static for t in topics.tf_static_topics},
+                }
+                if topics.camera_info_topic is not None:
+                    handlers[topics.camera_info_topic] = state.on_camera_info
+                start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
+                wanted = None if config.copy_input else topics.all_topics
+                for raw in log.messages(wanted):
+                    if config.copy_input:
+                        state.copy(raw)
+                    handler = handlers.get(raw.topic)
+                    if handler is not None:
+                        handler(raw)
+                    if progress is not None:
+                        progress(raw.log_time_ns - start, total)
+                state.finish()
+            finally:
+                state.stop_tracking()
             if summary.images_processed == 0:
                 raise _nothing_processed(config, summary)
     summary.elapsed_s = time.perf_counter() - started
