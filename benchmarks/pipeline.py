@@ -10,7 +10,9 @@ The bare loop is what anybody writing their own loop cannot avoid: the same read
 (``adapters.gray_from_image``) and the same KLT tracker (``FeatureTracker``, same
 settings); no pose synchronisation, no filter, no writing. Against it, ``ratkf run``
 (:func:`ratkf_cli.pipeline.run`, every output topic on, input topics copied, zstd chunks)
-with 1, 2 and 4 methods taken from ``METHODS`` (rational first). Each configuration is run
+with 1, 2 and 4 methods taken from ``METHODS`` (rational first); the last lines give the
+one-method run's ratio to the bare loop and what each extra method adds, as a fraction of
+the one-method run. Each configuration is run
 ``--repeats`` times, interleaved, and the best wall time is kept; the ratios come from
 the same run. A second table times the serialisation of one large map (``--map-size``
 landmarks, default 10,000): each vectorised encoder of ``ratkf_cli.output.cdr`` beside the
@@ -253,6 +255,21 @@ def main() -> None:
         if name != "bare":
             previous = cpu
     print(f"# output of the last run: {size_mb:.1f} MB")
+    runs = [
+        (name, images, wall, cpu) for name, (images, wall, cpu) in best.items() if name != "bare"
+    ]
+    _, _, one_wall, one_cpu = runs[0]
+    print(
+        f"# {runs[0][0]}: {one_wall / bare_wall:.2f} x the bare loop's wall time, "
+        f"{one_cpu / bare_cpu:.2f} x its CPU time"
+    )
+    for name, _, wall, cpu in runs[1:]:
+        extra = name.count("+")
+        print(
+            f"# {name}: each of the {extra} extra methods adds "
+            f"{(wall / one_wall - 1) / extra:+.1%} wall, {(cpu / one_cpu - 1) / extra:+.1%} CPU "
+            f"of the {runs[0][0]} run"
+        )
 
 
 if __name__ == "__main__":
