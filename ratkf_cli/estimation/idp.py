@@ -47,7 +47,13 @@ from ratkf_cli.estimation.update import (
 )
 from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["IdpFilterBank", "idp_batch_update", "idp_to_xyz", "xyz_to_idp"]
+__all__ = [
+    "IdpFilterBank",
+    "idp_batch_update",
+    "idp_to_xyz",
+    "idp_to_xyz_components",
+    "xyz_to_idp",
+]
 
 #: Smallest inverse depth used to convert to Cartesian output, 1/m (a point 10⁶ m away):
 #: keeps the table finite for a landmark estimated at infinity.
@@ -64,25 +70,75 @@ def idp_to_xyz(
 
     Args:
         y: ``(M, 3)`` ``(α, β, ρ)``.
-        P: ``(M, 3, 3)`` covariance of ``y``.
+        P: ``(M, 3, 3)`` covariance of ``y`` (symmetric: its upper triangle is used).
         R0: ``(M, 3, 3)`` anchor rotations (camera → world).
         c0: ``(M, 3)`` anchor centres, metres.
 
     Returns:
         ``X = c0 + R0 m / ρ`` ``(M, 3)`` and ``J P Jᵀ`` ``(M, 3, 3)`` with
         ``J = [R0₀/ρ, R0₁/ρ, −R0 m/ρ²]``; ``ρ`` is clamped to at least
-        :data:`MIN_OUTPUT_RHO` so both are finite.
+        :data:`MIN_OUTPUT_RHO` so both are finite. Wraps :func:`idp_to_xyz_components`.
     """
-    rho = np.maximum(y[:, 2], MIN_OUTPUT_RHO)
-    m = np.column_stack((y[:, 0], y[:, 1], np.ones(y.shape[0])))
-    ray = np.einsum("mij,mj->mi", R0, m)  # R0 m
-    X = c0 + ray / rho[:, None]
-    J = np.empty_like(R0)
-    J[:, :, 0] = R0[:, :, 0] / rho[:, None]
-    J[:, :, 1] = R0[:, :, 1] / rho[:, None]
-    J[:, :, 2] = -ray / (rho * rho)[:, None]
-    Px = J @ P @ J.transpose(0, 2, 1)
-    return X, 0.5 * (Px + Px.transpose(0, 2, 1))
+    y_a = np.asarray(y, dtype=np.float64)
+    M = y_a.shape[0]
+    return idp_to_xyz_components(
+        np.ascontiguousarray(y_a.T),
+        np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(M, 9)[:, _UPPER].T),
+        np.ascontiguousarray(np.asarray(R0, dtype=np.float64).reshape(M, 9).T),
+        np.ascontiguousarray(np.asarray(c0, dtype=np.float64).T),
+    )
+
+
+def idp_to_xyz_components(
+    yc: NDArray[np.float64],
+    Pc: NDArray[np.float64],
+    R0c: NDArray[np.float64],
+    c0c: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`idp_to_xyz` on component rows (the storage layout of the bank).
+
+    Args:
+        yc: ``(3, M)`` rows ``α, β, ρ``.
+        Pc: ``(6, M)`` upper triangle of their covariance (``P00 P01 P02 P11 P12 P22``).
+        R0c: ``(9, M)`` anchor rotations, row ``3 k + j`` = ``R0[k, j]``.
+        c0c: ``(3, M)`` anchor centres, metres.
+
+    Returns:
+        New C-contiguous arrays: ``X`` ``(M, 3)`` metres and ``J P Jᵀ`` ``(M, 3, 3)`` m².
+    """
+    M = yc.shape[1]
+    X = np.empty((M, 3))
+    Px_out = np.empty((M, 3, 3))
+    for s in chunks(M):
+        m = s.stop - s.start
+        w = scratch("idp-xyz", 53, m)
+        rho = np.maximum(yc[2, s], MIN_OUTPUT_RHO, out=w[0])
+        R0 = R0c[:, s].reshape(3, 3, m)  # R0[k, j]
+        ray = np.multiply(R0[:, 0], yc[0, s], out=w[1:4])  # R0 m, m = (α, β, 1)
+        ray += np.multiply(R0[:, 1], yc[1, s], out=w[4:7])
+        ray += R0[:, 2]
+        Xv = X[s].T
+        np.divide(ray, rho, out=Xv)
+        Xv += c0c[:, s]
+        J = w[7:16].reshape(3, 3, m)  # J[k, j] = ∂X_k/∂y_j
+        np.divide(R0[:, 0:2], rho, out=J[:, 0:2])
+        rho2 = np.multiply(rho, rho, out=w[16])
+        np.divide(ray, rho2, out=J[:, 2])
+        np.negative(J[:, 2], out=J[:, 2])
+        Pf = np.take(Pc[:, s], _FULL, axis=0, out=w[17:26]).reshape(3, 3, m)
+        JP = w[26:35].reshape(3, 3, m)  # (J P)[k, l] = Σ_j J[k, j] P[j, l]
+        t = w[35:44].reshape(3, 3, m)
+        np.multiply(J[:, 0:1], Pf[0], out=JP)
+        for j in (1, 2):
+            JP += np.multiply(J[:, j : j + 1], Pf[j], out=t)
+        Px = w[44:53].reshape(3, 3, m)  # (J P Jᵀ)[k, l] = Σ_j (J P)[k, j] J[l, j]
+        np.multiply(JP[:, None, 0], J[None, :, 0], out=Px)
+        for j in (1, 2):
+            Px += np.multiply(JP[:, None, j], J[None, :, j], out=t)
+        ov = Px_out[s].transpose(1, 2, 0)
+        np.add(Px, Px.transpose(1, 0, 2), out=ov)  # symmetrised
+        ov *= 0.5
+    return X, Px_out
 
 
 def xyz_to_idp(
@@ -275,18 +331,19 @@ def _idp_chunk(
     KR = Kc @ R.T
     kr = KR.tolist()
     a0, a1, a2 = R[:, 2].tolist()
-    # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o.
-    W = [
-        [
-            _lin3(new(), tmp, kr[i][0], R0[j], kr[i][1], R0[3 + j], kr[i][2], R0[6 + j])
-            for j in range(3)
-        ]
-        for i in range(3)
-    ]
-    dc = [np.subtract(c0c[k, s], t[k], out=new()) for k in range(3)]  # c0 − t
-    kb = [
-        _lin3(new(), tmp, kr[i][0], dc[0], kr[i][1], dc[1], kr[i][2], dc[2]) for i in range(3)
-    ]  # K b
+    # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o. Products by
+    # K Rᵀ as element-wise products summed over k in order (the rounding of _lin3).
+    wk = scratch("idp-w", 42, m)
+    prod = wk[0:27].reshape(3, 3, 3, m)  # [i, k, j]
+    np.multiply(KR[:, :, None, None], R0c[:, s].reshape(1, 3, 3, m), out=prod)
+    Wb = np.add.reduce(prod, axis=1, out=wk[27:36].reshape(3, 3, m))  # W[i, j]
+    W = [[Wb[i, j] for j in range(3)] for i in range(3)]
+    dcb = np.subtract(c0c[:, s], t[:, None], out=wk[36:39])  # c0 − t
+    dc = [dcb[0], dcb[1], dcb[2]]
+    kbb = np.add.reduce(
+        np.multiply(KR[:, :, None], dcb, out=prod[0]), axis=1, out=wk[39:42]
+    )  # K b = K Rᵀ (c0 − t)
+    kb = [kbb[0], kbb[1], kbb[2]]
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
     C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
     # Optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t). With K3 = (0, 0, 1)
@@ -583,6 +640,5 @@ class IdpFilterBank(LandmarkFilterBank):
     def _positions_covariances(
         self, rows: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        return idp_to_xyz(
-            self._x[rows], self._get_P(rows), self._R0[rows], self._anchor_center[rows]
-        )
+        g = np.take(self._state, rows, axis=1)  # y, P, anchor centre and rotation rows
+        return idp_to_xyz_components(g[0:3], g[3:9], g[16:25], g[13:16])
