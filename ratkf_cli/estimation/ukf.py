@@ -41,8 +41,8 @@ from ratkf_cli.estimation.records import (
     FLAG_GATED,
     FLAG_NEGATIVE_DEPTH,
 )
-from ratkf_cli.estimation.scratch import Rows, chunks, scratch
-from ratkf_cli.estimation.update import _FULL, _UPPER, ComponentStep, StepResult, pose_noise
+from ratkf_cli.estimation.scratch import chunks, scratch
+from ratkf_cli.estimation.update import _FULL, _UPPER, ComponentStep, StepResult
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["UkfFilterBank", "merwe_weights", "ukf_batch_update", "ukf_batch_update_components"]
@@ -81,7 +81,7 @@ class _Blocks:
 
 
 #: Rows of the float / bool work arrays of one chunk of :func:`_ukf_chunk`.
-_NF = 136
+_NF = 156
 _NB = 20
 
 
@@ -290,12 +290,18 @@ def _ukf_chunk(
     bt = bb()
 
     # Products by constant matrices are element-wise products summed over a leading axis
-    # (not matmul, whose BLAS rounding may depend on m: a landmark's result must not depend
-    # on the rest of the batch).
+    # (not matmul or einsum, whose rounding may depend on m: a landmark's result must not
+    # depend on the rest of the batch).
     d = np.subtract(x, tcol, out=blk(3))  # X − t
     prod = blk(3, 3, 3)
     N0 = np.add.reduce(np.multiply(KR[:, :, None], d, out=prod[0]), axis=1, out=blk(3))
-    np.add.reduce(np.multiply(a[:, None], d, out=prod[0, 0]), axis=0, out=depth)
+    # K3 = (0, 0, 1) (every pinhole K) makes K3 Rᵀ the optical axis a to the last bit: D
+    # is then the depth, summed in the same order
+    d_is_depth = KR[2].tolist() == a.tolist()
+    if d_is_depth:
+        np.copyto(depth, N0[2])
+    else:
+        np.add.reduce(np.multiply(a[:, None], d, out=prod[0, 0]), axis=0, out=depth)
     ok = np.isfinite(depth, out=bb())
     ok &= np.greater(depth, params.min_depth_m, out=bt)
 
@@ -329,7 +335,7 @@ def _ukf_chunk(
     # K Rᵀ L_j: the change of (N1, N2, D) along each offset (the projection is linear)
     Q = np.add.reduce(np.multiply(KR[:, :, None, None], L, out=prod), axis=1, out=blk(3, 3))
     # shrink the spread where a sigma point would not be in front of the camera
-    if KR[2].tolist() == a.tolist():  # K3 = (0, 0, 1): the D row is a·L_j
+    if d_is_depth:  # the D row is a·L_j
         aL = np.abs(Q[2], out=blk(3))
     else:
         aL = np.add.reduce(np.multiply(a[:, None, None], L, out=prod[0]), axis=0, out=blk(3))
@@ -354,21 +360,21 @@ def _ukf_chunk(
     np.subtract(N0[:, None], NN[:, 1:4], out=NN[:, 4:7])
     NN[:, 1:4] += N0[:, None]
     Y = np.divide(NN[0:2], NN[2], out=blk(2, 7))  # (2, 7, m)
-    # Y_i' = Y₀ + (Y_i − Y₀) / c (for every landmark: its rounding must not depend on the
-    # rest of the batch)
-    Y[:, 1:] -= Y[:, 0:1]
-    Y[:, 1:] /= shrink
-    Y[:, 1:] += Y[:, 0:1]
+    if any_guard:  # Y_i' = Y₀ + (Y_i − Y₀) / c where the spread was shrunk
+        dYg = np.subtract(Y[:, 1:], Y[:, 0:1], out=blk(2, 6))
+        dYg /= shrink
+        dYg += Y[:, 0:1]
+        np.copyto(Y[:, 1:], dYg, where=guard)
     rz = None
     if obs_all is None and cov is not None:
         # Rz = σ² I + (H B) Σ (H B)ᵀ with H the projection Jacobian at the mean
-        J = scratch("pose-j", 12, m).reshape(2, 6, m)
+        J = scratch("ukf-pose", 12, m).reshape(6, 2, m)  # J[k, i]: ∂h_i/∂(pose)_k
         inv_D0 = np.divide(1.0, N0[2], out=blk())
-        H = J[:, 0:3]
-        np.multiply(Y[:, 0, None], KR[2][None, :, None], out=H)
-        np.subtract(KR[0:2, :, None], H, out=H)  # H = (1/D) [K1 − h_u K3; K2 − h_v K3] Rᵀ
+        H = J[0:3]  # H[j, i] = ∂h_i/∂X_j = (K_i Rᵀ − h_i K3 Rᵀ)_j / D
+        np.multiply(KR[2][:, None, None], Y[:, 0], out=H)
+        np.subtract(KR[0:2].T[:, :, None], H, out=H)
         H *= inv_D0
-        rz = pose_noise(Rows(blk(6)), tmp, J, (x[0], x[1], x[2]), pivot, cov)
+        rz = _pose_noise(blk, J, x, pivot, cov)
         np.add(rz[0], var_px, out=rz[0])
         np.add(rz[2], var_px, out=rz[2])
     pr = NN  # (3, 7, m), NN is no longer needed
@@ -450,22 +456,27 @@ def _ukf_chunk(
     np.isfinite(xo, out=fin[0:3])
     np.isfinite(Po, out=fin[3:9])
     finite = np.logical_and.reduce(fin, axis=0, out=bb())
-    store = np.logical_and(applied, finite, out=bb())
-    np.logical_not(store, out=bt)
-    if bt.any():
+    all_finite = bool(finite.all())
+    store = applied if all_finite else np.logical_and(applied, finite, out=bb())
+    if not store.all():
+        np.logical_not(store, out=bt)
         np.copyto(xo, x, where=bt)
         np.copyto(Po, P6, where=bt)
 
     depth_after = res.depth_after[s]
     np.subtract(xo, tcol, out=d)
-    np.matmul(a, d, out=depth_after)
-    behind = np.greater(depth_after, 0.0, out=bb())
-    np.logical_not(behind, out=behind)
+    np.add.reduce(np.multiply(a[:, None], d, out=d), axis=0, out=depth_after)
+    # behind the current camera after the update (the stored state is finite: ≤ is ~>)
+    behind = np.less_equal(depth_after, 0.0, out=bb())
     behind &= store
-    np.logical_not(finite, out=bt)
-    bt &= applied
-    np.logical_or(not_ok, bt, out=diverged)  # ~ok | (applied & ~finite) | behind
-    diverged |= behind
+    # diverged = ~ok | (applied & ~finite) | behind
+    if any_not_ok or not all_finite:
+        np.logical_not(finite, out=bt)
+        bt &= applied
+        np.logical_or(not_ok, bt, out=diverged)
+        diverged |= behind
+    else:
+        np.copyto(diverged, behind)
     if anchor_a_all is not None and (anchor_c_all is not None or anchor_o_all is not None):
         if anchor_o_all is not None:  # a·X − a·c
             np.multiply(anchor_a_all[:, s], xo, out=d)
@@ -477,8 +488,7 @@ def _ukf_chunk(
         adepth += d[2]
         if anchor_o_all is not None:
             adepth -= anchor_o_all[s]
-        np.greater(adepth, 0.0, out=bt)
-        np.logical_not(bt, out=bt)
+        np.less_equal(adepth, 0.0, out=bt)
         bt &= store
         diverged |= bt
     u8 = bt.view(np.uint8)
@@ -486,10 +496,13 @@ def _ukf_chunk(
     bt &= applied
     np.multiply(u8, np.uint8(FLAG_CHEIRALITY_GUARD), out=flags)
     flags |= np.multiply(gated.view(np.uint8), np.uint8(FLAG_GATED), out=u8)
-    np.greater(depth, 0.0, out=bt)  # FLAG_NEGATIVE_DEPTH: behind | (~ok & ~(depth > 0))
-    np.logical_not(bt, out=bt)
-    bt &= not_ok
-    bt |= behind
+    if any_not_ok:  # FLAG_NEGATIVE_DEPTH: behind | (~ok & ~(depth > 0))
+        np.greater(depth, 0.0, out=bt)
+        np.logical_not(bt, out=bt)
+        bt &= not_ok
+        bt |= behind
+    else:
+        np.copyto(bt, behind)
     flags |= np.multiply(u8, np.uint8(FLAG_NEGATIVE_DEPTH), out=u8)
 
     a0, a1, a2 = a.tolist()  # aᵀ P⁺ a over the upper triangle
@@ -497,12 +510,43 @@ def _ukf_chunk(
     var_depth = np.add.reduce(np.multiply(Po, wa[:, None], out=A), axis=0, out=tmp)
     np.maximum(var_depth, 0.0, out=var_depth)
     np.sqrt(var_depth, out=res.sigma_depth[s])
-    np.isfinite(depth, out=bt)
-    np.logical_not(bt, out=bt)
-    np.copyto(depth, 0.0, where=bt)
+    if not np.isfinite(depth, out=bt).all():
+        np.logical_not(bt, out=bt)
+        np.copyto(depth, 0.0, where=bt)
     res.r[s] = applied
     res.r_dims[s] = 1.0
     res.innovation[s] = delta.T
+
+
+def _pose_noise(
+    blk: _Blocks,
+    J: NDArray[np.float64],
+    x: NDArray[np.float64],
+    pivot: NDArray[np.float64],
+    cov: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(H B) Σ (H B)ᵀ`` as ``(3, m)`` rows ``Rz00 Rz01 Rz11``, px².
+
+    :func:`~ratkf_cli.estimation.update.pose_noise` on blocks: ``J`` ``(6, 2, m)``
+    (``J[k, i]`` for pixel coordinate ``i``) holds ``H`` (``∂h/∂X``, px/m) in rows ``0:3``
+    on entry; rows ``3:6`` receive ``−(H_i × e) = H_a e_b − H_b e_a`` (``e = X − pivot``),
+    the sign of the whole ``J`` being irrelevant in ``J Σ Jᵀ``.
+    """
+    m = J.shape[2]
+    e = np.subtract(x, pivot[:, None], out=blk(3))
+    t = blk(2)
+    for row, (ha, eb, hb, ea) in ((3, (2, 1, 1, 2)), (4, (0, 2, 2, 0)), (5, (1, 0, 0, 1))):
+        np.multiply(J[ha], e[eb], out=J[row])
+        J[row] -= np.multiply(J[hb], e[ea], out=t)
+    SJ = scratch("ukf-pose-sj", 12, m)
+    np.matmul(cov, J.reshape(6, 2 * m), out=SJ.reshape(6, 2 * m))  # Σ Jᵀ
+    SJ3 = SJ.reshape(6, 2, m)
+    rz = blk(3)
+    # (J Σ Jᵀ)_ab = Σ_k J[k, a] (Σ J)[k, b], summed in order (not einsum: see _ukf_chunk)
+    p01 = np.multiply(J[:, 0], SJ3[:, 1], out=blk(6))
+    np.add.reduce(p01, axis=0, out=rz[1])  # _01
+    np.add.reduce(np.multiply(J, SJ3, out=SJ3), axis=0, out=rz[0::2])  # _00, _11
+    return rz
 
 
 class UkfFilterBank(LandmarkFilterBank):
