@@ -16,13 +16,24 @@ points can cross the camera. For such a landmark the spread is shrunk by the lar
 ``c ∈ (0, 1]`` that keeps every sigma point at least ``max(min_depth_m,
 guard_depth_fraction · depth)`` in front of the current camera (depth is linear in the
 point, so ``c`` is exact), and the projected deviations are scaled back by ``1/c``
-(``Y_i' = Y₀ + (Y_i − Y₀)/c``): the unscented transform over the reachable region, a
-central-difference estimate of the spread the full points would have had. Such updates
-are flagged ``FLAG_CHEIRALITY_GUARD``. Nothing is ever evaluated behind a camera, so no
-NaN can appear.
+(``Y_i' = Y₀ + (Y_i − Y₀)/c``, only where ``c < 1``): the unscented transform over the
+reachable region, a central-difference estimate of the spread the full points would have
+had. Such updates are flagged ``FLAG_CHEIRALITY_GUARD``. No sigma point of an updated
+landmark is behind the camera; a landmark not in front of it is not updated (its
+intermediate values are discarded), so no NaN reaches the result.
 
 ``Rz`` is the pixel noise plus the pose covariance through the projection Jacobian at the
 mean (as for the other methods).
+
+**Layout.** The kernel works on component rows, like the other methods
+(:func:`ukf_batch_update_components`; the bank gathers and scatters 1-D rows): the sigma
+points' ``(N1, N2, D)`` are a ``(3, 7, m)`` block, computed as ``K Rᵀ (x − t) ± c K Rᵀ L_j``
+(the projection is linear before the division), their pixels ``(2, 7, m)``, ``L``
+``(3, 3, m)``, ``Pxy`` and the gain ``(3, 2, m)``. Products by constant matrices are
+element-wise products summed in order over a leading axis, not ``matmul``/``einsum``,
+whose rounding can depend on the batch size, so a landmark's result does not depend on
+the other landmarks of the batch (the one exception is the ``Σ Jᵀ`` matmul of the pose
+noise, as in the other methods).
 """
 
 from __future__ import annotations

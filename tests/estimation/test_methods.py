@@ -89,6 +89,50 @@ def test_idp_conversion_is_exact_and_its_jacobian_matches_finite_differences() -
     np.testing.assert_allclose(Jy @ J, np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-5)
 
 
+def test_idp_conversion_matches_the_stack_formula_and_the_bank_table() -> None:
+    """The component-row conversion == the former (M, 3, 3) formula, to rounding; the
+    bank's table is that conversion of its stored state."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    m = 50
+    R0 = Rotation.random(m, random_state=4).as_matrix()
+    c0 = rng.normal(size=(m, 3))
+    y = np.column_stack(
+        [rng.uniform(-0.5, 0.5, m), rng.uniform(-0.5, 0.5, m), rng.uniform(-0.1, 2.0, m)]
+    )
+    A = rng.normal(size=(m, 3, 3)) * 10.0 ** rng.uniform(-3, 0, (m, 3, 1))
+    P = A @ A.transpose(0, 2, 1)
+    X, Px = idp_to_xyz(y, P, R0, c0)
+    rho = np.maximum(y[:, 2], 1e-6)
+    ray = np.einsum("mij,mj->mi", R0, np.column_stack((y[:, 0], y[:, 1], np.ones(m))))
+    J = np.concatenate(
+        (R0[:, :, :2] / rho[:, None, None], -(ray / (rho * rho)[:, None])[:, :, None]), axis=2
+    )
+    ref = J @ P @ J.transpose(0, 2, 1)
+    np.testing.assert_allclose(X, c0 + ray / rho[:, None], rtol=1e-14, atol=1e-14 * np.abs(X).max())
+    scale = np.abs(ref).max(axis=(1, 2))[:, None, None]
+    assert (np.abs(Px - 0.5 * (ref + ref.transpose(0, 2, 1))) <= 1e-14 * scale).all()
+    np.testing.assert_array_equal(Px, Px.transpose(0, 2, 1))
+    assert Px.flags.c_contiguous and X.flags.c_contiguous
+    # one landmark at a time: the same values
+    for i in range(0, m, 7):
+        Xi, Pi = idp_to_xyz(y[i : i + 1], P[i : i + 1], R0[i : i + 1], c0[i : i + 1])
+        np.testing.assert_array_equal(Xi[0], X[i])
+        np.testing.assert_array_equal(Pi[0], Px[i])
+    bank = make_filter("idp-rational", FilterParams())
+    K = np.array([[400.0, 0, 320], [0, 400, 240], [0, 0, 1]])
+    pose = make_pose(np.eye(3), np.zeros(3))
+    uv = rng.uniform(0, 480, (20, 2))
+    bank.initialize(np.arange(20, dtype=np.uint64), uv, uv, K, pose)
+    tab = bank.table(np.arange(20, dtype=np.uint64)[::-1])
+    Xb, Pb = idp_to_xyz(
+        bank._x[:20], bank._get_P(np.arange(20)), bank._R0[:20], bank._anchor_center[:20]
+    )
+    np.testing.assert_array_equal(tab.positions_xyz, Xb[::-1])
+    np.testing.assert_array_equal(tab.covariances, Pb[::-1])
+
+
 def test_idp_table_is_finite_at_infinity() -> None:
     bank = make_filter("idp", FilterParams())
     ids = np.array([1], dtype=np.uint64)
