@@ -229,6 +229,7 @@ def main() -> None:
     )
     sets = method_sets()
     best: dict[str, list[float]] = {}  # name -> [images, best wall s, best CPU s]
+    rounds: dict[str, list[float]] = {}  # name -> wall s of each round
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.mcap"
         ratkf_run(args.log, out, ("rational",), args.init_depth)  # warm caches and imports
@@ -240,6 +241,7 @@ def main() -> None:
                 images, wall, cpu = fn()
                 entry = best.setdefault(name, [images, wall, cpu])
                 entry[1], entry[2] = min(entry[1], wall), min(entry[2], cpu)
+                rounds.setdefault(name, []).append(wall)
         size_mb = out.stat().st_size / 1e6
         serialisation_table(args.map_size, Path(tmp))
     # CPU time (this process, every thread) is the steadier figure on a shared machine
@@ -255,20 +257,30 @@ def main() -> None:
         if name != "bare":
             previous = cpu
     print(f"# output of the last run: {size_mb:.1f} MB")
-    runs = [
-        (name, images, wall, cpu) for name, (images, wall, cpu) in best.items() if name != "bare"
-    ]
-    _, _, one_wall, one_cpu = runs[0]
+    # A shared machine has slow phases longer than one run: the ratio of the runs of one
+    # round (run one after the other) is steadier than the ratio of the best runs.
+    per_round = {
+        name: float(np.median(np.array(walls) / np.array(rounds["bare"])))
+        for name, walls in rounds.items()
+        if name != "bare"
+    }
+    listed = ", ".join(f"{name} {ratio:.2f}" for name, ratio in per_round.items())
+    print(f"# median over the rounds of wall / the same round's bare wall: {listed}")
+    names = [name for name in rounds if name != "bare"]
+    first = names[0]
+    one = np.array(rounds[first])
     print(
-        f"# {runs[0][0]}: {one_wall / bare_wall:.2f} x the bare loop's wall time, "
-        f"{one_cpu / bare_cpu:.2f} x its CPU time"
+        f"# {first}: {best[first][1] / bare_wall:.2f} x the bare loop's wall time (best runs), "
+        f"{per_round[first]:.2f} x (median of the rounds), {best[first][2] / bare_cpu:.2f} x "
+        "its CPU time"
     )
-    for name, _, wall, cpu in runs[1:]:
+    for name in names[1:]:
         extra = name.count("+")
+        added = (float(np.median(np.array(rounds[name]) / one)) - 1.0) / extra
+        best_added = (best[name][1] / best[first][1] - 1.0) / extra
         print(
-            f"# {name}: each of the {extra} extra methods adds "
-            f"{(wall / one_wall - 1) / extra:+.1%} wall, {(cpu / one_cpu - 1) / extra:+.1%} CPU "
-            f"of the {runs[0][0]} run"
+            f"# {name}: each of the {extra} extra methods adds {added:+.1%} of the {first} "
+            f"run's wall time (median of the rounds; best runs: {best_added:+.1%})"
         )
 
 
