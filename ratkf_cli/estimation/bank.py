@@ -225,7 +225,9 @@ class LandmarkFilterBank:
 
     # -- method hooks (overridden by the other methods' banks) ------------------------
 
-    def _pose_arrays(self, pose: CameraPose) -> tuple[
+    def _pose_arrays(
+        self, pose: CameraPose
+    ) -> tuple[
         NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64]
     ]:
         """:func:`check_pose` of ``pose``; the result of :meth:`initialize`'s own check."""

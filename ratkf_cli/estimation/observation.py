@@ -29,7 +29,9 @@ def check_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     return K_a
 
 
-def check_pose(pose: CameraPose) -> tuple[
+def check_pose(
+    pose: CameraPose,
+) -> tuple[
     NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64]
 ]:
     """Validate a pose; return ``(R (3,3), t (3,), Σ (6,6) or None, pivot (3,))`` as float64."""

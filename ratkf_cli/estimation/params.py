@@ -129,8 +129,11 @@ class FilterParams:
             )
         for name in ("pf_particles", "seed"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < (
-                2 if name == "pf_particles" else 0
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, numbers.Integral)
+                or v < (2 if name == "pf_particles" else 0)
             ):
-                raise ConfigError(f"{name} must be an integer >= "
-                                  f"{2 if name == 'pf_particles' else 0}, got {v!r}")
+                raise ConfigError(
+                    f"{name} must be an integer >= {2 if name == 'pf_particles' else 0}, got {v!r}"
+                )

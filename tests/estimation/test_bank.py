@@ -45,14 +45,16 @@ def test_defaults() -> None:
     p = FilterParams()
     assert (p.init_depth_m, p.init_depth_sigma_m, p.pixel_sigma_px) == (3.0, 1.5, 1.0)
     assert p.gate_nis == pytest.approx(chi2.ppf(0.9999, 2)) and p.gate_nis == pytest.approx(
-        18.42, abs=0.01)
+        18.42, abs=0.01
+    )
     assert p.gate_min_updates == 3 and p.min_depth_m == 1e-3
     assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf")
     assert isinstance(METHODS, tuple)
 
 
-@pytest.mark.parametrize("field", ["init_depth_m", "init_depth_sigma_m", "pixel_sigma_px",
-                                   "gate_nis", "min_depth_m"])
+@pytest.mark.parametrize(
+    "field", ["init_depth_m", "init_depth_sigma_m", "pixel_sigma_px", "gate_nis", "min_depth_m"]
+)
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf, "3", True])
 def test_params_reject_bad_values(field: str, bad: object) -> None:
     with pytest.raises(ConfigError) as err:
@@ -105,8 +107,9 @@ def test_initialize_on_the_ray_with_a_flat_covariance() -> None:
         e = (X - pose.center_w) / np.linalg.norm(X - pose.center_w)
         assert e @ P @ e == pytest.approx(4.0)
         Pi = np.eye(3) - np.outer(e, e)  # the pixel noise, carried across the ray
-        np.testing.assert_allclose(P, 1.5**2 * Pi @ Juv @ Juv.T @ Pi + 4.0 * np.outer(e, e),
-                                   rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(
+            P, 1.5**2 * Pi @ Juv @ Juv.T @ Pi + 4.0 * np.outer(e, e), rtol=1e-9, atol=1e-15
+        )
     # at the image centre the ray is the optical axis: σ⊥ = σpx d₀ / f in every direction
     w = np.linalg.eigvalsh(tab.covariances[1])
     np.testing.assert_allclose(w, [sigma_across**2, sigma_across**2, 4.0], rtol=1e-9)
@@ -200,10 +203,11 @@ def test_update_result_fields_and_frame_counts() -> None:
     np.testing.assert_allclose(batch.depth_before, np.full(5, 5.0))
     np.testing.assert_allclose(batch.depth_after, (tab.positions_xyz - p1.center_w) @ axis)
     np.testing.assert_allclose(
-        batch.sigma_depth, np.sqrt(np.einsum("i,nij,j->n", axis, tab.covariances, axis)))
+        batch.sigma_depth, np.sqrt(np.einsum("i,nij,j->n", axis, tab.covariances, axis))
+    )
     np.testing.assert_allclose(
-        batch.innovation, project(X, K_VGA, p1) - project(prior.positions_xyz, K_VGA, p1),
-        atol=1e-9)
+        batch.innovation, project(X, K_VGA, p1) - project(prior.positions_xyz, K_VGA, p1), atol=1e-9
+    )
     np.testing.assert_allclose(prior.positions_xyz, X * 2.5)  # init at depth 5 on the ray
     assert ((batch.r > 0) & (batch.r < 1)).all()  # the first parallax update overshoots
     assert (batch.flags & FLAG_CORRECTED).all()
@@ -281,8 +285,11 @@ def test_point_at_the_camera_centre_and_behind_are_not_updated_and_never_nan() -
         assert not res.applied.any() and res.diverged.all()
         np.testing.assert_array_equal(res.positions_xyz, x)
         np.testing.assert_array_equal(res.covariances, P)
-        assert list(res.flags & FLAG_NEGATIVE_DEPTH) == [FLAG_NEGATIVE_DEPTH, 0,
-                                                         FLAG_NEGATIVE_DEPTH]
+        assert list(res.flags & FLAG_NEGATIVE_DEPTH) == [
+            FLAG_NEGATIVE_DEPTH,
+            0,
+            FLAG_NEGATIVE_DEPTH,
+        ]
 
 
 def test_overflowing_covariance_keeps_the_last_finite_state() -> None:
@@ -307,8 +314,17 @@ def test_behind_the_anchor_camera_diverges() -> None:
     pose = make_pose(IDENTITY, np.zeros(3))
     anchor_c = np.array([[0.0, 0.0, 5.0], [0.0, 0.0, -1.0]])  # first: point behind it
     anchor_a = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
-    res = batch_update(x, P, project(x, K_VGA, pose), K_VGA, pose, params, rational=True,
-                       anchor_center_w=anchor_c, anchor_axis_w=anchor_a)
+    res = batch_update(
+        x,
+        P,
+        project(x, K_VGA, pose),
+        K_VGA,
+        pose,
+        params,
+        rational=True,
+        anchor_center_w=anchor_c,
+        anchor_axis_w=anchor_a,
+    )
     assert list(res.diverged) == [True, False]
     assert not res.flags[0] & FLAG_NEGATIVE_DEPTH  # in front of the current camera
 
@@ -319,18 +335,25 @@ def test_update_rejects_bad_inputs() -> None:
     with pytest.raises(ValueError, match="z_px"):
         bank.update(ids, np.zeros((4, 2)), K_VGA, p1)
     with pytest.raises(ValueError, match="covariance"):
-        bank.update(ids, project(X, K_VGA, p1), K_VGA,
-                    make_pose(IDENTITY, [0.2, 0, 0], covariance=np.eye(3)))
+        bank.update(
+            ids,
+            project(X, K_VGA, p1),
+            K_VGA,
+            make_pose(IDENTITY, [0.2, 0, 0], covariance=np.eye(3)),
+        )
     with pytest.raises(ValueError, match="not finite"):
-        bank.update(ids, project(X, K_VGA, p1), K_VGA,
-                    make_pose(IDENTITY, [np.nan, 0, 0]))
+        bank.update(ids, project(X, K_VGA, p1), K_VGA, make_pose(IDENTITY, [np.nan, 0, 0]))
 
 
 @pytest.mark.parametrize("fraction", [0.0, 0.1, 0.5])
 def test_cheirality_guard_keeps_a_depth_margin(fraction: float) -> None:
     """Init at 10 m, true point at 0.5 m: the paper's r lands on it; the guard keeps 10 %."""
-    params = FilterParams(init_depth_m=10.0, init_depth_sigma_m=5.0, pixel_sigma_px=1e-3,
-                          guard_depth_fraction=fraction)
+    params = FilterParams(
+        init_depth_m=10.0,
+        init_depth_sigma_m=5.0,
+        pixel_sigma_px=1e-3,
+        guard_depth_fraction=fraction,
+    )
     bank = make_filter("rational", params)
     X = np.array([[0.05, 0.0, 0.5]])
     ids = _ids(1)

@@ -91,8 +91,10 @@ def test_pose_covariance_enters_S_as_H_B_Sigma_Bt_Ht() -> None:
         for j in range(6):
             d = np.zeros(6)
             d[j] = eps
-            J[:, j] = (project(X[i : i + 1], K, _perturbed(pose, d))
-                       - project(X[i : i + 1], K, _perturbed(pose, -d)))[0] / (2 * eps)
+            J[:, j] = (
+                project(X[i : i + 1], K, _perturbed(pose, d))
+                - project(X[i : i + 1], K, _perturbed(pose, -d))
+            )[0] / (2 * eps)
         S = H[i] @ P[i] @ H[i].T + 0.49 * np.eye(2) + J @ cov @ J.T
         d_ = z[i] - h[i]
         assert res.nis[i] == pytest.approx(d_ @ np.linalg.solve(S, d_), rel=1e-6)
@@ -104,10 +106,12 @@ def test_pose_covariance_enters_S_as_H_B_Sigma_Bt_Ht() -> None:
 @pytest.mark.parametrize("seed", range(4))
 def test_ekf_matches_filterpy(seed: int, with_cov: bool) -> None:
     """method ekf == filterpy.kalman.ExtendedKalmanFilter.update on the same inputs."""
-    prob = generic_problem(np.random.default_rng(100 + seed), 15, with_cov=with_cov,
-                           innovation_px=20.0)
+    prob = generic_problem(
+        np.random.default_rng(100 + seed), 15, with_cov=with_cov, innovation_px=20.0
+    )
     params = FilterParams(pixel_sigma_px=0.8, gate_nis=None)
     res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=False)
+
     def hx(x: np.ndarray) -> np.ndarray:
         return project(x.reshape(1, 3), prob.K, prob.pose).reshape(2, 1)
 
@@ -126,6 +130,10 @@ def test_ekf_matches_filterpy(seed: int, with_cov: bool) -> None:
             Rz = Rz + Hi @ B @ prob.pose.covariance @ B.T @ Hi.T
         ekf.update(prob.z[i].reshape(2, 1), jac, hx, R=Rz)
         scale = np.abs(prob.P[i]).max()
-        np.testing.assert_allclose(res.positions_xyz[i], ekf.x.ravel(), rtol=1e-9,
-                                   atol=1e-9 * (np.abs(prob.x[i]).max() + 1))
+        np.testing.assert_allclose(
+            res.positions_xyz[i],
+            ekf.x.ravel(),
+            rtol=1e-9,
+            atol=1e-9 * (np.abs(prob.x[i]).max() + 1),
+        )
         np.testing.assert_allclose(res.covariances[i], ekf.P, rtol=0, atol=1e-9 * scale)

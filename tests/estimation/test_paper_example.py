@@ -99,8 +99,9 @@ def test_bank_reproduces_the_2d_example(method: str) -> None:
     bank = make_filter(method, params)
     K = np.eye(3)  # f = 1: pixels are tangents, like h = y / x
     ids = np.array([42], dtype=np.uint64)
-    bank.initialize(ids, np.array([[0.25, 0.0]]), np.array([[0.25, 0.0]]), K,
-                    make_pose(np.eye(3), np.zeros(3)))
+    bank.initialize(
+        ids, np.array([[0.25, 0.0]]), np.array([[0.25, 0.0]]), K, make_pose(np.eye(3), np.zeros(3))
+    )
     batch = bank.update(ids, np.array([[-0.5, 0.0]]), K, make_pose(np.eye(3), [3.0, 0.0, 0.0]))
     tab = bank.table()
     X = tab.positions_xyz[0]

@@ -33,8 +33,9 @@ def _run(method: str, step: np.ndarray, seed: int = 0):
     uv = np.column_stack([rng.uniform(20, 620, N_POINTS), rng.uniform(20, 460, N_POINTS)])
     X = (np.column_stack([uv, np.ones(N_POINTS)]) @ np.linalg.inv(K_VGA).T) * Z[:, None]
     ids = np.arange(N_POINTS, dtype=np.uint64)
-    bank = make_filter(method, FilterParams(init_depth_m=10.0, init_depth_sigma_m=5.0,
-                                            pixel_sigma_px=0.5))
+    bank = make_filter(
+        method, FilterParams(init_depth_m=10.0, init_depth_sigma_m=5.0, pixel_sigma_px=0.5)
+    )
     r_late = []
     for k in range(N_FRAMES):
         pose = make_pose(np.eye(3), k * step, stamp_ns=k * 33_000_000)
@@ -46,8 +47,7 @@ def _run(method: str, step: np.ndarray, seed: int = 0):
             if k >= 5:
                 r_late.append(batch.r[batch.r > 0])
     tab = bank.table(ids)
-    err = np.linalg.norm(tab.positions_xyz - X, axis=1) / np.linalg.norm(X - pose.center_w,
-                                                                         axis=1)
+    err = np.linalg.norm(tab.positions_xyz - X, axis=1) / np.linalg.norm(X - pose.center_w, axis=1)
     alive = tab.status != STATUS_DIVERGED
     return bank, err, alive, np.concatenate(r_late)
 

@@ -30,6 +30,7 @@ params_st = st.builds(
     gate_min_updates=st.integers(0, 4),
 )
 
+
 def _assert_sym_psd(P: np.ndarray, P_prior: np.ndarray) -> None:
     np.testing.assert_array_equal(P, P.transpose(0, 2, 1))
     scale = np.abs(np.linalg.eigvalsh(P_prior)).max(axis=1)
@@ -37,14 +38,29 @@ def _assert_sym_psd(P: np.ndarray, P_prior: np.ndarray) -> None:
 
 
 @PROPS
-@given(seed=seeds, m=st.integers(1, 40), params=params_st, with_cov=st.booleans(),
-       innovation=st.sampled_from([0.0, 2.0, 50.0, 500.0]), rational=st.booleans())
+@given(
+    seed=seeds,
+    m=st.integers(1, 40),
+    params=params_st,
+    with_cov=st.booleans(),
+    innovation=st.sampled_from([0.0, 2.0, 50.0, 500.0]),
+    rational=st.booleans(),
+)
 def test_r_range_psd_and_cheirality(seed, m, params, with_cov, innovation, rational) -> None:
     """0 < r ≤ 1 on applied updates; P⁺ symmetric PSD; rational never ends behind."""
-    prob = generic_problem(np.random.default_rng(seed), m, with_cov=with_cov,
-                           innovation_px=innovation)
-    res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=rational,
-                       n_updates=prob.n_updates)
+    prob = generic_problem(
+        np.random.default_rng(seed), m, with_cov=with_cov, innovation_px=innovation
+    )
+    res = batch_update(
+        prob.x,
+        prob.P,
+        prob.z,
+        prob.K,
+        prob.pose,
+        params,
+        rational=rational,
+        n_updates=prob.n_updates,
+    )
     assert np.isfinite(res.positions_xyz).all() and np.isfinite(res.covariances).all()
     a = res.applied
     assert ((res.r[a] > 0.0) & (res.r[a] <= 1.0)).all()
@@ -60,19 +76,35 @@ def test_r_range_psd_and_cheirality(seed, m, params, with_cov, innovation, ratio
 
 
 @PROPS
-@given(seed=seeds, m=st.integers(1, 30), params=params_st, with_cov=st.booleans(),
-       innovation=st.sampled_from([0.0, 3.0, 80.0]), rational=st.booleans())
-def test_paper_covariance_form_is_psd_by_construction(seed, m, params, with_cov, innovation,
-                                                      rational) -> None:
+@given(
+    seed=seeds,
+    m=st.integers(1, 30),
+    params=params_st,
+    with_cov=st.booleans(),
+    innovation=st.sampled_from([0.0, 3.0, 80.0]),
+    rational=st.booleans(),
+)
+def test_paper_covariance_form_is_psd_by_construction(
+    seed, m, params, with_cov, innovation, rational
+) -> None:
     """P⁺ = P − r G H P = (1 − r) P + r [(I − GH) P (I − GH)ᵀ + G Rz Gᵀ] for the optimal G.
 
     The bracket is the Joseph form (a sum of PSD terms) and 0 < r ≤ 1, so P⁺ is a convex
     combination of PSD matrices: PSD. Check the identity numerically, then PSD.
     """
-    prob = generic_problem(np.random.default_rng(seed), m, with_cov=with_cov,
-                           innovation_px=innovation)
-    res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=rational,
-                       n_updates=prob.n_updates)
+    prob = generic_problem(
+        np.random.default_rng(seed), m, with_cov=with_cov, innovation_px=innovation
+    )
+    res = batch_update(
+        prob.x,
+        prob.P,
+        prob.z,
+        prob.K,
+        prob.pose,
+        params,
+        rational=rational,
+        n_updates=prob.n_updates,
+    )
     R, t = prob.pose.rotation_wc, prob.pose.center_w
     for i in np.flatnonzero(res.applied):
         q = R.T @ (prob.x[i] - t)
@@ -98,26 +130,51 @@ def test_paper_covariance_form_is_psd_by_construction(seed, m, params, with_cov,
 
 
 @PROPS
-@given(seed=seeds, m=st.integers(1, 25), params=params_st, with_cov=st.booleans(),
-       innovation=st.sampled_from([0.0, 0.5, 3.0, 80.0, 1000.0]), rational=st.booleans())
+@given(
+    seed=seeds,
+    m=st.integers(1, 25),
+    params=params_st,
+    with_cov=st.booleans(),
+    innovation=st.sampled_from([0.0, 0.5, 3.0, 80.0, 1000.0]),
+    rational=st.booleans(),
+)
 def test_batch_equals_per_landmark_calls(seed, m, params, with_cov, innovation, rational) -> None:
     """One batch of M landmarks == M calls of the same code with one landmark, to 1e-12."""
-    prob = generic_problem(np.random.default_rng(seed), m, with_cov=with_cov,
-                           innovation_px=innovation)
-    res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=rational,
-                       n_updates=prob.n_updates)
+    prob = generic_problem(
+        np.random.default_rng(seed), m, with_cov=with_cov, innovation_px=innovation
+    )
+    res = batch_update(
+        prob.x,
+        prob.P,
+        prob.z,
+        prob.K,
+        prob.pose,
+        params,
+        rational=rational,
+        n_updates=prob.n_updates,
+    )
     pscale = np.abs(prob.P).max(axis=(1, 2))
     for i in range(m):
-        one = batch_update(prob.x[i : i + 1], prob.P[i : i + 1], prob.z[i : i + 1], prob.K,
-                           prob.pose, params, rational=rational,
-                           n_updates=prob.n_updates[i : i + 1])
-        np.testing.assert_allclose(one.positions_xyz[0], res.positions_xyz[i], rtol=1e-12,
-                                   atol=1e-12)
-        np.testing.assert_allclose(one.covariances[0], res.covariances[i], rtol=1e-12,
-                                   atol=1e-12 * pscale[i])
+        one = batch_update(
+            prob.x[i : i + 1],
+            prob.P[i : i + 1],
+            prob.z[i : i + 1],
+            prob.K,
+            prob.pose,
+            params,
+            rational=rational,
+            n_updates=prob.n_updates[i : i + 1],
+        )
+        np.testing.assert_allclose(
+            one.positions_xyz[0], res.positions_xyz[i], rtol=1e-12, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            one.covariances[0], res.covariances[i], rtol=1e-12, atol=1e-12 * pscale[i]
+        )
         for name in ("r", "nis", "depth_after", "sigma_depth"):
-            np.testing.assert_allclose(getattr(one, name)[0], getattr(res, name)[i],
-                                       rtol=1e-12, atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(
+                getattr(one, name)[0], getattr(res, name)[i], rtol=1e-12, atol=1e-12, err_msg=name
+            )
         np.testing.assert_allclose(one.r_dims[0], res.r_dims[i], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(one.innovation[0], res.innovation[i], rtol=1e-12, atol=1e-12)
         assert one.flags[0] == res.flags[i]
@@ -125,10 +182,15 @@ def test_batch_equals_per_landmark_calls(seed, m, params, with_cov, innovation, 
 
 
 @PROPS
-@given(seed=seeds, m=st.integers(1, 25), params=params_st, with_cov=st.booleans(),
-       innovation=st.sampled_from([0.5, 3.0, 80.0, 1000.0]), rational=st.booleans())
-def test_batch_matches_np_linalg_reference(seed, m, params, with_cov, innovation,
-                                           rational) -> None:
+@given(
+    seed=seeds,
+    m=st.integers(1, 25),
+    params=params_st,
+    with_cov=st.booleans(),
+    innovation=st.sampled_from([0.5, 3.0, 80.0, 1000.0]),
+    rational=st.booleans(),
+)
+def test_batch_matches_np_linalg_reference(seed, m, params, with_cov, innovation, rational) -> None:
     """The closed-form batch agrees with a textbook np.linalg implementation.
 
     Two correct float64 implementations differ by rounding amplified by the problem:
@@ -139,12 +201,29 @@ def test_batch_matches_np_linalg_reference(seed, m, params, with_cov, innovation
     relative to ``max |P|`` (to 1e-10 for typical landmarks). Zero innovations are left out:
     there ``τ_i`` is a ratio of two rounding errors.
     """
-    prob = generic_problem(np.random.default_rng(seed), m, with_cov=with_cov,
-                           innovation_px=innovation)
-    res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=rational,
-                       n_updates=prob.n_updates)
-    ref = reference_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params,
-                           rational=rational, n_updates=prob.n_updates)
+    prob = generic_problem(
+        np.random.default_rng(seed), m, with_cov=with_cov, innovation_px=innovation
+    )
+    res = batch_update(
+        prob.x,
+        prob.P,
+        prob.z,
+        prob.K,
+        prob.pose,
+        params,
+        rational=rational,
+        n_updates=prob.n_updates,
+    )
+    ref = reference_update(
+        prob.x,
+        prob.P,
+        prob.z,
+        prob.K,
+        prob.pose,
+        params,
+        rational=rational,
+        n_updates=prob.n_updates,
+    )
     R, t = prob.pose.rotation_wc, prob.pose.center_w
     for i in range(m):
         q = R.T @ (prob.x[i] - t)
@@ -204,8 +283,12 @@ def test_bank_multi_frame_properties(seed, params, with_cov) -> None:
 
 
 @PROPS
-@given(seed=seeds, m=st.integers(1, 40), sigma=st.sampled_from(SIGMAS),
-       innovation=st.sampled_from([0.5, 3.0, 80.0, 1000.0]))
+@given(
+    seed=seeds,
+    m=st.integers(1, 40),
+    sigma=st.sampled_from(SIGMAS),
+    innovation=st.sampled_from([0.5, 3.0, 80.0, 1000.0]),
+)
 def test_paper_rule_alone_never_crosses_the_image_plane(seed, m, sigma, innovation) -> None:
     """Without the guard margin, the paper's r already keeps the point in front.
 
@@ -214,10 +297,10 @@ def test_paper_rule_alone_never_crosses_the_image_plane(seed, m, sigma, innovati
     (``σ² Δᵀ S⁻¹ Δ < |Δ|²``), and a coordinate whose residual starts shrinking reaches its
     root ``τ_i`` before the pole ``D(τ) = 0``: ``r ≤ τ_i`` stops in front of the camera.
     """
-    prob = generic_problem(np.random.default_rng(seed), m, with_cov=False,
-                           innovation_px=innovation)
-    params = FilterParams(pixel_sigma_px=sigma, gate_nis=None, guard_depth_fraction=0.0,
-                          min_depth_m=1e-300)
+    prob = generic_problem(np.random.default_rng(seed), m, with_cov=False, innovation_px=innovation)
+    params = FilterParams(
+        pixel_sigma_px=sigma, gate_nis=None, guard_depth_fraction=0.0, min_depth_m=1e-300
+    )
     res = batch_update(prob.x, prob.P, prob.z, prob.K, prob.pose, params, rational=True)
     assert not (res.flags & 2).any()  # FLAG_CHEIRALITY_GUARD never needed
     assert (res.depth_after[res.applied] > 0.0).all()
