@@ -23,6 +23,8 @@ from ratkf_cli.estimation.records import (
 )
 from ratkf_cli.estimation.scratch import scratch
 from ratkf_cli.estimation.update import (
+    _FULL,
+    _UPPER,
     ComponentStep,
     StepResult,
     batch_update,
@@ -39,12 +41,6 @@ _INITIAL_CAPACITY = 256
 #: The direct id → row table is kept while the largest id is below this many times the
 #: number of landmarks (plus the initial capacity): at most 8 bytes × that per landmark.
 _DENSE_FACTOR = 8
-
-#: Flat 3×3 indices of the upper triangle P00 P01 P02 P11 P12 P22: the six rows of the
-#: covariance storage (the component order of ``batch_update_components``).
-_UPPER = np.array([0, 1, 2, 4, 5, 8])
-#: For each of the 9 flat entries of a symmetric 3×3 matrix, its row in the storage.
-_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:

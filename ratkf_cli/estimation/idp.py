@@ -44,6 +44,7 @@ from ratkf_cli.estimation.update import (
     apply_step,
     kalman_gain,
     pose_noise,
+    upper_rows,
 )
 from ratkf_cli.geometry.pose import CameraPose
 
@@ -206,10 +207,9 @@ def idp_batch_update(
     """
     y_a = np.asarray(y, dtype=np.float64)
     M = y_a.shape[0]
-    P_a = np.asarray(Py, dtype=np.float64).reshape(M, 9)
     step = idp_batch_update_components(
         np.ascontiguousarray(y_a.T),
-        np.ascontiguousarray(P_a[:, _UPPER].T),
+        upper_rows(np.asarray(Py, dtype=np.float64).reshape(M, 3, 3)),
         np.ascontiguousarray(np.asarray(R0, dtype=np.float64).reshape(M, 9).T),
         np.ascontiguousarray(np.asarray(c0, dtype=np.float64).T),
         np.ascontiguousarray(np.asarray(z_px, dtype=np.float64).T),
@@ -220,20 +220,7 @@ def idp_batch_update(
         n_updates=n_updates,
         pixel_var_px2=pixel_var_px2,
     )
-    return StepResult(
-        positions_xyz=np.ascontiguousarray(step.state_xyz.T),
-        covariances=np.ascontiguousarray(step.state_cov[_FULL].T).reshape(M, 3, 3),
-        applied=step.applied,
-        diverged=step.diverged,
-        innovation=step.innovation,
-        nis=step.nis,
-        r_dims=step.r_dims,
-        r=step.r,
-        depth_before=step.depth_before,
-        depth_after=step.depth_after,
-        sigma_depth=step.sigma_depth,
-        flags=step.flags,
-    )
+    return step.step_result()
 
 
 def idp_batch_update_components(

@@ -53,7 +53,13 @@ from ratkf_cli.estimation.records import (
     FLAG_NEGATIVE_DEPTH,
 )
 from ratkf_cli.estimation.scratch import chunks, scratch
-from ratkf_cli.estimation.update import _FULL, _UPPER, ComponentStep, StepResult
+from ratkf_cli.estimation.update import (
+    _UPPER,
+    ComponentStep,
+    StepResult,
+    component_rows,
+    upper_rows,
+)
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["UkfFilterBank", "merwe_weights", "ukf_batch_update", "ukf_batch_update_components"]
@@ -133,35 +139,18 @@ def ukf_batch_update(
         )
     step = ukf_batch_update_components(
         np.ascontiguousarray(x.T),
-        np.ascontiguousarray(P.reshape(M, 9)[:, _UPPER].T),
+        upper_rows(P),
         np.ascontiguousarray(z.T),
         K,
         pose,
         params,
         n_updates=n_updates,
-        anchor_center_c=None
-        if anchor_center_w is None
-        else np.ascontiguousarray(np.asarray(anchor_center_w, dtype=np.float64).T),
-        anchor_axis_c=None
-        if anchor_axis_w is None
-        else np.ascontiguousarray(np.asarray(anchor_axis_w, dtype=np.float64).T),
+        anchor_center_c=component_rows(anchor_center_w),
+        anchor_axis_c=component_rows(anchor_axis_w),
         pixel_var_px2=pixel_var_px2,
         obs_cov_c=obs_c,
     )
-    return StepResult(
-        positions_xyz=np.ascontiguousarray(step.state_xyz.T),
-        covariances=np.ascontiguousarray(step.state_cov[_FULL].T).reshape(M, 3, 3),
-        applied=step.applied,
-        diverged=step.diverged,
-        innovation=step.innovation,
-        nis=step.nis,
-        r_dims=step.r_dims,
-        r=step.r,
-        depth_before=step.depth_before,
-        depth_after=step.depth_after,
-        sigma_depth=step.sigma_depth,
-        flags=step.flags,
-    )
+    return step.step_result()
 
 
 def ukf_batch_update_components(

@@ -26,7 +26,14 @@ from ratkf_cli.estimation.records import (
 from ratkf_cli.estimation.scratch import Rows, chunks, scratch
 from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["ComponentStep", "StepResult", "batch_update", "batch_update_components"]
+__all__ = [
+    "ComponentStep",
+    "StepResult",
+    "batch_update",
+    "batch_update_components",
+    "component_rows",
+    "upper_rows",
+]
 
 #: Flat indices of the upper triangle of a 3×3 matrix: P00 P01 P02 P11 P12 P22.
 _UPPER = np.array([0, 1, 2, 4, 5, 8])
@@ -140,35 +147,18 @@ def batch_update(
         )
     step = batch_update_components(
         np.ascontiguousarray(x.T),
-        np.ascontiguousarray(P.reshape(M, 9)[:, _UPPER].T),
+        upper_rows(P),
         np.ascontiguousarray(z.T),
         K,
         pose,
         params,
         rational=rational,
         n_updates=n_updates,
-        anchor_center_c=None
-        if anchor_center_w is None
-        else np.ascontiguousarray(np.asarray(anchor_center_w, dtype=np.float64).T),
-        anchor_axis_c=None
-        if anchor_axis_w is None
-        else np.ascontiguousarray(np.asarray(anchor_axis_w, dtype=np.float64).T),
+        anchor_center_c=component_rows(anchor_center_w),
+        anchor_axis_c=component_rows(anchor_axis_w),
         pixel_var_px2=pixel_var_px2,
     )
-    return StepResult(
-        positions_xyz=np.ascontiguousarray(step.state_xyz.T),
-        covariances=np.ascontiguousarray(step.state_cov[_FULL].T).reshape(M, 3, 3),
-        applied=step.applied,
-        diverged=step.diverged,
-        innovation=step.innovation,
-        nis=step.nis,
-        r_dims=step.r_dims,
-        r=step.r,
-        depth_before=step.depth_before,
-        depth_after=step.depth_after,
-        sigma_depth=step.sigma_depth,
-        flags=step.flags,
-    )
+    return step.step_result()
 
 
 #: Rows of the float work array of one chunk of :func:`_update_chunk`.
@@ -197,6 +187,37 @@ class ComponentStep:
     depth_after: NDArray[np.float64]
     sigma_depth: NDArray[np.float64]
     flags: NDArray[np.uint8]
+
+    def step_result(self) -> StepResult:
+        """The same step with the state as ``(M, 3)`` means and ``(M, 3, 3)`` covariances."""
+        m = self.state_xyz.shape[1]
+        return StepResult(
+            positions_xyz=np.ascontiguousarray(self.state_xyz.T),
+            covariances=np.ascontiguousarray(self.state_cov[_FULL].T).reshape(m, 3, 3),
+            applied=self.applied,
+            diverged=self.diverged,
+            innovation=self.innovation,
+            nis=self.nis,
+            r_dims=self.r_dims,
+            r=self.r,
+            depth_before=self.depth_before,
+            depth_after=self.depth_after,
+            sigma_depth=self.sigma_depth,
+            flags=self.flags,
+        )
+
+
+def component_rows(a: NDArray[np.floating] | None) -> NDArray[np.float64] | None:
+    """``(M, k)`` per-landmark vectors as contiguous ``(k, M)`` float rows (``None`` stays)."""
+    if a is None:
+        return None
+    return np.ascontiguousarray(np.asarray(a, dtype=np.float64).T)
+
+
+def upper_rows(P: NDArray[np.floating]) -> NDArray[np.float64]:
+    """``(M, 3, 3)`` symmetric matrices as the ``(6, M)`` rows of their upper triangles."""
+    m = P.shape[0]
+    return np.ascontiguousarray(np.asarray(P, dtype=np.float64).reshape(m, 9)[:, _UPPER].T)
 
 
 def batch_update_components(
