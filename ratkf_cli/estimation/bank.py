@@ -284,11 +284,16 @@ class LandmarkFilterBank:
         """Update the landmarks in ``rows`` and store their new state.
 
         A subclass that overrides :meth:`_step` gets its result stored here; the Cartesian
-        methods of this class take the component fast path (:meth:`_step_components`).
+        methods of this class, and subclasses with their own :meth:`_update_rows`, take the
+        component fast path (:meth:`_step_components`).
         ``sightings`` and ``n_updates`` (``(M,)``, optional) are the already gathered
         ``_sightings[rows]`` and ``_updates[rows]``.
         """
-        if type(self)._step is LandmarkFilterBank._step:
+        cls = type(self)
+        if (
+            cls._step is LandmarkFilterBank._step
+            or cls._update_rows is not LandmarkFilterBank._update_rows
+        ):
             return self._step_components(rows, z, K, pose, sightings, n_updates)
         res = self._step(rows, z, K, pose)
         self._x[rows] = res.positions_xyz
@@ -336,7 +341,22 @@ class LandmarkFilterBank:
         g[13:15] = z.T
         var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
         out = scratch("bank-store", 9, M)
-        res = batch_update_components(
+        res = self._update_rows(g, K, pose, n_updates, var_px, out)
+        self._scatter_components(rows, out)
+        return res
+
+    def _update_rows(
+        self,
+        g: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+        n_updates: NDArray[np.uint32],
+        var_px: NDArray[np.float64] | None,
+        out: NDArray[np.float64],
+    ) -> ComponentStep:
+        """The update kernel on gathered rows (``g``: ``(16, M)``: x 0-2, P 3-8, anchor axis
+        9-11, anchor offset 12, pixels 13-14), new state into ``out`` (``(9, M)``)."""
+        return batch_update_components(
             g[0:3],
             g[3:9],
             g[13:15],
@@ -351,8 +371,6 @@ class LandmarkFilterBank:
             x_out=out[0:3],
             P_out=out[3:9],
         )
-        self._scatter_components(rows, out)
-        return res
 
     def _scatter_components(self, rows: NDArray[np.intp], out: NDArray[np.float64]) -> None:
         """Store ``out`` (``(9, M)``: 3 state rows, 6 upper-triangle rows) into ``rows``."""

@@ -578,24 +578,17 @@ class UkfFilterBank(LandmarkFilterBank):
             pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
         )
 
-    def _step_store(
+    def _update_rows(
         self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
+        g: NDArray[np.float64],
         K: NDArray[np.float64],
         pose: CameraPose,
-        sightings: NDArray[np.uint32] | None = None,
-        n_updates: NDArray[np.uint32] | None = None,
-    ) -> StepResult | ComponentStep:
-        """:meth:`_step` and the store on component rows (1-D takes and puts)."""
-        M = rows.shape[0]
-        g = scratch("bank-gather", 16, M)
-        # x, P, anchor axis and offset: state rows 0-12
-        np.take(self._state[0:13], rows, axis=1, out=g[0:13], mode="clip")
-        g[13:15] = z.T
-        var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
-        out = scratch("bank-store", 9, M)
-        res = ukf_batch_update_components(
+        n_updates: NDArray[np.uint32],
+        var_px: NDArray[np.float64] | None,
+        out: NDArray[np.float64],
+    ) -> ComponentStep:
+        """The unscented update on the rows the bank gathered (see the base class)."""
+        return ukf_batch_update_components(
             g[0:3],
             g[3:9],
             g[13:15],
@@ -609,5 +602,3 @@ class UkfFilterBank(LandmarkFilterBank):
             x_out=out[0:3],
             P_out=out[3:9],
         )
-        self._scatter_components(rows, out)
-        return res
