@@ -309,15 +309,11 @@ class LandmarkFilterBank:
     ) -> tuple[NDArray[np.float64] | None, NDArray[np.uint32] | None]:
         """Per-landmark pixel variance (into ``var_out``, or ``None``) and updates so far."""
         var_px = None
-        drift = float(self.params.tracker_drift_px)
-        if drift != 0.0:  # σ² + (δ k)², k = sightings − 1   (noise.pixel_variance)
-            var_px = var_out
+        if float(self.params.tracker_drift_px) != 0.0:
             if sightings is None:
                 sightings = np.take(self._sightings, rows)
-            np.subtract(sightings, 1, out=var_px)
-            var_px *= drift
-            np.square(var_px, out=var_px)
-            var_px += float(self.params.pixel_sigma_px) ** 2
+            np.subtract(sightings, 1, out=var_out)  # images since the first sighting
+            var_px = pixel_variance(self.params, var_out, out=var_out)
         if self.params.gate_nis is None:
             n_updates = None
         elif n_updates is None:

@@ -50,22 +50,31 @@ def _inverse_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     return Kinv
 
 
-def pixel_variance(params: FilterParams, age: NDArray[np.integer]) -> NDArray[np.float64] | None:
+def pixel_variance(
+    params: FilterParams,
+    age: NDArray[np.integer] | NDArray[np.floating],
+    out: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64] | None:
     """Observation variance per pixel coordinate, ``σpx² + (δ k)²``, px².
 
     Args:
         params: ``pixel_sigma_px`` and ``tracker_drift_px``.
         age: ``(M,)`` images since the landmark's first sighting (1 at the first update).
+        out: ``(M,)`` float64 array to write the variances into (may be ``age`` itself);
+            ``None``: a new array.
 
     Returns:
-        ``(M,)`` variances, or ``None`` when the drift is zero (every landmark then has
-        ``σpx²``; the update functions take ``None`` for that, at no extra cost).
+        ``(M,)`` variances (``out`` when given), or ``None`` when the drift is zero (every
+        landmark then has ``σpx²``; the update functions take ``None`` for that, at no
+        extra cost).
     """
     drift = float(params.tracker_drift_px)
     if drift == 0.0:
         return None
-    k = np.asarray(age, dtype=np.float64)
-    return float(params.pixel_sigma_px) ** 2 + (drift * k) ** 2
+    var = np.multiply(age, drift, out=out, dtype=np.float64)
+    np.square(var, out=var)
+    var += float(params.pixel_sigma_px) ** 2
+    return var
 
 
 def skew_rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
