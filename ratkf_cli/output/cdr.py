@@ -411,6 +411,14 @@ def diagnostics_array_cdr(
     return out.getvalue()
 
 
+def _kept_rows(columns: list[NDArray[Any]], keep: NDArray[np.bool_], n: int) -> list[NDArray[Any]]:
+    """The rows of ``columns`` where ``keep`` is true (``n`` of them); all kept: as given."""
+    if n == len(keep):
+        return columns
+    idx = np.flatnonzero(keep)
+    return [column[idx] for column in columns]
+
+
 def landmark_array_cdr(
     typestore: Typestore,
     stamp_ns: int,
@@ -445,9 +453,7 @@ def landmark_array_cdr(
         table.last_r,
         table.nis,
     ]
-    if n != total:
-        idx = np.flatnonzero(keep)
-        columns = [column[idx] for column in columns]
+    columns = _kept_rows(columns, keep, n)
     ids, positions, covariances, status, sightings, updates, stamps, uv, last_r, nis = columns
     first_sec, first_nsec = np.divmod(np.asarray(stamps, dtype=np.int64), 10**9)
     values = {
@@ -506,9 +512,7 @@ def frame_diagnostics_cdr(
         batch.sigma_depth,
         batch.flags,
     ]
-    if n != total:
-        idx = np.flatnonzero(keep)
-        columns = [column[idx] for column in columns]
+    columns = _kept_rows(columns, keep, n)
     values = dict(
         zip(
             (

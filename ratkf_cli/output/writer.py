@@ -207,7 +207,6 @@ class OutputWriter:
         self._channels: dict[tuple[str, int], int] = {}
         self._sequence: dict[int, int] = {}
         self._own_schemas: dict[str, str] = {}
-        self._own_channels: dict[tuple[str, str], int] = {}  # (topic, msgtype) of write_frame
         self._method_topics: dict[str, dict[str, str]] = {}
         self._landmarks_total: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
@@ -356,14 +355,10 @@ class OutputWriter:
             for topic, msgtype, msg in pending
         ]
         stamp = int(frame.stamp_ns)
-        own_channels = self._own_channels
         what = f"image at {stamp} ns"
         with self._writing(what):
             for topic, msgtype, data in encoded:
-                channel_id = own_channels.get((topic, msgtype))
-                if channel_id is None:
-                    channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
-                    own_channels[(topic, msgtype)] = channel_id
+                channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
                 self._add(channel_id, stamp, data, stamp, what)
 
     def close(self) -> None:
