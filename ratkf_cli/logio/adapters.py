@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
+import math
 from types import SimpleNamespace
 from typing import Any
 
@@ -284,6 +286,16 @@ def _pose_fields(
     raise MessageError("bad_pose", f"unsupported pose type {msgtype!r}")
 
 
+@functools.lru_cache(maxsize=16)
+def _is_psd_6x6(cov_bytes: bytes) -> bool:
+    """Whether a symmetric ``(6, 6)`` float64 covariance (as bytes) is PSD to round-off.
+
+    Cached: most pose sources repeat one covariance for every message.
+    """
+    cov = np.frombuffer(cov_bytes, dtype=np.float64).reshape(6, 6)
+    return bool(np.linalg.eigvalsh(cov).min() >= -1e-9 * max(1.0, float(np.abs(cov).max())))
+
+
 def pose_from_message(msg: Any) -> PoseSample:
     """Build a :class:`PoseSample` from a pose message.
 
@@ -296,11 +308,12 @@ def pose_from_message(msg: Any) -> PoseSample:
         MessageError: non-finite values, a zero quaternion, a non-PSD covariance.
     """
     position, quat, cov, child = _pose_fields(msg)
-    if not (np.isfinite(position).all() and np.isfinite(quat).all()):
+    values = (*position.tolist(), *quat.tolist())  # Python floats: cheaper than numpy here
+    if not all(map(math.isfinite, values)):
         raise MessageError(
             "pose_nonfinite", f"non-finite pose {position.tolist()!r} {quat.tolist()!r}"
         )
-    norm = float(np.linalg.norm(quat))
+    norm = math.sqrt(sum(q * q for q in values[3:]))
     if not 0.9 < norm < 1.1:
         raise MessageError(
             "pose_bad_quaternion", f"quaternion {quat.tolist()!r} is not unit (|q|={norm:.3g})"
@@ -313,7 +326,7 @@ def pose_from_message(msg: Any) -> PoseSample:
             cov = None
         else:
             cov = 0.5 * (cov + cov.T)
-            if np.linalg.eigvalsh(cov).min() < -1e-9 * max(1.0, float(np.abs(cov).max())):
+            if not _is_psd_6x6(cov.tobytes()):
                 raise MessageError(
                     "pose_bad_covariance", "pose covariance is not positive semi-definite"
                 )

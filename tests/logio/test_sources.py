@@ -15,7 +15,7 @@ from ratkf_cli.cli import main
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.logio import open_log
-from ratkf_cli.logio.adapters import gray_from_image, pose_from_message
+from ratkf_cli.logio.adapters import MessageError, gray_from_image, pose_from_message
 from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.pipeline import run
 from ratkf_cli.simulate import CorridorScenario, SimulateConfig, simulate
@@ -219,3 +219,42 @@ def test_unindexed_ros1_bag_says_reindex(tmp_path: Path) -> None:
         f"Error: {bag}: ROS 1 bag is not indexed (recording interrupted?); "
         "run 'rosbag reindex u.bag' first"
     ]
+
+
+def _odometry(cov: np.ndarray, w: float = 1.0) -> object:
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=w),
+    )
+    twist = T["geometry_msgs/msg/Twist"](
+        linear=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+    )
+    header = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=2, nanosec=5), frame_id="odom"
+    )
+    return T["nav_msgs/msg/Odometry"](
+        header=header,
+        child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov.ravel()),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)),
+    )
+
+
+def test_pose_covariance_checks_hold_for_repeated_and_changed_covariances() -> None:
+    """The PSD check is cached per covariance: repeats and changes are each judged right."""
+    good = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])
+    bad = good.copy()
+    bad[0, 1] = bad[1, 0] = 1.0  # |off-diagonal| >> diagonal: an eigenvalue < 0
+    for _ in range(2):  # the second round is answered from the cache
+        pose = pose_from_message(_odometry(good))
+        assert pose.covariance is not None and np.array_equal(pose.covariance, good)
+        with pytest.raises(MessageError) as err:
+            pose_from_message(_odometry(bad))
+        assert err.value.reason == "pose_bad_covariance"
+    assert pose_from_message(_odometry(np.zeros((6, 6)))).covariance is None
+    with pytest.raises(MessageError) as err:
+        pose_from_message(_odometry(good, w=0.5))
+    assert err.value.reason == "pose_bad_quaternion"
+    pose = pose_from_message(_odometry(good, w=-1.0))
+    assert pose.quat_xyzw.tolist() == [0.0, 0.0, 0.0, -1.0]
