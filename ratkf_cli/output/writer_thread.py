@@ -10,7 +10,11 @@ Semantics a caller can rely on:
 
 - Calls run one at a time, in submission order, on the one thread.
 - :meth:`WriterThread.submit` returns at once; it blocks only while more than
-  ``max_pending_bytes`` of submitted data wait (memory stays bounded).
+  ``max_pending_bytes`` of submitted data wait (memory stays bounded). It wakes the
+  thread only once ``wake_bytes`` of data have come in since the last wake-up: one
+  wake-up per frame of output instead of one per message, each of which costs the
+  caller a thread switch. :meth:`WriterThread.call` and :meth:`WriterThread.stop` always
+  wake it, so nothing queued is left behind.
 - :meth:`WriterThread.call` waits for everything before it and returns the call's result.
 - The first exception raised by a call is kept; every later :meth:`submit` or
   :meth:`call` raises it in the caller's thread, and the calls still queued are dropped.
@@ -31,6 +35,8 @@ T = TypeVar("T")
 
 #: default bound on the bytes of submitted calls not yet run
 DEFAULT_MAX_PENDING_BYTES = 16 * 1024 * 1024
+#: default bytes of submitted data after which :meth:`WriterThread.submit` wakes the thread
+DEFAULT_WAKE_BYTES = 256 * 1024
 
 
 class _Result:
@@ -54,14 +60,23 @@ class WriterThread:
         name: thread name (shown by debuggers and ``py-spy``).
         max_pending_bytes: :meth:`submit` blocks while the ``nbytes`` of queued calls add
             up to more than this, bytes.
+        wake_bytes: :meth:`submit` wakes the thread once this many bytes have been
+            submitted since the last wake-up (0: at every call), bytes.
     """
 
     def __init__(
-        self, name: str = "ratkf-writer", max_pending_bytes: int = DEFAULT_MAX_PENDING_BYTES
+        self,
+        name: str = "ratkf-writer",
+        max_pending_bytes: int = DEFAULT_MAX_PENDING_BYTES,
+        wake_bytes: int = DEFAULT_WAKE_BYTES,
     ) -> None:
         if max_pending_bytes < 1:
             raise ValueError(f"max_pending_bytes must be positive, got {max_pending_bytes!r}")
+        if wake_bytes < 0:
+            raise ValueError(f"wake_bytes must not be negative, got {wake_bytes!r}")
         self._max_pending = max_pending_bytes
+        self._wake_bytes = wake_bytes
+        self._unannounced_bytes = 0  # submitted since the thread was last woken
         self._jobs: deque[_Job] = deque()
         self._pending_bytes = 0
         self._error: BaseException | None = None
@@ -101,11 +116,14 @@ class WriterThread:
                 and self._error is None
                 and not self._stopping
             ):
+                self._wake()  # the thread may be waiting for a wake-up that is not due yet
                 self._cond.wait()
             self._check_usable()
             self._jobs.append((fn, args, kwargs, nbytes, label, None))
             self._pending_bytes += nbytes
-            self._cond.notify_all()
+            self._unannounced_bytes += nbytes
+            if self._unannounced_bytes >= self._wake_bytes:
+                self._wake()
 
     def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Run ``fn(*args, **kwargs)`` after every queued call and return its result.
@@ -118,7 +136,7 @@ class WriterThread:
         with self._cond:
             self._check_usable()
             self._jobs.append((fn, args, kwargs, 0, "", result))
-            self._cond.notify_all()
+            self._wake()
             while not result.done:
                 self._cond.wait()
         if result.error is not None:
@@ -144,6 +162,11 @@ class WriterThread:
             self._thread.join()
 
     # -- internals ---------------------------------------------------------------------
+
+    def _wake(self) -> None:
+        """Wake the thread (and every waiting caller); lock held."""
+        self._unannounced_bytes = 0
+        self._cond.notify_all()
 
     def _check_usable(self) -> None:
         """Raise the kept error, or ``RuntimeError`` once stopped (lock held)."""

@@ -98,3 +98,26 @@ def test_stop_drops_queued_calls_and_refuses_new_ones() -> None:
 def test_bound_must_be_positive() -> None:
     with pytest.raises(ValueError, match="positive"):
         WriterThread(max_pending_bytes=0)
+
+
+def test_submit_wakes_the_thread_once_wake_bytes_have_come_in() -> None:
+    ran = threading.Event()
+    worker = WriterThread(wake_bytes=1000)
+    worker.submit(ran.set, nbytes=400)
+    assert not ran.wait(0.3)  # 400 < 1000 bytes: the thread is not woken for it yet
+    worker.submit(len, b"", nbytes=600)  # 1000 bytes since the last wake-up: woken
+    assert ran.wait(5)
+    later = threading.Event()
+    worker.submit(later.set, nbytes=10)
+    assert worker.call(later.is_set)  # call() wakes it and runs what was queued first
+    worker.stop()
+
+
+def test_wake_bytes_zero_wakes_at_every_submit_and_must_not_be_negative() -> None:
+    ran = threading.Event()
+    worker = WriterThread(wake_bytes=0)
+    worker.submit(ran.set)
+    assert ran.wait(5)
+    worker.stop()
+    with pytest.raises(ValueError, match="negative"):
+        WriterThread(wake_bytes=-1)
