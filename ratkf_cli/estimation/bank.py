@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
-from ratkf_cli.estimation.noise import initial_ray_state, pixel_variance
+from ratkf_cli.estimation.noise import pixel_variance, shared_ray_state
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import (
@@ -235,9 +235,13 @@ class LandmarkFilterBank:
     def _initial_state(
         self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """State and covariance of new landmarks (:func:`initial_ray_state`)."""
+        """State and covariance of new landmarks (:func:`initial_ray_state`, read-only).
+
+        Shared with the other banks given the same image and parameters
+        (:func:`~ratkf_cli.estimation.noise.shared_ray_state`).
+        """
         R, t, cov, pivot = self._pose_arrays(pose)
-        x0, P0, _ = initial_ray_state(z, K, R, t, cov, pivot, self.params)
+        x0, P0, _ = shared_ray_state(z, K, R, t, cov, pivot, self.params)
         return x0, P0
 
     def _on_created(

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank
-from ratkf_cli.estimation.noise import initial_ray_noise, pixel_variance
+from ratkf_cli.estimation.noise import pixel_variance, shared_ray_noise
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.rational import rational_coefficients
@@ -34,6 +34,7 @@ from ratkf_cli.estimation.records import (
     FLAG_NEGATIVE_DEPTH,
 )
 from ratkf_cli.estimation.scratch import Rows, chunks, scratch
+from ratkf_cli.estimation.shared import content_key, shared
 from ratkf_cli.estimation.update import (
     _FULL,
     _UPPER,
@@ -51,6 +52,7 @@ from ratkf_cli.geometry.pose import CameraPose
 __all__ = [
     "IdpFilterBank",
     "idp_batch_update",
+    "idp_initial_state",
     "idp_to_xyz",
     "idp_to_xyz_components",
     "xyz_to_idp",
@@ -519,6 +521,39 @@ def _idp_chunk(
     res.innovation[s, 1] = g.dv
 
 
+def idp_initial_state(
+    z_px: NDArray[np.float64],
+    K: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    pose_cov: NDArray[np.float64] | None,
+    pivot: NDArray[np.float64],
+    params: FilterParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Undelayed inverse-depth state of new landmarks anchored at the current camera.
+
+    ``(α, β)`` from ``K⁻¹ (u, v, 1)``, ``ρ₀ = 1 / init_depth_m``; the pixel and pose noise
+    of :func:`~ratkf_cli.estimation.noise.initial_ray_noise` carried into ``y`` through
+    ``∂y/∂X``, plus :attr:`FilterParams.inverse_depth_sigma`² on ``ρ``.
+
+    Args:
+        z_px: ``(k, 2)`` undistorted pixels; ``K`` ``(3, 3)`` intrinsics.
+        R: ``(3, 3)`` camera → world rotation; ``t``: ``(3,)`` camera centre, metres.
+        pose_cov: ``(6, 6)`` pose covariance or ``None``; ``pivot``: ``(3,)`` its pivot.
+        params: ``init_depth_m``, ``pixel_sigma_px``, ``inverse_depth_sigma``.
+
+    Returns:
+        ``y0`` ``(k, 3)`` and its covariance ``(k, 3, 3)`` (symmetric).
+    """
+    x0, _, C, ray_c = shared_ray_noise(z_px, K, R, t, pose_cov, pivot, params)
+    k = z_px.shape[0]
+    _, Jy = xyz_to_idp(x0, np.broadcast_to(R, (k, 3, 3)), np.broadcast_to(t, (k, 3)))
+    y0 = np.column_stack((ray_c[:, 0], ray_c[:, 1], np.full(k, 1.0 / float(params.init_depth_m))))
+    P0 = Jy @ C @ Jy.transpose(0, 2, 1)  # pixel and pose noise, in y
+    P0[:, 2, 2] += params.inverse_depth_sigma**2
+    return y0, 0.5 * (P0 + P0.transpose(0, 2, 1))
+
+
 class IdpFilterBank(LandmarkFilterBank):
     """Anchored inverse-depth landmarks: ``idp`` (EKF in ``y``) and ``idp-rational``.
 
@@ -547,16 +582,21 @@ class IdpFilterBank(LandmarkFilterBank):
     def _initial_state(
         self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:func:`idp_initial_state`, shared with the other banks given the same image
+        and parameters (:func:`~ratkf_cli.estimation.shared.shared`; read-only arrays)."""
         R, t, cov, pivot = self._pose_arrays(pose)
-        x0, _, C, ray_c = initial_ray_noise(z, K, R, t, cov, pivot, self.params)
-        k = z.shape[0]
-        _, Jy = xyz_to_idp(x0, np.broadcast_to(R, (k, 3, 3)), np.broadcast_to(t, (k, 3)))
-        y0 = np.column_stack(
-            (ray_c[:, 0], ray_c[:, 1], np.full(k, 1.0 / float(self.params.init_depth_m)))
+        p = self.params
+        kind = (
+            "idp-state",
+            float(p.init_depth_m),
+            float(p.pixel_sigma_px),
+            float(p.inverse_depth_sigma),
         )
-        P0 = Jy @ C @ Jy.transpose(0, 2, 1)  # pixel and pose noise, in y
-        P0[:, 2, 2] += self.params.inverse_depth_sigma**2
-        return y0, 0.5 * (P0 + P0.transpose(0, 2, 1))
+        return shared(
+            kind,
+            content_key(z, K, R, t, cov, pivot),
+            lambda: idp_initial_state(z, K, R, t, cov, pivot, p),
+        )
 
     def _on_created(
         self,

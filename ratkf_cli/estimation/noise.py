@@ -29,8 +29,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.shared import content_key, shared
 
-__all__ = ["initial_ray_noise", "initial_ray_state", "pixel_variance", "skew_rows"]
+__all__ = [
+    "initial_ray_noise",
+    "initial_ray_state",
+    "pixel_variance",
+    "shared_ray_noise",
+    "shared_ray_state",
+    "skew_rows",
+]
 
 #: ``K⁻¹`` of the last few intrinsics (one camera per run, so usually one entry): the same
 #: matrix np.linalg.inv gives, without its per-call cost at every image.
@@ -158,6 +166,64 @@ def initial_ray_state(
         ``x0`` ``(k, 3)``, ``P0`` ``(k, 3, 3)`` (symmetric PSD), ``ray_c`` ``(k, 3)``.
     """
     x0, e, C, ray_c = initial_ray_noise(z_px, K, R, t, pose_cov, pivot, params)
+    return _ray_state(x0, e, C, ray_c, params)
+
+
+def _ray_state(
+    x0: NDArray[np.float64],
+    e: NDArray[np.float64],
+    C: NDArray[np.float64],
+    ray_c: NDArray[np.float64],
+    params: FilterParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`initial_ray_state` from the result of :func:`initial_ray_noise`."""
     Pi = np.eye(3)[None] - e[:, :, None] * e[:, None, :]  # projector across the ray
     P0 = Pi @ C @ Pi + float(params.init_depth_sigma_m) ** 2 * (e[:, :, None] * e[:, None, :])
     return x0, 0.5 * (P0 + P0.transpose(0, 2, 1)), ray_c
+
+
+def shared_ray_noise(
+    z_px: NDArray[np.float64],
+    K: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    pose_cov: NDArray[np.float64] | None,
+    pivot: NDArray[np.float64],
+    params: FilterParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`initial_ray_noise`, computed once for the banks that ask for the same image.
+
+    Keyed by the content of the float64 arrays and the parameters it reads
+    (:func:`~ratkf_cli.estimation.shared.shared`); the same values bit for bit, as
+    read-only arrays.
+    """
+    kind = ("ray-noise", float(params.init_depth_m), float(params.pixel_sigma_px))
+    key = content_key(z_px, K, R, t, pose_cov, pivot)
+    return shared(kind, key, lambda: initial_ray_noise(z_px, K, R, t, pose_cov, pivot, params))
+
+
+def shared_ray_state(
+    z_px: NDArray[np.float64],
+    K: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    pose_cov: NDArray[np.float64] | None,
+    pivot: NDArray[np.float64],
+    params: FilterParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`initial_ray_state`, computed once for the banks that ask for the same image.
+
+    As :func:`shared_ray_noise` (whose result it reuses); read-only arrays.
+    """
+    kind = (
+        "ray-state",
+        float(params.init_depth_m),
+        float(params.pixel_sigma_px),
+        float(params.init_depth_sigma_m),
+    )
+    key = content_key(z_px, K, R, t, pose_cov, pivot)
+    return shared(
+        kind,
+        key,
+        lambda: _ray_state(*shared_ray_noise(z_px, K, R, t, pose_cov, pivot, params), params),
+    )
