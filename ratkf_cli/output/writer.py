@@ -31,6 +31,7 @@ from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.output import cdr, messages
+from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
 
@@ -210,6 +211,7 @@ class OutputWriter:
         self._method_topics: dict[str, dict[str, str]] = {}
         self._landmarks_total: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
+        self._ellipsoids: dict[str, EllipsoidCache] = {}  # per map topic: the previous map
 
         record = dict(metadata)
         for key, value in record.items():
@@ -575,19 +577,16 @@ class OutputWriter:
     ) -> list[tuple[str, str, Any]]:
         """Build the map, cloud and ellipsoid messages of one method's map."""
         ts = self._typestore
-        n = len(table)
         keep = messages.finite_landmark_mask(table)
         map_msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, table, keep)
         self._count(topic["map"], dropped)
 
-        # Eigen-decompose the finite rows only; the others stay zero and are never read.
-        eigenvalues = np.zeros((n, 3))
-        quat_xyzw = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-        sigma_max = np.zeros(n)
-        idx = np.flatnonzero(keep)
-        eigenvalues[idx], quat_xyzw[idx], sigma_max[idx] = messages.ellipsoid_geometry(
-            table.covariances[idx]
-        )
+        # Eigen-decompose the finite rows whose covariance changed since the previous map;
+        # the other rows stay zero and are never read.
+        cache = self._ellipsoids.get(topic["map"])
+        if cache is None:
+            cache = self._ellipsoids[topic["map"]] = EllipsoidCache()
+        eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
         cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
         self._count(topic["cloud"], dropped + cloud_dropped)
         markers = cdr.ellipsoid_markers_cdr(
