@@ -4,11 +4,13 @@ One streaming pass over the log in log-time order with bounded memory: images wa
 short queue until a pose after their stamp has arrived, then are decoded, tracked and fed
 to every filter method, and the results are written as they are produced.
 
-Decoding and tracking run on a thread of their own, one image ahead: while OpenCV decodes
-and tracks image k (it releases the GIL), the main thread runs the filters and writes the
-output of image k−1. Every result is consumed in image order on the main thread, so a run
-is as deterministic as a sequential one (the filters, the output and every count see the
-same sequence of events, whatever the timing).
+Decoding and tracking run on threads of their own, one image ahead: while OpenCV tracks
+image k (it releases the GIL), a decoding thread turns image k+1 into grey and the main
+thread runs the filters and writes the output of image k−1. Tracking is the critical
+path of a run, so nothing else is left on its thread. Every result is consumed in image
+order on the main thread, so a run is as deterministic as a sequential one (the
+filters, the output and every count see the same sequence of events, whatever the
+timing).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ratkf_cli import __version__
 from ratkf_cli.config import RunConfig
@@ -158,7 +161,8 @@ class _Run:
         ]
         self.held: FrameOutput | None = None
         self.schemas: dict[str, str] = {}
-        # decoding + tracking, one image ahead of the filters (see the module docstring)
+        # decoding and tracking, one image ahead of the filters (see the module docstring)
+        self.decoding = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-decoder")
         self.tracking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-tracker")
         self.in_flight: deque[_InFlight] = deque()
         for m in config.methods:
@@ -310,7 +314,8 @@ class _Run:
             covariance=self.pose_cov if self.pose_cov is not None else lookup.covariance,
             pivot_w=base.translation.copy(),
         )
-        tracks = self.tracking.submit(_decode_and_track, self.tracker, self.camera, msg)
+        gray = self.decoding.submit(_decode_gray, self.camera, msg)
+        tracks = self.tracking.submit(_track, self.tracker, gray)
         self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks))
         while len(self.in_flight) > TRACK_AHEAD:
             self.estimate(self.in_flight.popleft())
@@ -378,7 +383,8 @@ class _Run:
         self.held = frame
 
     def stop_tracking(self) -> None:
-        """End the tracking thread (an image still being tracked is waited for)."""
+        """End the decoding and tracking threads (a running image is waited for)."""
+        self.decoding.shutdown(wait=True, cancel_futures=True)
         self.tracking.shutdown(wait=True, cancel_futures=True)
 
     def finish(self) -> None:
@@ -421,12 +427,12 @@ class _Run:
         self.summary.messages_copied += 1
 
 
-def _decode_and_track(tracker: FeatureTracker, camera: CameraModel, msg: Any) -> TrackFrame:
-    """Decode one image to grey and track it (runs on the tracking thread).
+def _decode_gray(camera: CameraModel, msg: Any) -> NDArray[np.uint8]:
+    """Decode one image to grey (runs on the decoding thread).
 
     Raises:
         adapters.MessageError: the image does not decode, or its size is not the
-            CameraInfo's (the tracker is not touched then).
+            CameraInfo's.
     """
     gray = adapters.gray_from_image(msg)
     if gray.shape != (camera.height, camera.width):
@@ -434,7 +440,16 @@ def _decode_and_track(tracker: FeatureTracker, camera: CameraModel, msg: Any) ->
             "image_size_mismatch",
             f"image {gray.shape[1]}x{gray.shape[0]} but CameraInfo {camera.width}x{camera.height}",
         )
-    return tracker.track(gray)
+    return gray
+
+
+def _track(tracker: FeatureTracker, gray: Future[NDArray[np.uint8]]) -> TrackFrame:
+    """Track one decoded image (runs on the tracking thread, images in order).
+
+    Raises:
+        adapters.MessageError: the image's decoding failed (the tracker is not touched).
+    """
+    return tracker.track(gray.result())
 
 
 @dataclass(frozen=True, slots=True, eq=False)

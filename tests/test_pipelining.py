@@ -1,4 +1,4 @@
-"""Tracking runs one image ahead on its own thread; the output must not depend on it."""
+"""Decoding and tracking run ahead on threads of their own; the output must not depend on it."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from ratkf_cli import pipeline
 from ratkf_cli.config import RunConfig
 from ratkf_cli.estimation import FilterParams
+from ratkf_cli.logio import adapters
 from ratkf_cli.tracking.klt import FeatureTracker, TrackFrame
 
 
@@ -58,10 +59,20 @@ def test_images_are_tracked_on_the_tracking_thread(
         threads.add(threading.current_thread().name)
         return track(self, gray)  # type: ignore[arg-type]
 
+    decoders: set[str] = set()
+    decode = adapters.gray_from_image
+
+    def decode_spy(msg: object) -> object:
+        decoders.add(threading.current_thread().name)
+        return decode(msg)
+
     monkeypatch.setattr(FeatureTracker, "track", spy)
+    monkeypatch.setattr(adapters, "gray_from_image", decode_spy)
     pipeline.run(_config(sample_log, tmp_path / "out.mcap"))
     assert len(threads) == 1
     assert next(iter(threads)).startswith("ratkf-tracker")
+    assert len(decoders) == 1
+    assert next(iter(decoders)).startswith("ratkf-decoder")
 
 
 def test_a_tracking_failure_stops_the_run_and_leaves_no_output(
@@ -78,6 +89,26 @@ def test_a_tracking_failure_stops_the_run_and_leaves_no_output(
 
     monkeypatch.setattr(FeatureTracker, "track", failing)
     with pytest.raises(RuntimeError, match="tracker bug"):
+        pipeline.run(_config(sample_log, tmp_path / "out.mcap"))
+    assert list(tmp_path.iterdir()) == []
+    alive = [t.name for t in threading.enumerate() if t.name.startswith("ratkf-")]
+    assert alive == []
+
+
+def test_a_decoding_failure_stops_the_run_and_leaves_no_output(
+    sample_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = []
+    decode = adapters.gray_from_image
+
+    def failing(msg: object) -> object:
+        calls.append(1)
+        if len(calls) == 7:
+            raise RuntimeError("decoder bug")
+        return decode(msg)
+
+    monkeypatch.setattr(adapters, "gray_from_image", failing)
+    with pytest.raises(RuntimeError, match="decoder bug"):
         pipeline.run(_config(sample_log, tmp_path / "out.mcap"))
     assert list(tmp_path.iterdir()) == []
     alive = [t.name for t in threading.enumerate() if t.name.startswith("ratkf-")]
