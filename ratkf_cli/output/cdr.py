@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -122,6 +122,20 @@ class _Stream:
         """A ``string``: ``uint32`` length counting the NUL, the UTF-8 bytes, the NUL."""
         raw = text.encode("utf-8")
         self.put(b"".join((_U32.pack(len(raw) + 1), raw, b"\0")), 4)
+
+    def strings(self, texts: Iterable[str]) -> None:
+        """Consecutive ``string`` fields, as :meth:`string` each (one call, fewer lookups)."""
+        parts, pos, pack = self._parts, self.pos, _U32.pack
+        for text in texts:
+            raw = text.encode("utf-8")
+            pad = -pos % 4
+            if pad:
+                parts.append(_ZEROS[pad])
+            parts.append(pack(len(raw) + 1))
+            parts.append(raw)
+            parts.append(b"\0")
+            pos += pad + len(raw) + 5
+        self.pos = pos
 
     def header(self, sec: int, nanosec: int, frame_id: str) -> None:
         """A ``std_msgs/Header`` (``builtin_interfaces/Time`` then ``frame_id``)."""
@@ -236,23 +250,40 @@ class _Block:
         """
         size = self.size
         n_blocks = -(-n // size)
-        raw = np.empty((n_blocks, self.stride), dtype=np.uint8)
-        raw[:] = self.template
-        blocks = raw.view(self.dtype).reshape(n_blocks)
-        for k in range(size):
-            rows = len(range(k, n, size))
-            for path, name in zip(self.paths, self.names[k], strict=True):
-                value = values[path]
-                if np.ndim(value) == 0:
-                    blocks[name][:rows] = value
-                elif size == 1:
-                    blocks[name] = value[first : first + n]
-                else:
-                    blocks[name][:rows] = value[first + k : first + n : size]
+        if self.consts:
+            raw = np.empty((n_blocks, self.stride), dtype=np.uint8)
+            raw[:] = self.template
+        else:  # the template is all zeros (padding only)
+            raw = np.zeros((n_blocks, self.stride), dtype=np.uint8)
+        # frombuffer: the same view as raw.view(self.dtype), without its Python-level checks
+        blocks = np.frombuffer(raw, dtype=self.dtype)
+        if size == 1:
+            self._assign_single(blocks, n, values, first)
+        else:
+            for k in range(size):
+                rows = len(range(k, n, size))
+                for path, name in zip(self.paths, self.names[k], strict=True):
+                    value = values[path]
+                    if getattr(value, "ndim", 0) == 0:  # a scalar (np.ndim costs ~0.5 µs)
+                        blocks[name][:rows] = value
+                    else:
+                        blocks[name][:rows] = value[first + k : first + n : size]
         if padded:
             return raw.tobytes()
         last = n - 1
         return raw.reshape(-1)[: (last // size) * self.stride + self.ends[last % size]].tobytes()
+
+    def _assign_single(
+        self, blocks: NDArray[Any], n: int, values: Mapping[str, Any], first: int
+    ) -> None:
+        """Fill one-element blocks with elements ``first … first + n - 1`` of ``values``."""
+        whole = first == 0
+        for path, name in zip(self.paths, self.names[0], strict=True):
+            value = values[path]
+            if getattr(value, "ndim", 0) == 0 or (whole and len(value) == n):
+                blocks[name] = value
+            else:
+                blocks[name] = value[first : first + n]
 
 
 class _SequenceLayout:
@@ -401,13 +432,9 @@ def diagnostics_array_cdr(
     out.put(_U32.pack(len(statuses)), 4)
     for level, name, message, hardware_id, values in statuses:
         out.put(bytes((level,)), 1)
-        out.string(name)
-        out.string(message)
-        out.string(hardware_id)
+        out.strings((name, message, hardware_id))
         out.put(_U32.pack(len(values)), 4)
-        for key, value in values:
-            out.string(key)
-            out.string(value)
+        out.strings([text for key_value in values for text in key_value])
     return out.getvalue()
 
 
@@ -680,7 +707,7 @@ def track_annotations_cdr(
     table[:, 2 + 2 * k : 4 + 2 * k] = current
     table[:, 4 + 2 * k :] = _STRIP_TRAILER
     finite = np.isfinite(tail_xy[:, 0::2]) & np.isfinite(tail_xy[:, 1::2])  # (c, K)
-    n_tail = np.count_nonzero(finite, axis=1)
+    n_tail = np.add.reduce(finite, axis=1, dtype=np.intp)  # np.count_nonzero, fewer calls
     if k:
         # the last finite tail entry (column K-1 where there is none, then unused)
         last = (k - 1) - np.argmax(finite[:, ::-1], axis=1)
@@ -697,7 +724,7 @@ def track_annotations_cdr(
     words[:, 1] = np.uint64(cls.LINE_STRIP) | counts.astype(np.uint64) << np.uint64(32)
     keep = np.empty(table.shape, dtype=bool)
     keep[:, :2] = drawn[:, None]
-    keep[:, 2 : 2 + 2 * k].reshape(c, k, 2)[:] = (finite & drawn[:, None])[:, :, None]
+    keep[:, 2 : 2 + 2 * k] = np.repeat(finite & drawn[:, None], 2, axis=1)  # both of u, v
     keep[:, 2 + 2 * k : 4 + 2 * k] = (append & drawn)[:, None]
     keep[:, 4 + 2 * k :] = drawn[:, None]
     strips = words[keep]

@@ -17,6 +17,7 @@ Conventions (see ``formats/README.md``):
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -161,7 +162,7 @@ def _header(typestore: Typestore, stamp_ns: int, frame_id: str) -> Any:
 
 def _finite_or(value: float, default: float) -> float:
     value = float(value)
-    return value if np.isfinite(value) else default
+    return value if math.isfinite(value) else default
 
 
 def _check_lengths(name: str, n: int, arrays: dict[str, NDArray[Any]]) -> None:
@@ -176,8 +177,11 @@ def _all_finite(*arrays: NDArray[Any]) -> bool:
     A finite sum means every term is finite (a NaN or an infinity makes any sum NaN or
     infinite); a sum that overflows only sends the caller to its row by row test.
     """
+    total = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
-        return bool(np.isfinite(sum(float(np.asarray(a).sum()) for a in arrays)))
+        for array in arrays:
+            total += float(np.add.reduce(array, axis=None))
+    return math.isfinite(total)
 
 
 def finite_landmark_mask(table: LandmarkTable) -> NDArray[np.bool_]:
@@ -427,11 +431,12 @@ def frame_means(counts: FrameCounts) -> tuple[float, float, int]:
         means replaced although ``counts.updated > 0`` (with no update a NaN mean is
         expected, not an anomaly).
     """
-    mean_nis = _finite_or(counts.mean_nis, 0.0)
-    mean_r = _finite_or(counts.mean_r, 1.0)
+    raw_nis, raw_r = float(counts.mean_nis), float(counts.mean_r)
+    mean_nis = raw_nis if math.isfinite(raw_nis) else 0.0
+    mean_r = raw_r if math.isfinite(raw_r) else 1.0
     replaced = 0
     if int(counts.updated) > 0:
-        replaced = int(not np.isfinite(counts.mean_nis)) + int(not np.isfinite(counts.mean_r))
+        replaced = int(not math.isfinite(raw_nis)) + int(not math.isfinite(raw_r))
     return mean_nis, mean_r, replaced
 
 
