@@ -71,7 +71,7 @@ def _as_px(name: str, px: NDArray[np.floating], m: int) -> NDArray[np.float64]:
 
 def _first_occurrences(ids: NDArray[np.uint64]) -> tuple[NDArray[np.intp], bool]:
     """Indices of the first occurrence of each id, in input order; ids strictly increasing."""
-    if ids.shape[0] < 2 or bool(np.all(ids[1:] > ids[:-1])):
+    if ids.shape[0] < 2 or bool((ids[1:] > ids[:-1]).all()):
         return np.arange(ids.shape[0]), True
     _, first = np.unique(ids, return_index=True)
     return np.sort(first), False
@@ -172,7 +172,7 @@ class LandmarkFilterBank:
     def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
         """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""
         # C-contiguous, like the (M, 3, 3) stacks the methods' matmuls were written for
-        upper = np.take(self._Pc, rows, axis=1)
+        upper = self._Pc.take(rows, axis=1)
         return np.ascontiguousarray(upper[_FULL].T).reshape(-1, 3, 3)
 
     def _set_P(self, rows: NDArray[np.intp], P: NDArray[np.float64]) -> None:
@@ -211,11 +211,11 @@ class LandmarkFilterBank:
         if table is not None:
             # mode="clip": ids beyond the table (or ≥ 2⁶³, negative as intp) read an entry
             # that is then discarded by the range test.
-            rows = np.take(table, ids, mode="clip")
+            rows = table.take(ids, mode="clip")
             known = rows >= 0
             known &= ids < np.uint64(table.shape[0])
             return known, rows
-        pos = np.minimum(np.searchsorted(self._sorted_ids, ids), n - 1)
+        pos = np.minimum(self._sorted_ids.searchsorted(ids), n - 1)
         known = self._sorted_ids[pos] == ids
         return known, self._sorted_rows[pos]
 
@@ -263,17 +263,17 @@ class LandmarkFilterBank:
         """One vectorised update of the landmarks in ``rows`` (state as stored)."""
         # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
         return batch_update(
-            np.take(self._x, rows, axis=0),
+            self._x.take(rows, axis=0),
             self._get_P(rows),
             z,
             K,
             pose,
             self.params,
             rational=self._rational,
-            n_updates=np.take(self._updates, rows),
-            anchor_center_w=np.take(self._anchor_center, rows, axis=0),
-            anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
-            pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
+            n_updates=self._updates.take(rows),
+            anchor_center_w=self._anchor_center.take(rows, axis=0),
+            anchor_axis_w=self._anchor_axis.take(rows, axis=0),
+            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
         )
 
     def _step_store(
@@ -315,13 +315,13 @@ class LandmarkFilterBank:
         var_px = None
         if float(self.params.tracker_drift_px) != 0.0:
             if sightings is None:
-                sightings = np.take(self._sightings, rows)
+                sightings = self._sightings.take(rows)
             np.subtract(sightings, 1, out=var_out)  # images since the first sighting
             var_px = pixel_variance(self.params, var_out, out=var_out)
         if self.params.gate_nis is None:
             n_updates = None
         elif n_updates is None:
-            n_updates = np.take(self._updates, rows)
+            n_updates = self._updates.take(rows)
         return var_px, n_updates
 
     def _step_components(
@@ -337,7 +337,7 @@ class LandmarkFilterBank:
         M = rows.shape[0]
         g = scratch("bank-gather", 16, M)
         # x, P, anchor axis and offset: state rows 0-12
-        np.take(self._state[0:13], rows, axis=1, out=g[0:13], mode="clip")
+        self._state[0:13].take(rows, axis=1, out=g[0:13], mode="clip")
         g[13:15] = z.T
         var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
         out = scratch("bank-store", 9, M)
@@ -383,7 +383,7 @@ class LandmarkFilterBank:
         self, rows: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World positions ``(M, 3)`` and their covariances ``(M, 3, 3)`` of ``rows``."""
-        return self._x[rows], self._get_P(rows)
+        return self._x.take(rows, axis=0), self._get_P(rows)
 
     # -- public API ------------------------------------------------------------------
 
@@ -489,7 +489,7 @@ class LandmarkFilterBank:
             self._sorted_ids = np.concatenate([self._sorted_ids, sorted_new])
             self._sorted_rows = np.concatenate([self._sorted_rows, sorted_rows])
         else:
-            at = np.searchsorted(self._sorted_ids, sorted_new)
+            at = self._sorted_ids.searchsorted(sorted_new)
             self._sorted_ids = np.insert(self._sorted_ids, at, sorted_new)
             self._sorted_rows = np.insert(self._sorted_rows, at, sorted_rows)
         return int(k)
@@ -533,8 +533,8 @@ class LandmarkFilterBank:
         if not known.all():
             keep, rows = keep[known], rows[known]
             every = False
-        sightings = np.take(self._sightings, rows)
-        status = np.take(self._status, rows)
+        sightings = self._sightings.take(rows)
+        status = self._status.take(rows)
         if STATUS_TRACKED != 0 or status.any():  # some LOST or DIVERGED (TRACKED is 0)
             seen = status != STATUS_DIVERGED
             self._sightings[rows[seen]] = sightings[seen] + 1
@@ -550,9 +550,9 @@ class LandmarkFilterBank:
             check_pose(pose)
             return _empty_batch()
 
-        n_upd = None if self.params.gate_nis is None else np.take(self._updates, rows)
+        n_upd = None if self.params.gate_nis is None else self._updates.take(rows)
         res = self._step_store(
-            rows, z if every else np.take(z, keep, axis=0), K, pose, sightings, n_upd
+            rows, z if every else z.take(keep, axis=0), K, pose, sightings, n_upd
         )
         if res.applied.all():
             if n_upd is None:
@@ -571,7 +571,7 @@ class LandmarkFilterBank:
             self._status[rows[res.diverged]] = STATUS_DIVERGED
             self._diverged_total += diverged
         return UpdateBatch(
-            landmark_ids=ids_a.copy() if every else np.take(self._ids, rows),
+            landmark_ids=ids_a.copy() if every else self._ids.take(rows),
             innovation=res.innovation,
             nis=res.nis,
             r_dims=res.r_dims,
@@ -593,7 +593,7 @@ class LandmarkFilterBank:
             return
         known, rows = self._lookup(ids_a)
         rows = rows[known]
-        rows = rows[self._status[rows] == STATUS_TRACKED]
+        rows = rows[self._status.take(rows) == STATUS_TRACKED]
         self._status[rows] = STATUS_LOST
 
     def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
@@ -618,17 +618,17 @@ class LandmarkFilterBank:
                 missing = ids_a[~known][:5].tolist()
                 raise KeyError(f"unknown landmark ids {missing!r}")
         positions, covariances = self._positions_covariances(rows)
-        return LandmarkTable(
-            ids=self._ids[rows],
+        return LandmarkTable(  # (ndarray.take: faster than fancy indexing)
+            ids=self._ids.take(rows),
             positions_xyz=positions,
             covariances=covariances,
-            status=self._status[rows],
-            sightings=self._sightings[rows],
-            updates=self._updates[rows],
-            first_stamp_ns=self._first_stamp_ns[rows],
-            first_uv=self._first_uv[rows],
-            last_r=self._last_r[rows],
-            nis=self._nis[rows],
+            status=self._status.take(rows),
+            sightings=self._sightings.take(rows),
+            updates=self._updates.take(rows),
+            first_stamp_ns=self._first_stamp_ns.take(rows),
+            first_uv=self._first_uv.take(rows, axis=0),
+            last_r=self._last_r.take(rows),
+            nis=self._nis.take(rows),
         )
 
     def frame_counts(self, batch: UpdateBatch, tracked: int, initialized: int) -> FrameCounts:

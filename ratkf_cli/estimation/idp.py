@@ -128,7 +128,7 @@ def idp_to_xyz_components(
         rho2 = np.multiply(rho, rho, out=w[16])
         np.divide(ray, rho2, out=J[:, 2])
         np.negative(J[:, 2], out=J[:, 2])
-        Pf = np.take(Pc[:, s], _FULL, axis=0, out=w[17:26]).reshape(3, 3, m)
+        Pf = Pc[:, s].take(_FULL, axis=0, out=w[17:26]).reshape(3, 3, m)
         JP = w[26:35].reshape(3, 3, m)  # (J P)[k, l] = Σ_j J[k, j] P[j, l]
         t = w[35:44].reshape(3, 3, m)
         np.multiply(J[:, 0:1], Pf[0], out=JP)
@@ -615,17 +615,17 @@ class IdpFilterBank(LandmarkFilterBank):
         pose: CameraPose,
     ) -> StepResult:
         return idp_batch_update(
-            np.take(self._x, rows, axis=0),
+            self._x.take(rows, axis=0),
             self._get_P(rows),
-            np.take(self._R0, rows, axis=0),
-            np.take(self._anchor_center, rows, axis=0),
+            self._R0.take(rows, axis=0),
+            self._anchor_center.take(rows, axis=0),
             z,
             K,
             pose,
             self.params,
             rational=self._rational,
-            n_updates=np.take(self._updates, rows),
-            pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
+            n_updates=self._updates.take(rows),
+            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
         )
 
     def _step_store(
@@ -641,8 +641,8 @@ class IdpFilterBank(LandmarkFilterBank):
         M = rows.shape[0]
         g = scratch("bank-gather", 24, M)
         # y and P (state rows 0-8), anchor centre and rotation (rows 13-24)
-        np.take(self._state[0:9], rows, axis=1, out=g[0:9], mode="clip")
-        np.take(self._state[13:25], rows, axis=1, out=g[9:21], mode="clip")
+        self._state[0:9].take(rows, axis=1, out=g[0:9], mode="clip")
+        self._state[13:25].take(rows, axis=1, out=g[9:21], mode="clip")
         g[21:23] = z.T
         var_px, n_updates = self._gather_noise(rows, g[23], sightings, n_updates)
         out = scratch("bank-store", 9, M)
@@ -667,5 +667,5 @@ class IdpFilterBank(LandmarkFilterBank):
     def _positions_covariances(
         self, rows: NDArray[np.intp]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        g = np.take(self._state, rows, axis=1)  # y, P, anchor centre and rotation rows
+        g = self._state.take(rows, axis=1)  # y, P, anchor centre and rotation rows
         return idp_to_xyz_components(g[0:3], g[3:9], g[16:25], g[13:16])

@@ -24,7 +24,7 @@ __all__ = [
 #: The bytes of the last intrinsics and of the last pose found valid (one camera per run,
 #: every bank checks the same image): a repeated check compares bytes instead of testing
 #: finiteness again. A verdict depends on the values only, so it is never stale.
-_VALID: dict[str, tuple[bytes | None, ...]] = {}
+_VALID: dict[str, tuple[object, ...]] = {}
 
 
 def check_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -59,8 +59,7 @@ def check_pose(
         R.tobytes(),
         t.tobytes(),
         pivot.tobytes(),
-        None if cov is None else cov.tobytes(),
-        None if cov is None else repr(cov.shape).encode(),
+        None if cov is None else (cov.shape, cov.tobytes()),
     )
     if _VALID.get("pose") == key:
         return R, t, cov, pivot

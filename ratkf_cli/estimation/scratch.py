@@ -35,15 +35,16 @@ def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any
     kernel uses one key for itself and never calls another kernel with the same key while
     its arrays are live. One set of buffers per thread.
     """
-    pool: dict[tuple[str, str], NDArray[Any]] | None = getattr(_local, "pool", None)
-    if pool is None:
+    try:
+        pool: dict[tuple[str, Any], NDArray[Any]] = _local.pool
+    except AttributeError:
         pool = _local.pool = {}
-    dt = np.dtype(dtype)
     need = rows * m
-    buf = pool.get((key, dt.str))
+    # keyed by the dtype as given (np.float64, np.bool_, ...): no np.dtype() per call
+    buf = pool.get((key, dtype))
     if buf is None or buf.shape[0] < need:
-        buf = np.empty(max(need, 1), dtype=dt)
-        pool[(key, dt.str)] = buf
+        buf = np.empty(max(need, 1), dtype=dtype)
+        pool[(key, dtype)] = buf
     return buf[:need].reshape(rows, m)
 
 

@@ -449,7 +449,7 @@ def _ukf_chunk(
     F2 = np.multiply(GS[:, None, 1], G[None, :, 1], out=L)
     F += F2
     np.add(F, F.transpose(1, 0, 2), out=F2)  # symmetrised: P⁺ = P − ½ (F + Fᵀ)
-    Fu = np.take(F2.reshape(9, m), _UPPER, axis=0, out=A)
+    Fu = F2.reshape(9, m).take(_UPPER, axis=0, out=A)
     Fu *= 0.5
     np.subtract(P6, Fu, out=Po)  # P⁺ = P − K S Kᵀ
     fin = bb(9)
@@ -566,16 +566,16 @@ class UkfFilterBank(LandmarkFilterBank):
         pose: CameraPose,
     ) -> StepResult:
         return ukf_batch_update(
-            np.take(self._x, rows, axis=0),
+            self._x.take(rows, axis=0),
             self._get_P(rows),
             z,
             K,
             pose,
             self.params,
-            n_updates=np.take(self._updates, rows),
-            anchor_center_w=np.take(self._anchor_center, rows, axis=0),
-            anchor_axis_w=np.take(self._anchor_axis, rows, axis=0),
-            pixel_var_px2=pixel_variance(self.params, np.take(self._sightings, rows) - 1),
+            n_updates=self._updates.take(rows),
+            anchor_center_w=self._anchor_center.take(rows, axis=0),
+            anchor_axis_w=self._anchor_axis.take(rows, axis=0),
+            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
         )
 
     def _update_rows(
