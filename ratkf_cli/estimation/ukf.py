@@ -38,6 +38,7 @@ noise, as in the other methods).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -75,6 +76,17 @@ def merwe_weights(
     Wc = Wm.copy()
     Wm[0] = lam / c
     Wc[0] = lam / c + 1.0 - alpha**2 + beta
+    return c, Wm, Wc
+
+
+@functools.lru_cache(maxsize=8)
+def _merwe_weights_3(
+    alpha: float, beta: float, kappa: float
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`merwe_weights` of a 3-D state, computed once per parameters (read-only)."""
+    c, Wm, Wc = merwe_weights(3, alpha, beta, kappa)
+    Wm.setflags(write=False)
+    Wc.setflags(write=False)
     return c, Wm, Wc
 
 
@@ -214,7 +226,7 @@ def ukf_batch_update_components(
     )
     var_px = None if pixel_var_px2 is None else np.asarray(pixel_var_px2, dtype=np.float64)
     upd = None if n_updates is None else np.asarray(n_updates)
-    weights = merwe_weights(3, params.ukf_alpha, params.ukf_beta, params.ukf_kappa)
+    weights = _merwe_weights_3(params.ukf_alpha, params.ukf_beta, params.ukf_kappa)
     # Non-finite intermediate values (landmarks not in front of the camera, overflow) are
     # detected and masked (the prior state is kept): no warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):

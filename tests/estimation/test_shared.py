@@ -137,3 +137,18 @@ def test_a_validated_pose_made_non_finite_in_place_is_rejected() -> None:
     K[0, 2] = np.inf
     with pytest.raises(ValueError, match="finite"):
         check_intrinsics(K)
+
+
+@pytest.mark.parametrize("method", ["rational", "idp"])
+def test_pixels_made_non_finite_in_place_are_rejected(method: str) -> None:
+    """The pixel check remembers arrays found finite by their bytes, not their identity."""
+    z, K, pose = _scene(5)
+    ids = np.arange(z.shape[0], dtype=np.uint64)
+    bank = make_filter(method, FilterParams())
+    bank.initialize(ids, z, z, K, pose)
+    bank.update(ids, z, K, pose)
+    z[3, 1] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        bank.update(ids, z, K, pose)
+    with pytest.raises(ValueError, match="non-finite"):
+        make_filter(method, FilterParams()).initialize(ids, z, z, K, pose)
