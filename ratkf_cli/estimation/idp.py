@@ -29,7 +29,7 @@ from ratkf_cli.estimation.bank import LandmarkFilterBank
 from ratkf_cli.estimation.noise import pixel_variance, shared_ray_noise
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
-from ratkf_cli.estimation.rational import rational_coefficients
+from ratkf_cli.estimation.rational import rational_coefficients_into
 from ratkf_cli.estimation.records import (
     FLAG_NEGATIVE_DEPTH,
 )
@@ -405,8 +405,8 @@ def _idp_chunk(
     guarded = newb()
     ru, rv = res.r_dims[s, 0], res.r_dims[s, 1]
     if rational:
-        r_u = rational_coefficients(zu, Nu, D, dND[0], dND[2], out=new(), work=(tmp, tmp2))
-        r_v = rational_coefficients(zv, Nv, D, dND[1], dND[2], out=new(), work=(tmp, tmp2))
+        r_u = rational_coefficients_into(zu, Nu, D, dND[0], dND[2], new(), (tmp, tmp2))
+        r_v = rational_coefficients_into(zv, Nv, D, dND[1], dND[2], new(), (tmp, tmp2))
         if g.any_not_ok:
             np.copyto(r_u, 1.0, where=g.not_ok)
             np.copyto(r_v, 1.0, where=g.not_ok)

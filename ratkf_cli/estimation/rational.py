@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["rational_coefficients"]
+__all__ = ["rational_coefficients", "rational_coefficients_into"]
 
 
 def rational_coefficients(
@@ -59,18 +59,8 @@ def rational_coefficients(
         when given).
     """
     if out is not None and work is not None:
-        num, den = work
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            np.multiply(z, denom, out=num)  # τ_i = (z_i D − N_i) / (dN_i − z_i dD)
-            np.subtract(num, numer, out=num)
-            np.multiply(z, step_denom, out=den)
-            np.subtract(step_numer, den, out=den)
-            np.divide(num, den, out=num)
-        np.minimum(num, 1.0, out=out)  # τ ≥ 1 (and +inf): 1; NaN stays NaN
-        bad = np.greater(out, 0.0)
-        np.logical_not(bad, out=bad)  # τ ≤ 0 or NaN (NaN compares False): 1
-        np.copyto(out, 1.0, where=bad)
-        return out
+            return rational_coefficients_into(z, numer, denom, step_numer, step_denom, out, work)
     z_a = np.asarray(z, dtype=np.float64)
     d = np.asarray(denom, dtype=np.float64)
     dd = np.asarray(step_denom, dtype=np.float64)
@@ -81,3 +71,35 @@ def rational_coefficients(
         )
     # r_i = min(1, τ_i) if τ_i > 0 (finite) else 1; NaN compares False.
     return np.where((tau > 0.0) & (tau < 1.0), tau, 1.0)
+
+
+def rational_coefficients_into(
+    z: NDArray[np.float64],
+    numer: NDArray[np.float64],
+    denom: NDArray[np.float64],
+    step_numer: NDArray[np.float64],
+    step_denom: NDArray[np.float64],
+    out: NDArray[np.float64],
+    work: tuple[NDArray[np.float64], NDArray[np.float64]],
+) -> NDArray[np.float64]:
+    """:func:`rational_coefficients` into ``out`` (``work``: two arrays overwritten).
+
+    The hot path of the filter kernels, which already run under
+    ``np.errstate(divide="ignore", invalid="ignore", over="ignore")``: this function does
+    not set it (a division by zero or an overflow warns unless the caller does). Float64
+    arrays of one shape (or broadcasting to ``out``'s).
+
+    Returns:
+        ``out``, the coefficients in ``(0, 1]``.
+    """
+    num, den = work
+    np.multiply(z, denom, out=num)  # τ_i = (z_i D − N_i) / (dN_i − z_i dD)
+    np.subtract(num, numer, out=num)
+    np.multiply(z, step_denom, out=den)
+    np.subtract(step_numer, den, out=den)
+    np.divide(num, den, out=num)
+    np.minimum(num, 1.0, out=out)  # τ ≥ 1 (and +inf): 1; NaN stays NaN
+    bad = np.greater(out, 0.0)
+    np.logical_not(bad, out=bad)  # τ ≤ 0 or NaN (NaN compares False): 1
+    np.copyto(out, 1.0, where=bad)
+    return out

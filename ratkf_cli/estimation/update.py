@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
-from ratkf_cli.estimation.rational import rational_coefficients
+from ratkf_cli.estimation.rational import rational_coefficients_into
 from ratkf_cli.estimation.records import (
     FLAG_CHEIRALITY_GUARD,
     FLAG_CORRECTED,
@@ -96,7 +96,8 @@ def batch_update(
     """Update ``M`` independent landmarks with one image (paper eq. 1–4 and 11).
 
     ``rational=False`` is the plain EKF (``r = 1``, no guard). ``rational=True`` scales the
-    gain by ``r = min_i min(1, τ_i)`` (:func:`rational_coefficients`) and then applies the
+    gain by ``r = min_i min(1, τ_i)``
+    (:func:`~ratkf_cli.estimation.rational.rational_coefficients`) and then applies the
     cheirality guard: when ``X + r s`` would be closer to the current image plane than
     ``max(min_depth_m, guard_depth_fraction · depth_before)``, ``r`` is shortened so that
     the point stops at that depth (``FLAG_CHEIRALITY_GUARD``). With isotropic pixel noise the
@@ -676,7 +677,7 @@ def _update_chunk(
         r_i = []
         for zi, Ni, ki in ((zu, Nu, (k00, k01, k02)), (zv, Nv, (k10, k11, k12))):
             dN = _lin3(new(), tmp, ki[0], sx0, ki[1], sx1, ki[2], sx2)  # K_i Rᵀ s
-            r_i.append(rational_coefficients(zi, Ni, D, dN, dD, out=new(), work=(tmp, tmp2)))
+            r_i.append(rational_coefficients_into(zi, Ni, D, dN, dD, new(), (tmp, tmp2)))
             new.free(dN)
         r_u, r_v = r_i
         if g.any_not_ok:
