@@ -443,7 +443,7 @@ def _kept_rows(columns: list[NDArray[Any]], keep: NDArray[np.bool_], n: int) -> 
     if n == len(keep):
         return columns
     idx = np.flatnonzero(keep)
-    return [column[idx] for column in columns]
+    return [np.take(column, idx, axis=0) for column in columns]  # faster than column[idx]
 
 
 def landmark_array_cdr(
@@ -596,17 +596,17 @@ def ellipsoid_markers_cdr(
     idx = np.flatnonzero(keep)
     n = int(idx.size) + 1  # the DELETEALL marker first
     scale = np.zeros((n, 3))
-    scale[1:] = (2.0 * messages.ELLIPSOID_SIGMAS) * np.sqrt(eigenvalues[idx])
+    scale[1:] = (2.0 * messages.ELLIPSOID_SIGMAS) * np.sqrt(eigenvalues.take(idx, axis=0))
     positions = np.zeros((n, 3))
-    positions[1:] = table.positions_xyz[idx]
+    positions[1:] = table.positions_xyz.take(idx, axis=0)
     quat = np.zeros((n, 4))
     quat[0, 3] = 1.0
-    quat[1:] = quat_xyzw[idx]
+    quat[1:] = quat_xyzw.take(idx, axis=0)
     ids = np.zeros(n, dtype=np.int32)
-    ids[1:] = messages.marker_ids(table.ids[idx])
+    ids[1:] = messages.marker_ids(table.ids.take(idx))
     action = np.full(n, marker_cls.ADD, dtype=np.int32)
     action[0] = marker_cls.DELETEALL
-    rgba = _status_rgba(table.status[idx])
+    rgba = _status_rgba(table.status.take(idx))
     colours = np.empty((n, 4))
     colours[0] = messages._UNKNOWN_STATUS_RGBA
     colours[1:] = rgba
@@ -742,9 +742,16 @@ def track_annotations_cdr(
     ), m - c
 
 
-def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:
-    """``(N, 4)`` marker colours of the statuses (the builder's table, magenta if unknown)."""
+@functools.cache
+def _status_lut() -> NDArray[np.float64]:
+    """``(256, 4)`` marker colour of every ``uint8`` status (read-only, built once)."""
     lut = np.tile(np.array(messages._UNKNOWN_STATUS_RGBA), (256, 1))
     for value, rgba in messages._STATUS_RGBA.items():
         lut[value] = rgba
-    return lut[np.asarray(status, dtype=np.uint8)]
+    lut.setflags(write=False)
+    return lut
+
+
+def _status_rgba(status: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """``(N, 4)`` marker colours of the statuses (the builder's table, magenta if unknown)."""
+    return _status_lut()[np.asarray(status, dtype=np.uint8)]

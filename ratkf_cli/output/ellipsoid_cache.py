@@ -82,8 +82,9 @@ class EllipsoidCache:
         """
         n = int(np.shape(ids)[0])
         idx = np.flatnonzero(keep)
-        kept_ids = np.asarray(ids, dtype=np.uint64)[idx]
-        cov = np.ascontiguousarray(np.asarray(covariances, dtype=np.float64).reshape(n, 9)[idx])
+        # take(): the same rows as fancy indexing, several times faster on (N, 9) rows
+        kept_ids = np.asarray(ids, dtype=np.uint64).take(idx)
+        cov = np.asarray(covariances, dtype=np.float64).reshape(n, 9).take(idx, axis=0)
         bits = cov.view(np.uint64)
         if self._ids.shape[0] == 0:
             eigenvalues, quat_xyzw, sigma_max = messages.ellipsoid_geometry(cov.reshape(-1, 3, 3))
@@ -103,16 +104,16 @@ class EllipsoidCache:
         others decomposed (``cov`` ``(M, 9)`` float64, ``bits`` its ``uint64`` view)."""
         pos = np.searchsorted(self._ids, kept_ids)
         np.minimum(pos, self._ids.shape[0] - 1, out=pos)  # an absent id: any row, no match
-        same = self._ids[pos] == kept_ids
-        same &= (self._cov_bits[pos] == bits).all(axis=1)
+        same = self._ids.take(pos) == kept_ids
+        same &= (self._cov_bits.take(pos, axis=0) == bits).all(axis=1)
         eigenvalues, quat_xyzw, sigma_max = (
-            self._eigenvalues[pos],
-            self._quat_xyzw[pos],
-            self._sigma_max[pos],
+            self._eigenvalues.take(pos, axis=0),
+            self._quat_xyzw.take(pos, axis=0),
+            self._sigma_max.take(pos),
         )
         rows = np.flatnonzero(~same)
         if rows.shape[0]:
-            e, q, s = messages.ellipsoid_geometry(cov[rows].reshape(-1, 3, 3))
+            e, q, s = messages.ellipsoid_geometry(cov.take(rows, axis=0).reshape(-1, 3, 3))
             eigenvalues[rows], quat_xyzw[rows], sigma_max[rows] = e, q, s
         return eigenvalues, quat_xyzw, sigma_max
 
@@ -127,11 +128,11 @@ class EllipsoidCache:
         """Hold the kept rows, sorted by id, for the next map."""
         if kept_ids.shape[0] > 1 and not (kept_ids[1:] >= kept_ids[:-1]).all():
             order = np.argsort(kept_ids, kind="stable")
-            kept_ids, bits = kept_ids[order], bits[order]
+            kept_ids, bits = kept_ids.take(order), bits.take(order, axis=0)
             eigenvalues, quat_xyzw, sigma_max = (
-                eigenvalues[order],
-                quat_xyzw[order],
-                sigma_max[order],
+                eigenvalues.take(order, axis=0),
+                quat_xyzw.take(order, axis=0),
+                sigma_max.take(order),
             )
         self._ids = kept_ids
         self._cov_bits = bits
