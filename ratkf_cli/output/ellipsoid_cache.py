@@ -1,7 +1,8 @@
 """Ellipsoid geometry of a method's map, reused from its previous map where nothing changed.
 
 Between two maps of one method only the landmarks updated or created in between change
-covariance (typically 20-40 % of the map), yet :func:`~ratkf_cli.output.messages.
+covariance (on the corridor sample, 30-80 % of a map ten images later; fewer as the map
+grows), yet :func:`~ratkf_cli.output.messages.
 ellipsoid_geometry` (an ``eigh`` and a quaternion conversion per row) is the largest cost
 of a map. :class:`EllipsoidCache` keeps the previous map's kept rows (ids, covariance
 bits, geometry) and decomposes only the rows whose covariance is new.

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from numpy.typing import NDArray
 from output_helpers import STAMP_NS, make_frame, random_covariances, random_table
+from scipy.spatial.transform import Rotation
 from test_write_frame_bytes import ReferenceWriter
 
 from ratkf_cli.estimation.records import LandmarkTable
@@ -136,6 +137,25 @@ def test_cache_reuses_the_unchanged_rows(
     keep[:10] = False
     cache.geometry(shuffled.ids, shuffled.covariances, keep)
     assert decomposed == [1]
+
+
+def test_geometry_of_a_row_does_not_depend_on_its_batch(rng: np.random.Generator) -> None:
+    """The cache's premise: a subset's geometry is the subset of the batch's, bit for bit,
+    also for quaternions of a batch that mixes frames taking scipy's validated path (noise
+    above 1e-13) with frames that alone would take the unvalidated one."""
+    matrices = Rotation.random(600, random_state=rng).as_matrix()
+    noise = rng.choice(np.array([0.0, 1e-15, 5e-14, 3e-13, 1e-12, 1e-9, 1e-3]), size=600)
+    matrices = matrices + rng.normal(size=matrices.shape) * noise[:, None, None]
+    full = messages.rotation_quat_xyzw(matrices)
+    for rows in (noise <= 5e-14, noise > 1e-12, rng.random(600) < 0.3, np.arange(600) == 5):
+        assert messages.rotation_quat_xyzw(matrices[rows]).tobytes() == full[rows].tobytes()
+
+    covariances = random_covariances(rng, 400)
+    covariances[:50] = np.diag([1e-6, 1e-6, 25.0])  # repeated eigenvalues
+    whole = messages.ellipsoid_geometry(covariances)
+    rows = rng.random(400) < 0.3
+    for part, expected in zip(messages.ellipsoid_geometry(covariances[rows]), whole, strict=True):
+        assert part.tobytes() == expected[rows].tobytes()
 
 
 @settings(max_examples=30, deadline=None)
