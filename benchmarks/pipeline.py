@@ -28,6 +28,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -200,9 +201,23 @@ def serialisation_table(n: int, tmp: Path) -> None:
         tracks=TrackOverlay(table.ids[:300], raw, tails, new),
         methods=[MethodFrame("rational", _random_table(rng, 300), batch, counts, table)],
     )
+    # a fresh writer each time (a writer reuses the ellipsoid geometry of its previous
+    # map), its channels registered by a first frame with another map
+    warm_up = dataclasses.replace(
+        frame, methods=[dataclasses.replace(frame.methods[0], map=_random_table(rng, 300))]
+    )
+    best = float("inf")
+    for _ in range(3):
+        with OutputWriter(tmp / "frame.mcap", metadata={}, force=True) as writer:
+            writer.write_frame(warm_up)
+            t0 = time.perf_counter()
+            writer.write_frame(frame)
+            best = min(best, time.perf_counter() - t0)
+    print(f"{f'write_frame with a new {n} map':<34}{best * 1e3:>9.2f}")
     with OutputWriter(tmp / "frame.mcap", metadata={}, force=True) as writer:
+        writer.write_frame(frame)
         ms = _best_ms(lambda: writer.write_frame(frame))
-    print(f"{f'write_frame with a {n} map':<34}{ms:>9.2f}")
+    print(f"{f'write_frame, the same {n} map again':<34}{ms:>9.2f}")
 
 
 def method_sets() -> list[tuple[str, ...]]:
