@@ -152,3 +152,14 @@ def test_pixels_made_non_finite_in_place_are_rejected(method: str) -> None:
         bank.update(ids, z, K, pose)
     with pytest.raises(ValueError, match="non-finite"):
         make_filter(method, FilterParams()).initialize(ids, z, z, K, pose)
+
+
+def test_large_pixel_arrays_are_still_checked() -> None:
+    rng = np.random.default_rng(6)
+    z = rng.uniform(0.0, 480.0, size=(3000, 2))
+    ids = np.arange(3000, dtype=np.uint64)
+    bank = make_filter("ekf", FilterParams())
+    bank.initialize(ids, z, z, K_VGA, make_pose(np.eye(3), np.zeros(3)))
+    z[2999, 0] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        bank.update(ids, z, K_VGA, make_pose(np.eye(3), np.zeros(3)))
