@@ -321,18 +321,22 @@ def _idp_chunk(
     kr = KR.tolist()
     a0, a1, a2 = R[:, 2].tolist()
     # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o. Products by
-    # K Rᵀ as element-wise products summed over k in order (the rounding of _lin3).
-    wk = scratch("idp-w", 42, m)
-    prod = wk[0:27].reshape(3, 3, 3, m)  # [i, k, j]
-    np.multiply(KR[:, :, None, None], R0c[:, s].reshape(1, 3, 3, m), out=prod)
-    Wb = np.add.reduce(prod, axis=1, out=wk[27:36].reshape(3, 3, m))  # W[i, j]
-    W = [[Wb[i, j] for j in range(3)] for i in range(3)]
-    dcb = np.subtract(c0c[:, s], t[:, None], out=wk[36:39])  # c0 − t
+    # K Rᵀ as element-wise products summed over k in order (_lin3: the rounding of a
+    # matrix product summed left to right), each row written once.
+    wk = scratch("idp-w", 15, m)
+    W = [
+        [
+            _lin3(wk[3 * i + j], tmp, kr[i][0], R0[j], kr[i][1], R0[3 + j], kr[i][2], R0[6 + j])
+            for j in range(3)
+        ]
+        for i in range(3)
+    ]
+    dcb = np.subtract(c0c[:, s], t[:, None], out=wk[9:12])  # c0 − t
     dc = [dcb[0], dcb[1], dcb[2]]
-    kbb = np.add.reduce(
-        np.multiply(KR[:, :, None], dcb, out=prod[0]), axis=1, out=wk[39:42]
-    )  # K b = K Rᵀ (c0 − t)
-    kb = [kbb[0], kbb[1], kbb[2]]
+    # K b = K Rᵀ (c0 − t)
+    kb = [
+        _lin3(wk[12 + i], tmp, kr[i][0], dc[0], kr[i][1], dc[1], kr[i][2], dc[2]) for i in range(3)
+    ]
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
     C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
     # Optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t). With K3 = (0, 0, 1)
@@ -366,6 +370,7 @@ def _idp_chunk(
     np.divide(1.0, rho, out=inv_rho, where=ok)
     np.multiply(gz_m, inv_rho, out=depth)
     depth += ac
+    new.free(gz_m)
     ok &= np.greater(depth, params.min_depth_m, out=bt)
     inv_D = new()
     inv_D.fill(1.0)
@@ -398,13 +403,18 @@ def _idp_chunk(
                 np.multiply(h, kr[2][j], out=row)
                 np.subtract(kr[i][j], row, out=row)
                 row *= inv_DX
+        new.free(inv_DX)
         rz = pose_noise(new, tmp, J, (X[0], X[1], X[2]), pivot, cov)
+        new.free(*X)
+    # (rows given back as soon as they are dead: fewer rows touched, more stay in cache)
+    new.free(inv_rho, inv_D)
     g = kalman_gain(new, tmp, bt, newb(), H, P6, rz, var_px, zu, zv, hu, hv, ok, nis)
+    new.free(*H, hu, hv)
     sx = g.sx
-    dND = [_lin3(new(), tmp, C[i][0], sx[0], C[i][1], sx[1], C[i][2], sx[2]) for i in range(3)]
     guarded = newb()
     ru, rv = res.r_dims[s, 0], res.r_dims[s, 1]
     if rational:
+        dND = [_lin3(new(), tmp, C[i][0], sx[0], C[i][1], sx[1], C[i][2], sx[2]) for i in range(3)]
         r_u = rational_coefficients_into(zu, Nu, D, dND[0], dND[2], new(), (tmp, tmp2))
         r_v = rational_coefficients_into(zv, Nv, D, dND[1], dND[2], new(), (tmp, tmp2))
         if g.any_not_ok:
@@ -425,10 +435,12 @@ def _idp_chunk(
         guarded &= ok
         ru[...] = r_u
         rv[...] = r_v
+        new.free(*dND, r_u, r_v, r0)
     else:
         guarded.fill(False)
         r.fill(1.0)
         res.r_dims[s] = 1.0
+    new.free(Nu, Nv)
     n_upd = None if n_updates_all is None else n_updates_all[s]
     store, finite = apply_step(
         new,
@@ -450,6 +462,7 @@ def _idp_chunk(
         yo,
         Po,
     )
+    new.free(*g.pu, *g.pv, g.s00, g.s01, g.s11, g.i00, g.i01, g.i11, *g.sx)
     # behind the current camera (D⁺ ≤ 0) or the anchor (ρ⁺ ≤ 0) after the update
     gz_o = _lin2(new(), tmp, aR0[0], yo[0], aR0[1], yo[1])  # a·(R0 m⁺), less a·(R0 col 2)
     if axis_row:  # the first two terms of D⁺ are those of gz_o
