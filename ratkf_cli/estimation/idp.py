@@ -322,21 +322,23 @@ def _idp_chunk(
     a0, a1, a2 = R[:, 2].tolist()
     # W = K Rᵀ R0: columns 0, 1 multiply α, β; column 2 is the constant o. Products by
     # K Rᵀ as element-wise products summed over k in order (_lin3: the rounding of a
-    # matrix product summed left to right), each row written once.
-    wk = scratch("idp-w", 15, m)
-    W = [
-        [
-            _lin3(wk[3 * i + j], tmp, kr[i][0], R0[j], kr[i][1], R0[3 + j], kr[i][2], R0[6 + j])
-            for j in range(3)
-        ]
-        for i in range(3)
-    ]
+    # matrix product summed left to right), three rows per call (row i of W: the rows
+    # R0[k, :] scaled by KR[i, k]).
+    wk = scratch("idp-w", 21, m)
+    R3 = R0c[:, s].reshape(3, 3, m)  # R3[k, j] = R0[k, j]
+    t3 = wk[15:18]  # a three-row temporary
+    Wb = wk[0:9].reshape(3, 3, m)
+    for i in range(3):
+        Wi = np.multiply(kr[i][0], R3[0], out=Wb[i])
+        Wi += np.multiply(kr[i][1], R3[1], out=t3)
+        Wi += np.multiply(kr[i][2], R3[2], out=t3)
+    W = [[Wb[i, j] for j in range(3)] for i in range(3)]
     dcb = np.subtract(c0c[:, s], t[:, None], out=wk[9:12])  # c0 − t
     dc = [dcb[0], dcb[1], dcb[2]]
-    # K b = K Rᵀ (c0 − t)
-    kb = [
-        _lin3(wk[12 + i], tmp, kr[i][0], dc[0], kr[i][1], dc[1], kr[i][2], dc[2]) for i in range(3)
-    ]
+    kbb = np.multiply(KR[:, 0:1], dc[0], out=wk[12:15])  # K b = K Rᵀ (c0 − t)
+    kbb += np.multiply(KR[:, 1:2], dc[1], out=t3)
+    kbb += np.multiply(KR[:, 2:3], dc[2], out=t3)
+    kb = [kbb[0], kbb[1], kbb[2]]
     # rows of C = ∂(N1, N2, D)/∂y: (W_i0, W_i1, kb_i); offsets o_i = W_i2
     C = [(W[i][0], W[i][1], kb[i]) for i in range(3)]
     # Optical depth in the current camera: a·(R0 m) / ρ + a·(c0 − t). With K3 = (0, 0, 1)
@@ -388,24 +390,19 @@ def _idp_chunk(
     rz = None
     if cov is not None:
         # pose noise through the Cartesian projection Jacobian H_X at X = c0 + R0 m / ρ
-        X = []
-        for k in range(3):
-            xk = _lin2(new(), tmp, R0[3 * k], al, R0[3 * k + 1], be)
-            xk += R0[3 * k + 2]
-            xk *= inv_rho
-            xk += c0c[k, s]
-            X.append(xk)
+        X = np.multiply(R3[:, 0], al, out=wk[18:21])  # three rows: X_k for k = 0, 1, 2
+        X += np.multiply(R3[:, 1], be, out=t3)
+        X += R3[:, 2]
+        X *= inv_rho
+        X += c0c[:, s]
         inv_DX = np.multiply(rho, inv_D, out=new())  # 1 / D_X, D_X = D / ρ
         J = scratch("pose-j", 12, m).reshape(2, 6, m)
         for i, h in ((0, hu), (1, hv)):
-            for j in range(3):
-                row = J[i, j]
-                np.multiply(h, kr[2][j], out=row)
-                np.subtract(kr[i][j], row, out=row)
-                row *= inv_DX
+            Hi = np.multiply(h, KR[2][:, None], out=J[i, 0:3])  # rows j = 0, 1, 2
+            np.subtract(KR[i][:, None], Hi, out=Hi)
+            Hi *= inv_DX
         new.free(inv_DX)
         rz = pose_noise(new, tmp, J, (X[0], X[1], X[2]), pivot, cov)
-        new.free(*X)
     # (rows given back as soon as they are dead: fewer rows touched, more stay in cache)
     new.free(inv_rho, inv_D)
     g = kalman_gain(new, tmp, bt, newb(), H, P6, rz, var_px, zu, zv, hu, hv, ok, nis)
@@ -490,9 +487,8 @@ def _idp_chunk(
     rho_o = yo[2]
     pos = np.greater(rho_o, 0.0, out=newb())
     safe = new()
-    safe.fill(1.0)
-    np.copyto(safe, rho_o, where=pos)
-    inv_safe = np.divide(1.0, safe, out=safe)
+    safe.fill(1.0)  # 1 / ρ⁺ where ρ⁺ > 0, else 1 (= 1 / 1)
+    inv_safe = np.divide(1.0, rho_o, out=safe, where=pos)
     depth_after = res.depth_after[s]
     np.multiply(gz_o, inv_safe, out=depth_after)
     depth_after += ac
