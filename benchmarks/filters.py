@@ -9,7 +9,8 @@ For each method of ``ratkf_cli.estimation.METHODS`` and each batch size ``N``: a
 camera, then updated with the images of a camera moving sideways (pixel noise 1 px, an
 odometry covariance, so the pose-noise term is computed too), with the tracker drift of
 ``ratkf run`` (0.2 px/image: a per-landmark pixel variance) and without it (0). The figure is
-``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls (id
+``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls, taken
+round the methods so that a slow phase of the machine costs them alike (id
 lookup, gather, the vectorised update and the scatter back: what the pipeline pays per
 image), and for the bare :func:`ratkf_cli.estimation.update.batch_update` core.
 
@@ -33,6 +34,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -102,33 +104,45 @@ def best_of(fn: Callable[[], object], repeats: int) -> float:
     return best
 
 
-def bank_rate(method: str, scene: Scene, repeats: int, drift: float) -> tuple[float, float]:
-    """``(bank updates/s, core updates/s)`` of ``method`` on ``scene``."""
+def bank_rates(
+    methods: tuple[str, ...], scene: Scene, repeats: int, drift: float
+) -> dict[str, tuple[float, float]]:
+    """``{method: (bank updates/s, core updates/s)}`` on ``scene``.
+
+    The timed updates go round the methods (one update of each, ``repeats`` times), so a
+    slow phase of the machine costs every method alike and the cost ratios hold.
+    """
     params = FilterParams(tracker_drift_px=drift)
     n = scene.ids.shape[0]
-    banks = []
-    for _ in range(repeats):
-        bank = make_filter(method, params)
-        bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
-        bank.update(scene.ids, scene.obs[0], K, scene.poses[0])  # warm: leaves the init state
-        banks.append(bank)
-    times = []
-    for i, bank in enumerate(banks):
-        t0 = time.perf_counter()
-        bank.update(scene.ids, scene.obs[1 + i % (len(scene.obs) - 1)], K, scene.poses[1])
-        times.append(time.perf_counter() - t0)
-    bank_s = min(times)
-    core_s = float("nan")
-    if method in ("ekf", "rational"):  # the Cartesian core shared by both
-        table = banks[0].table(scene.ids)
-        x, P = table.positions_xyz, table.covariances
-        core_s = best_of(
-            lambda: batch_update(
-                x, P, scene.obs[2], K, scene.poses[2], params, rational=method == "rational"
-            ),
-            repeats,
-        )
-    return n / bank_s, n / core_s
+    banks: dict[str, list[Any]] = {}
+    for method in methods:
+        banks[method] = []
+        for _ in range(repeats):
+            bank = make_filter(method, params)
+            bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
+            bank.update(scene.ids, scene.obs[0], K, scene.poses[0])  # warm: leaves the init state
+            banks[method].append(bank)
+    times: dict[str, list[float]] = {m: [] for m in methods}
+    for i in range(repeats):
+        for method in methods:
+            z = scene.obs[1 + i % (len(scene.obs) - 1)]
+            t0 = time.perf_counter()
+            banks[method][i].update(scene.ids, z, K, scene.poses[1])
+            times[method].append(time.perf_counter() - t0)
+    rates = {}
+    for method in methods:
+        core_s = float("nan")
+        if method in ("ekf", "rational"):  # the Cartesian core shared by both
+            table = banks[method][0].table(scene.ids)
+            x, P = table.positions_xyz, table.covariances
+            core_s = best_of(
+                lambda x=x, P=P, m=method: batch_update(
+                    x, P, scene.obs[2], K, scene.poses[2], params, rational=m == "rational"
+                ),
+                repeats,
+            )
+        rates[method] = (n / min(times[method]), n / core_s)
+    return rates
 
 
 def filterpy_rate(scene: Scene, limit: int) -> float:
@@ -207,8 +221,9 @@ def main() -> None:
         results.setdefault("filterpy", {})[str(n)] = ref
         print(f"{'filterpy-loop':<14}{n:>7}{'0':>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
         for drift in drifts:
+            rates = bank_rates(tuple(METHODS), scene, args.repeats, drift)
             for method in METHODS:
-                rate, core = bank_rate(method, scene, args.repeats, drift)
+                rate, core = rates[method]
                 key = method if drift == drifts[0] else f"{method}@drift={drift:g}"
                 results.setdefault(key, {})[str(n)] = rate
                 results.setdefault(f"{key}-core", {})[str(n)] = core
