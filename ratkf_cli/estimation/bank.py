@@ -60,29 +60,12 @@ def _as_ids(ids: NDArray[np.uint64]) -> NDArray[np.uint64]:
     return np.asarray(ids, dtype=np.uint64).reshape(-1)
 
 
-#: The bytes of the last few pixel arrays found finite (every bank of an image checks the
-#: same two arrays, the updated and the new tracks): a repeated check compares bytes. A
-#: verdict depends on the values only, so it is never stale. Only for arrays of at most
-#: _FINITE_PX_MAX pixels (beyond, copying the bytes costs more than the test).
-_FINITE_PX: list[bytes] = []
-_FINITE_PX_MAX = 2048
-
-
 def _as_px(name: str, px: NDArray[np.floating], m: int) -> NDArray[np.float64]:
     a = np.asarray(px, dtype=np.float64)
     if a.shape != (m, 2):
         raise ValueError(f"{name} must have shape ({m}, 2), got {a.shape!r}")
-    if m > _FINITE_PX_MAX:
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name} contains non-finite pixels")
-        return a
-    key = a.tobytes()
-    if key not in _FINITE_PX:
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name} contains non-finite pixels")
-        if len(_FINITE_PX) >= 2:
-            del _FINITE_PX[0]
-        _FINITE_PX.append(key)
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} contains non-finite pixels")
     return a
 
 

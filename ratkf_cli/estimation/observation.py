@@ -21,22 +21,11 @@ __all__ = [
 ]
 
 
-#: The bytes of the last intrinsics and of the last pose found valid (one camera per run,
-#: every bank checks the same image): a repeated check compares bytes instead of testing
-#: finiteness again. A verdict depends on the values only, so it is never stale.
-_VALID: dict[str, tuple[object, ...]] = {}
-
-
 def check_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return ``K`` as a ``(3, 3)`` float64 array; ValueError when it is not finite/3×3."""
     K_a = np.asarray(K, dtype=np.float64)
-    if K_a.shape != (3, 3):
+    if K_a.shape != (3, 3) or not np.isfinite(K_a).all():
         raise ValueError(f"K must be a finite (3, 3) matrix, got shape {K_a.shape!r}")
-    key = (K_a.tobytes(),)
-    if _VALID.get("K") != key:
-        if not np.isfinite(K_a).all():
-            raise ValueError(f"K must be a finite (3, 3) matrix, got shape {K_a.shape!r}")
-        _VALID["K"] = key
     return K_a
 
 
@@ -54,23 +43,16 @@ def check_pose(
             f"pose at {pose.stamp_ns} ns: rotation must be (3, 3), centre and pivot (3,), "
             f"got {R.shape!r}, {t.shape!r}, {pivot.shape!r}"
         )
-    cov = None if pose.covariance is None else np.asarray(pose.covariance, dtype=np.float64)
-    key = (
-        R.tobytes(),
-        t.tobytes(),
-        pivot.tobytes(),
-        None if cov is None else (cov.shape, cov.tobytes()),
-    )
-    if _VALID.get("pose") == key:
-        return R, t, cov, pivot
     if not (np.isfinite(R).all() and np.isfinite(t).all() and np.isfinite(pivot).all()):
         raise ValueError(f"pose at {pose.stamp_ns} ns is not finite")
-    if cov is not None and (cov.shape != (6, 6) or not np.isfinite(cov).all()):
-        raise ValueError(
-            f"pose at {pose.stamp_ns} ns: covariance must be a finite (6, 6) matrix, "
-            f"got shape {cov.shape!r}"
-        )
-    _VALID["pose"] = key
+    cov: NDArray[np.float64] | None = None
+    if pose.covariance is not None:
+        cov = np.asarray(pose.covariance, dtype=np.float64)
+        if cov.shape != (6, 6) or not np.isfinite(cov).all():
+            raise ValueError(
+                f"pose at {pose.stamp_ns} ns: covariance must be a finite (6, 6) matrix, "
+                f"got shape {cov.shape!r}"
+            )
     return R, t, cov, pivot
 
 

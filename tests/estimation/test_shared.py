@@ -141,7 +141,7 @@ def test_a_validated_pose_made_non_finite_in_place_is_rejected() -> None:
 
 @pytest.mark.parametrize("method", ["rational", "idp"])
 def test_pixels_made_non_finite_in_place_are_rejected(method: str) -> None:
-    """The pixel check remembers arrays found finite by their bytes, not their identity."""
+    """A pixel array changed in place between two calls is checked again."""
     z, K, pose = _scene(5)
     ids = np.arange(z.shape[0], dtype=np.uint64)
     bank = make_filter(method, FilterParams())
