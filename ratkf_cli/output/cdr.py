@@ -120,11 +120,10 @@ class _Stream:
 
     def string(self, text: str) -> None:
         """A ``string``: ``uint32`` length counting the NUL, the UTF-8 bytes, the NUL."""
-        raw = text.encode("utf-8")
-        self.put(b"".join((_U32.pack(len(raw) + 1), raw, b"\0")), 4)
+        self.strings((text,))
 
     def strings(self, texts: Iterable[str]) -> None:
-        """Consecutive ``string`` fields, as :meth:`string` each (one call, fewer lookups)."""
+        """Consecutive ``string`` fields (:meth:`string`), in one call."""
         parts, pos, pack = self._parts, self.pos, _U32.pack
         for text in texts:
             raw = text.encode("utf-8")

@@ -2,10 +2,10 @@
 
 Between two maps of one method only the landmarks updated or created in between change
 covariance (on the corridor sample, 30-80 % of a map ten images later; fewer as the map
-grows), yet :func:`~ratkf_cli.output.messages.
-ellipsoid_geometry` (an ``eigh`` and a quaternion conversion per row) is the largest cost
-of a map. :class:`EllipsoidCache` keeps the previous map's kept rows (ids, covariance
-bits, geometry) and decomposes only the rows whose covariance is new.
+grows), yet :func:`~ratkf_cli.output.messages.ellipsoid_geometry` (an ``eigh`` and a
+quaternion conversion per row) is the largest cost of a map. :class:`EllipsoidCache`
+keeps the previous map's kept rows (ids, covariance bits, geometry) and decomposes only
+the rows whose covariance is new.
 
 Exact by construction: a row is reused only when its landmark id is found in the previous
 map *and* its ``3 × 3`` covariance has the same bits (all 9 ``float64`` entries, compared

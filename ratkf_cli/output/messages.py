@@ -432,8 +432,7 @@ def frame_means(counts: FrameCounts) -> tuple[float, float, int]:
         expected, not an anomaly).
     """
     raw_nis, raw_r = float(counts.mean_nis), float(counts.mean_r)
-    mean_nis = raw_nis if math.isfinite(raw_nis) else 0.0
-    mean_r = raw_r if math.isfinite(raw_r) else 1.0
+    mean_nis, mean_r = _finite_or(raw_nis, 0.0), _finite_or(raw_r, 1.0)
     replaced = 0
     if int(counts.updated) > 0:
         replaced = int(not math.isfinite(raw_nis)) + int(not math.isfinite(raw_r))
