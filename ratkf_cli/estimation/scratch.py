@@ -8,6 +8,11 @@ arithmetic (measured: about half the update time). The kernels therefore write i
 arrays from :func:`scratch` (``out=`` arithmetic), which are allocated once per thread
 and reused for every later call; only the arrays handed back to the caller are new.
 
+Every row of a work array starts on a cache line (:data:`ALIGNMENT` bytes). numpy's own
+arrays start where malloc puts them (16 bytes past a page for large ones), so every
+64-byte SIMD load of an AVX-512 loop straddles two cache lines; measured at ``M = 10⁴`` on
+a Xeon: an element-wise product 2-3x slower, the whole Cartesian update 5-15 % slower.
+
 Batches are processed in chunks of at most :data:`CHUNK` landmarks, so the work arrays
 stay bounded (a few MB) whatever the batch size.
 """
@@ -20,16 +25,29 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CHUNK", "Rows", "chunks", "scratch"]
+__all__ = ["ALIGNMENT", "CHUNK", "Rows", "chunks", "scratch"]
 
 #: Largest number of landmarks one kernel call works on (the work arrays are sized by it).
 CHUNK = 16384
+#: Byte boundary every row of a :func:`scratch` array starts on (one cache line).
+ALIGNMENT = 64
+#: Rows of at least this many cache lines (4 KiB) are padded to whole lines; shorter ones
+#: are packed, so that a block of them stays one contiguous array (numpy's fast path for
+#: multi-row operations matters more there than the alignment of each row).
+_PAD_FROM_LINES = 64
 
 _local = threading.local()
 
 
 def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any]:
-    """A C-contiguous ``(rows, m)`` array reused by every call with the same ``key``.
+    """A ``(rows, m)`` array reused by every call with the same ``key``.
+
+    The array starts on an :data:`ALIGNMENT`-byte boundary and every row is C-contiguous.
+    Rows of 4 KiB or more are padded to whole cache lines, so each of them starts on a
+    boundary too, and the array itself is then C-contiguous only when ``m`` fills them.
+    Its leading axis may be split by ``reshape`` (a view, e.g. ``(12, m)`` → ``(2, 6, m)``)
+    but not merged with the last one (that would copy): a kernel that wants ``k`` rows of
+    ``2 m`` asks for exactly that.
 
     The content is undefined. Two arrays from the same ``key`` alias each other, so a
     kernel uses one key for itself and never calls another kernel with the same key while
@@ -39,13 +57,36 @@ def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any
         pool: dict[tuple[str, Any], NDArray[Any]] = _local.pool
     except AttributeError:
         pool = _local.pool = {}
-    need = rows * m
+    per_line = _per_line(dtype)
+    stride = m
+    if m >= per_line * _PAD_FROM_LINES:  # rounded up to whole cache lines
+        stride = -(-m // per_line) * per_line
+    need = rows * stride
     # keyed by the dtype as given (np.float64, np.bool_, ...): no np.dtype() per call
     buf = pool.get((key, dtype))
     if buf is None or buf.shape[0] < need:
-        buf = np.empty(max(need, 1), dtype=dtype)
+        buf = _aligned_empty(max(need, 1), dtype, per_line)
         pool[(key, dtype)] = buf
-    return buf[:need].reshape(rows, m)
+    block = buf[:need].reshape(rows, stride)
+    return block if stride == m else block[:, :m]
+
+
+def _per_line(dtype: Any) -> int:
+    """Items of ``dtype`` in :data:`ALIGNMENT` bytes (cached per dtype as given)."""
+    n = _PER_LINE.get(dtype)
+    if n is None:
+        n = _PER_LINE[dtype] = ALIGNMENT // np.dtype(dtype).itemsize
+    return n
+
+
+_PER_LINE: dict[Any, int] = {}
+
+
+def _aligned_empty(n: int, dtype: Any, per_line: int) -> NDArray[Any]:
+    """A new 1-D array of ``n`` items whose first item is on an :data:`ALIGNMENT` boundary."""
+    raw = np.empty(n + per_line, dtype=dtype)
+    skip = (-raw.ctypes.data % ALIGNMENT) // raw.itemsize  # malloc aligns to the item size
+    return raw[skip : skip + n]
 
 
 class Rows:

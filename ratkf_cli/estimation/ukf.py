@@ -380,7 +380,7 @@ def _ukf_chunk(
     rz = None
     if obs_all is None and cov is not None:
         # Rz = σ² I + (H B) Σ (H B)ᵀ with H the projection Jacobian at the mean
-        J = scratch("ukf-pose", 12, m).reshape(6, 2, m)  # J[k, i]: ∂h_i/∂(pose)_k
+        J = scratch("ukf-pose", 6, 2 * m).reshape(6, 2, m)  # J[k, i]: ∂h_i/∂(pose)_k
         inv_D0 = np.divide(1.0, N0[2], out=blk())
         H = J[0:3]  # H[j, i] = ∂h_i/∂X_j = (K_i Rᵀ − h_i K3 Rᵀ)_j / D
         np.multiply(KR[2][:, None, None], Y[:, 0], out=H)
@@ -550,8 +550,8 @@ def _pose_noise(
     for row, (ha, eb, hb, ea) in ((3, (2, 1, 1, 2)), (4, (0, 2, 2, 0)), (5, (1, 0, 0, 1))):
         np.multiply(J[ha], e[eb], out=J[row])
         J[row] -= np.multiply(J[hb], e[ea], out=t)
-    SJ = scratch("ukf-pose-sj", 12, m)
-    np.matmul(cov, J.reshape(6, 2 * m), out=SJ.reshape(6, 2 * m))  # Σ Jᵀ
+    SJ = scratch("ukf-pose-sj", 6, 2 * m)
+    np.matmul(cov, J.reshape(6, 2 * m), out=SJ)  # Σ Jᵀ
     SJ3 = SJ.reshape(6, 2, m)
     rz = blk(3)
     # (J Σ Jᵀ)_ab = Σ_k J[k, a] (Σ J)[k, b], summed in order (not einsum: see _ukf_chunk)
