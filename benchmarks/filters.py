@@ -110,7 +110,9 @@ def bank_rates(
     """``{method: (bank updates/s, core updates/s)}`` on ``scene``.
 
     The timed updates go round the methods (one update of each, ``repeats`` times), so a
-    slow phase of the machine costs every method alike and the cost ratios hold.
+    slow phase of the machine costs every method alike and the cost ratios hold. Each
+    round starts one method further on: the method that follows a slow one (pf's update
+    of ``N = 10⁴`` takes seconds and leaves the caches cold) is not always the same.
     """
     params = FilterParams(tracker_drift_px=drift)
     n = scene.ids.shape[0]
@@ -124,7 +126,8 @@ def bank_rates(
             banks[method].append(bank)
     times: dict[str, list[float]] = {m: [] for m in methods}
     for i in range(repeats):
-        for method in methods:
+        for k in range(len(methods)):
+            method = methods[(i + k) % len(methods)]
             z = scene.obs[1 + i % (len(scene.obs) - 1)]
             t0 = time.perf_counter()
             banks[method][i].update(scene.ids, z, K, scene.poses[1])

@@ -98,8 +98,9 @@ def rational_coefficients_into(
     np.multiply(z, step_denom, out=den)
     np.subtract(step_numer, den, out=den)
     np.divide(num, den, out=num)
-    np.minimum(num, 1.0, out=out)  # τ ≥ 1 (and +inf): 1; NaN stays NaN
-    bad = np.greater(out, 0.0)
-    np.logical_not(bad, out=bad)  # τ ≤ 0 or NaN (NaN compares False): 1
-    np.copyto(out, 1.0, where=bad)
+    np.fmin(num, 1.0, out=out)  # τ ≥ 1, +inf and NaN (fmin ignores it): 1
+    # τ ≤ 0 (−inf and −0.0 included): 1, as max(τ, 1.0); the others are max(τ, 0.0) = τ.
+    # Branch-free: a masked copy costs twice as much when the mask is half set.
+    np.less_equal(out, 0.0, out=num)
+    np.fmax(out, num, out=out)
     return out
