@@ -9,10 +9,11 @@ For each method of ``ratkf_cli.estimation.METHODS`` and each batch size ``N``: a
 camera, then updated with the images of a camera moving sideways (pixel noise 1 px, an
 odometry covariance, so the pose-noise term is computed too), with the tracker drift of
 ``ratkf run`` (0.2 px/image: a per-landmark pixel variance) and without it (0). The figure is
-``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls, taken
-round the methods so that a slow phase of the machine costs them alike (id
+``N / t`` for the best of ``--repeats`` timed ``LandmarkFilterBank.update`` calls (id
 lookup, gather, the vectorised update and the scatter back: what the pipeline pays per
-image), and for the bare :func:`ratkf_cli.estimation.update.batch_update` core.
+image), taken round the methods in a shuffled order so that a slow phase of the machine
+costs them alike (pf in rounds of its own), and for the bare
+:func:`ratkf_cli.estimation.update.batch_update` core.
 
 The reference is a per-landmark Python loop over filterpy's ``ExtendedKalmanFilter`` on
 the same data (``predict`` is not called: a static point), the loop everybody writes
@@ -48,6 +49,8 @@ K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
 #: every method the issue asks about; those not (yet) in METHODS are reported as missing
 WANTED = ("ekf", "rational", "ukf", "idp", "idp-rational", "pf")
 POSE_COV = np.diag([1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+#: methods timed in their own rounds, after the others (see :func:`bank_rates`)
+TIMED_APART = ("pf",)
 
 
 def pin_one_cpu() -> str:
@@ -110,9 +113,11 @@ def bank_rates(
     """``{method: (bank updates/s, core updates/s)}`` on ``scene``.
 
     The timed updates go round the methods (one update of each, ``repeats`` times), so a
-    slow phase of the machine costs every method alike and the cost ratios hold. Each
-    round starts one method further on: the method that follows a slow one (pf's update
-    of ``N = 10⁴`` takes seconds and leaves the caches cold) is not always the same.
+    slow phase of the machine costs every method alike and the cost ratios hold. The order
+    is shuffled at every round (fixed seed), so no method always follows the same one (what
+    ran before leaves the caches in its own state: 5-10 % on one update of ``N = 10⁴``).
+    The methods in :data:`TIMED_APART` go round after the others: a pf update of
+    ``N = 10⁴`` takes seconds and leaves the caches cold for whatever follows it.
     """
     params = FilterParams(tracker_drift_px=drift)
     n = scene.ids.shape[0]
@@ -125,13 +130,15 @@ def bank_rates(
             bank.update(scene.ids, scene.obs[0], K, scene.poses[0])  # warm: leaves the init state
             banks[method].append(bank)
     times: dict[str, list[float]] = {m: [] for m in methods}
-    for i in range(repeats):
-        for k in range(len(methods)):
-            method = methods[(i + k) % len(methods)]
-            z = scene.obs[1 + i % (len(scene.obs) - 1)]
-            t0 = time.perf_counter()
-            banks[method][i].update(scene.ids, z, K, scene.poses[1])
-            times[method].append(time.perf_counter() - t0)
+    rng = np.random.default_rng(0)
+    together = [m for m in methods if m not in TIMED_APART]
+    for group in (together, [m for m in methods if m in TIMED_APART]):
+        for i in range(repeats):
+            for method in rng.permutation(group).tolist():
+                z = scene.obs[1 + i % (len(scene.obs) - 1)]
+                t0 = time.perf_counter()
+                banks[method][i].update(scene.ids, z, K, scene.poses[1])
+                times[method].append(time.perf_counter() - t0)
     rates = {}
     for method in methods:
         core_s = float("nan")
