@@ -8,10 +8,11 @@ arithmetic (measured: about half the update time). The kernels therefore write i
 arrays from :func:`scratch` (``out=`` arithmetic), which are allocated once per thread
 and reused for every later call; only the arrays handed back to the caller are new.
 
-Every row of a work array starts on a cache line (:data:`ALIGNMENT` bytes). numpy's own
-arrays start where malloc puts them (16 bytes past a page for large ones), so every
-64-byte SIMD load of an AVX-512 loop straddles two cache lines; measured at ``M = 10⁴`` on
-a Xeon: an element-wise product 2-3x slower, the whole Cartesian update 5-15 % slower.
+The work arrays start on a cache line (:data:`ALIGNMENT` bytes), and so do their rows of
+4 KiB or more. numpy's own arrays start where malloc puts them (16 bytes past a page for
+large ones), so every 64-byte SIMD load of an AVX-512 loop straddles two cache lines;
+measured at ``M = 10⁴`` on a Xeon: a product of two rows 6.6 µs instead of 3.2 µs, the
+bank updates of every method 10-20 % slower.
 
 Batches are processed in chunks of at most :data:`CHUNK` landmarks, so the work arrays
 stay bounded (a few MB) whatever the batch size.
@@ -71,15 +72,15 @@ def scratch(key: str, rows: int, m: int, dtype: Any = np.float64) -> NDArray[Any
     return block if stride == m else block[:, :m]
 
 
+_PER_LINE: dict[Any, int] = {}
+
+
 def _per_line(dtype: Any) -> int:
     """Items of ``dtype`` in :data:`ALIGNMENT` bytes (cached per dtype as given)."""
     n = _PER_LINE.get(dtype)
     if n is None:
         n = _PER_LINE[dtype] = ALIGNMENT // np.dtype(dtype).itemsize
     return n
-
-
-_PER_LINE: dict[Any, int] = {}
 
 
 def _aligned_empty(n: int, dtype: Any, per_line: int) -> NDArray[Any]:
