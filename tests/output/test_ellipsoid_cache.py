@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mcap.reader import make_reader
 from numpy.typing import NDArray
 from output_helpers import STAMP_NS, make_frame, random_covariances, random_table
 from scipy.spatial.transform import Rotation
-from test_write_frame_bytes import ReferenceWriter
+from test_write_frame_bytes import ReferenceWriter, assert_written_as
 
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output import FrameOutput, MethodFrame, OutputWriter, messages
@@ -205,11 +204,4 @@ def test_writer_map_sequence_equals_the_rosbags_path(
     with OutputWriter(path, metadata={}) as writer:
         for frame in frames:
             writer.write_frame(frame)
-    with path.open("rb") as f:
-        written = [
-            (channel.topic, bytes(message.data))
-            for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False)
-        ]
-    assert [topic for topic, _ in written] == [topic for topic, _ in expected]
-    for (topic, data), (_, reference_data) in zip(written, expected, strict=True):
-        assert data == reference_data, topic
+    assert_written_as(path, expected)

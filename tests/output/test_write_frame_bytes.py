@@ -120,6 +120,18 @@ def _frames(rng: np.random.Generator) -> list[FrameOutput]:
     return [first, second, third]
 
 
+def assert_written_as(path: Path, expected: list[tuple[str, bytes]]) -> None:
+    """The MCAP at ``path`` holds exactly ``expected`` ``(topic, CDR bytes)``, in order."""
+    with path.open("rb") as f:
+        written = [
+            (channel.topic, bytes(message.data))
+            for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False)
+        ]
+    assert [topic for topic, _ in written] == [topic for topic, _ in expected]
+    for (topic, data), (_, reference_data) in zip(written, expected, strict=True):
+        assert data == reference_data, topic
+
+
 def test_write_frame_equals_the_rosbags_path(tmp_path: Path, rng: np.random.Generator) -> None:
     frames = _frames(rng)
     reference = ReferenceWriter()
@@ -129,11 +141,4 @@ def test_write_frame_equals_the_rosbags_path(tmp_path: Path, rng: np.random.Gene
         for frame in frames:
             writer.write_frame(frame)
         assert writer.nonfinite_dropped == reference.dropped
-    with path.open("rb") as f:
-        written = [
-            (channel.topic, bytes(message.data))
-            for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False)
-        ]
-    assert [topic for topic, _ in written] == [topic for topic, _ in expected]
-    for (topic, data), (_, reference_data) in zip(written, expected, strict=True):
-        assert data == reference_data, topic
+    assert_written_as(path, expected)
