@@ -17,8 +17,13 @@ costs them alike (pf in rounds of its own), and for the bare
 
 The reference is a per-landmark Python loop over filterpy's ``ExtendedKalmanFilter`` on
 the same data (``predict`` is not called: a static point), the loop everybody writes
-first. Ratios are measured in the same run, on one core (BLAS threads pinned to 1 before
-numpy loads; the process is pinned to one CPU when the OS allows it).
+first. A second reference, ``numpy-batched``, is the plain stacked numpy EKF on the same
+data (``(N, 3, 3)`` matmuls and ``np.linalg.inv`` of the ``(N, 2, 2)`` innovation
+covariances): the issue quotes both (about 37,000 and 1.7 million updates/s on its
+machine), so the two together say how fast this machine is. Neither reference computes
+the pose noise, the tracker drift, the rational step, the gate or the diagnostics that
+the banks do. Ratios are measured in the same run, on one core (BLAS threads pinned to 1
+before numpy loads; the process is pinned to one CPU when the OS allows it).
 """
 
 from __future__ import annotations
@@ -197,6 +202,43 @@ def filterpy_rate(scene: Scene, limit: int) -> float:
     return n / best_of(loop, 2)
 
 
+def numpy_batched_step(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, pose: CameraPose, sigma_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """One plain stacked numpy EKF update of ``N`` points (the issue's batched-matmul version).
+
+    Args:
+        x: ``(N, 3)`` prior means, world frame, m.
+        P: ``(N, 3, 3)`` prior covariances, m².
+        z: ``(N, 2)`` observed pixels.
+        pose: the camera (its covariance is not used).
+        sigma_px: pixel noise, px.
+
+    Returns:
+        ``(x⁺ (N, 3), P⁺ (N, 3, 3))``: ``H`` ``(N, 2, 3)``, ``S = H P Hᵀ + σ² I``,
+        ``G = P Hᵀ S⁻¹``, ``x + G (z − h)`` and ``P − G H P``, one numpy call per product on
+        the stacks.
+    """
+    KR = K @ pose.rotation_wc.T
+    p = (x - pose.center_w) @ KR.T
+    h = p[:, :2] / p[:, 2:3]
+    H = (KR[None, :2] - h[:, :, None] * KR[None, 2:3]) / p[:, 2, None, None]
+    PHt = P @ H.transpose(0, 2, 1)
+    G = PHt @ np.linalg.inv(H @ PHt + np.eye(2) * sigma_px**2)
+    return x + (G @ (z - h)[:, :, None])[:, :, 0], P - G @ (H @ P)
+
+
+def numpy_batched_rate(scene: Scene, repeats: int) -> float:
+    """Updates/s of :func:`numpy_batched_step` on the data of :func:`filterpy_rate`, all ``N``."""
+    params = FilterParams()
+    bank = make_filter("ekf", params)
+    bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
+    table = bank.table(scene.ids)
+    x, P, z = table.positions_xyz, table.covariances, scene.obs[1]
+    sigma = float(params.pixel_sigma_px)
+    return x.shape[0] / best_of(lambda: numpy_batched_step(x, P, z, scene.poses[1], sigma), repeats)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="100,1000,10000")
@@ -230,6 +272,9 @@ def main() -> None:
         ref = filterpy_rate(scene, args.filterpy_limit)
         results.setdefault("filterpy", {})[str(n)] = ref
         print(f"{'filterpy-loop':<14}{n:>7}{'0':>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
+        plain = numpy_batched_rate(scene, args.repeats)
+        results.setdefault("numpy-batched", {})[str(n)] = plain
+        print(f"{'numpy-batched':<14}{n:>7}{'0':>7}{plain:>14,.0f}{'':>14}{plain / ref:>12.1f}")
         for drift in drifts:
             rates = bank_rates(tuple(METHODS), scene, args.repeats, drift)
             for method in METHODS:
@@ -250,6 +295,15 @@ def main() -> None:
                         f"# {method}: {cost:.2f} x rational's cost per update at N={big}, "
                         f"drift {drift:g}"
                     )
+    if "rational" in results:
+        plain = results["numpy-batched"][big]
+        ref = results["filterpy"][big]
+        rate = results["rational"][big]
+        print(
+            f"# the issue's machine: filterpy 37,000/s, numpy-batched 1.7 M/s; this run: "
+            f"{ref:,.0f}/s and {plain / 1e6:.2f} M/s at N={big}; rational {rate / plain:.2f} x "
+            f"numpy-batched"
+        )
     if args.json:
         print(json.dumps(results, indent=1, sort_keys=True))
 

@@ -36,3 +36,35 @@ def test_pipeline_bare_loop_reads_every_image() -> None:
     assert images == 100
     assert seconds > 0
     assert bench.method_sets()[0] == ("rational",)
+
+
+def test_numpy_batched_reference_is_the_ekf_update() -> None:
+    """The plain stacked-numpy reference of filters.py computes what the ekf core does."""
+    import dataclasses
+
+    import numpy as np
+
+    from ratkf_cli.estimation import FilterParams, make_filter
+    from ratkf_cli.estimation.update import batch_update
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import filters as bench
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    scene = bench.Scene(200, frames=2, seed=3)
+    params = FilterParams(gate_nis=None)
+    bank = make_filter("ekf", params)
+    bank.initialize(scene.ids, scene.first_px, scene.first_px, bench.K, scene.first)
+    table = bank.table(scene.ids)
+    pose = dataclasses.replace(scene.poses[1], covariance=None)
+    x, P = bench.numpy_batched_step(
+        table.positions_xyz, table.covariances, scene.obs[1], pose, params.pixel_sigma_px
+    )
+    core = batch_update(
+        table.positions_xyz, table.covariances, scene.obs[1], bench.K, pose, params, rational=False
+    )
+    assert core.applied.all()
+    np.testing.assert_allclose(x, core.positions_xyz, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(P, core.covariances, rtol=1e-6, atol=1e-12)
+    assert not np.allclose(x, table.positions_xyz)  # the update moved the points
