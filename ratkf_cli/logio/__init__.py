@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import (
+    AttachmentRecord,
     ChannelInfo,
+    MetadataRecord,
     PoseSample,
     RawMessage,
     StaticTransform,
@@ -12,8 +14,10 @@ from ratkf_cli.logio.records import (
 )
 
 __all__ = [
+    "AttachmentRecord",
     "ChannelInfo",
     "Log",
+    "MetadataRecord",
     "PoseSample",
     "RawMessage",
     "StaticTransform",

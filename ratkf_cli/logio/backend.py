@@ -10,7 +10,13 @@ from typing import Any, Protocol
 from rosbags.typesys import Stores
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
+from ratkf_cli.logio.records import (
+    AttachmentRecord,
+    ChannelInfo,
+    MetadataRecord,
+    RawMessage,
+    TopicInfo,
+)
 
 __all__ = [
     "READ_LIBRARIES",
@@ -93,6 +99,16 @@ class LogBackend(Protocol):
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Raw messages in log-time order, optionally restricted to ``topics``."""
+        ...
+
+    def metadata_records(self) -> list[MetadataRecord]:
+        """The MCAP metadata records, in file order (every storage file of a rosbag2
+        directory in turn); ``[]`` for ROS 1 bags and sqlite3 rosbag2."""
+        ...
+
+    def attachments(self) -> Iterator[AttachmentRecord]:
+        """Stream the MCAP attachments, in file order (like :meth:`metadata_records`);
+        none for ROS 1 bags and sqlite3 rosbag2."""
         ...
 
     def decode(self, msg: RawMessage) -> Any:

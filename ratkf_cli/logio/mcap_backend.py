@@ -28,7 +28,8 @@ from ratkf_cli.logio.backend import (
     read_failure,
     ros2_type_name,
 )
-from ratkf_cli.logio.records import ChannelInfo, RawMessage
+from ratkf_cli.logio.mcap_records import iter_attachments, read_metadata
+from ratkf_cli.logio.records import AttachmentRecord, ChannelInfo, MetadataRecord, RawMessage
 
 __all__ = ["JsonMessage", "McapBackend", "is_plain_ros2_mcap"]
 
@@ -206,6 +207,22 @@ class McapBackend:
                 )
             )
         return out
+
+    def metadata_records(self) -> list[MetadataRecord]:
+        """The file's MCAP metadata records, in file order.
+
+        Raises:
+            LogReadError: a record cannot be read.
+        """
+        return read_metadata(self.path)
+
+    def attachments(self) -> Iterator[AttachmentRecord]:
+        """Stream the file's MCAP attachments, in file order.
+
+        Raises:
+            LogReadError: an attachment cannot be read.
+        """
+        return iter_attachments(self.path)
 
     # -- decoding -------------------------------------------------------------------------
     def _store(self, schema: Schema) -> Any:

@@ -3,7 +3,9 @@
 Like ``mcap recover``: the file is streamed record by record without its summary; a
 chunk whose CRC or compression is broken is skipped whole, and reading stops at the
 first record that cannot be read (a truncated or garbled tail). Every loss is reported
-with its byte range and log times, so no data disappears silently.
+with its byte range and log times, so no data disappears silently. Metadata records and
+attachments (outside the chunks) are read the same way, up to that first unreadable
+record.
 """
 
 from __future__ import annotations
@@ -14,13 +16,24 @@ from pathlib import Path
 from typing import IO
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import Ros1ToCdr, is_damaged_input_error
 from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
-from ratkf_cli.logio.records import RawMessage
+from ratkf_cli.logio.mcap_records import attachment_record, metadata_record
+from ratkf_cli.logio.records import AttachmentRecord, MetadataRecord, RawMessage
 
 __all__ = ["Loss", "RecoveringMcapBackend"]
 
@@ -56,6 +69,7 @@ class RecoveringMcapBackend(McapBackend):
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._counts: dict[int, int] = {}
+        self._metadata: list[MetadataRecord] = []
         self._count = self._start = self._end = 0
         self._profile = ""
         self._decoders = {}
@@ -133,6 +147,8 @@ class RecoveringMcapBackend(McapBackend):
                 self._schemas[record.id] = record
             elif isinstance(record, Channel) and scan:
                 self._channels[record.id] = record
+            elif isinstance(record, Metadata) and scan:
+                self._metadata.append(metadata_record(record))
             elif isinstance(record, Message):
                 last_ns = int(record.log_time)
                 yield record
@@ -166,6 +182,40 @@ class RecoveringMcapBackend(McapBackend):
                     yield message
             elif isinstance(record, (DataEnd, Footer)):
                 return
+
+    def metadata_records(self) -> list[MetadataRecord]:
+        """The readable metadata records, in file order (those after the first unreadable
+        record are lost, as reported in :attr:`losses`)."""
+        return list(self._metadata)
+
+    def attachments(self) -> Iterator[AttachmentRecord]:
+        """Stream the readable attachments, in file order (those after the first
+        unreadable record are lost, as reported in :attr:`losses`).
+
+        Raises:
+            LogReadError: the file cannot be opened again.
+        """
+        try:
+            stream: IO[bytes] = self.path.open("rb")
+        except OSError as err:
+            raise LogReadError(f"{self.path}: cannot read: {err.strerror}") from err
+        with stream:
+            records = StreamReader(
+                stream, emit_chunks=True, validate_crcs=False, record_size_limit=self._size
+            ).records
+            while True:
+                try:
+                    record = next(records)
+                except StopIteration:
+                    return
+                except Exception as err:
+                    if not is_damaged_input_error(err):
+                        raise
+                    return  # the damaged tail, reported by the scan at open
+                if isinstance(record, Attachment):
+                    yield attachment_record(record)
+                elif isinstance(record, (DataEnd, Footer)):
+                    return
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Stream the readable messages (``topics``: restrict to these)."""

@@ -19,7 +19,13 @@ from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import LogBackend, topics_from_channels
 from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
 from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
-from ratkf_cli.logio.records import ChannelInfo, RawMessage, TopicInfo
+from ratkf_cli.logio.records import (
+    AttachmentRecord,
+    ChannelInfo,
+    MetadataRecord,
+    RawMessage,
+    TopicInfo,
+)
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
@@ -145,6 +151,36 @@ class Log:
         """
         try:
             yield from self._backend.messages(topics)
+        except LogReadError as err:
+            if not self._corrupt_hint:
+                raise
+            raise LogReadError(f"{err}{self._corrupt_hint}") from err
+
+    def metadata_records(self) -> list[MetadataRecord]:
+        """The MCAP metadata records (name and string map), in file order; those of every
+        ``.mcap`` storage file of a rosbag2 directory in turn. ROS 1 bags and sqlite3
+        storage have none (``[]``).
+
+        Raises:
+            LogReadError: a record cannot be read (damaged file).
+        """
+        try:
+            return self._backend.metadata_records()
+        except LogReadError as err:
+            if not self._corrupt_hint:
+                raise
+            raise LogReadError(f"{err}{self._corrupt_hint}") from err
+
+    def attachments(self) -> Iterator[AttachmentRecord]:
+        """Stream the MCAP attachments (name, media type, times in ns, bytes), in file
+        order, like :meth:`metadata_records`. Reading them does not disturb a running
+        :meth:`messages` stream.
+
+        Raises:
+            LogReadError: an attachment cannot be read (damaged file).
+        """
+        try:
+            yield from self._backend.attachments()
         except LogReadError as err:
             if not self._corrupt_hint:
                 raise

@@ -7,7 +7,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ChannelInfo", "PoseSample", "RawMessage", "StaticTransform", "TopicInfo"]
+__all__ = [
+    "AttachmentRecord",
+    "ChannelInfo",
+    "MetadataRecord",
+    "PoseSample",
+    "RawMessage",
+    "StaticTransform",
+    "TopicInfo",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +88,38 @@ class RawMessage:
     channel_id: int = 0
     publish_time_ns: int | None = None
     sequence: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MetadataRecord:
+    """One MCAP metadata record of a log (ROS 1 bags and sqlite3 rosbag2 have none).
+
+    Attributes:
+        name: record name as stored (e.g. ``rosbag2``, ``ratkf``); names may repeat.
+        metadata: the record's string keys and values, as stored.
+    """
+
+    name: str
+    metadata: dict[str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentRecord:
+    """One MCAP attachment of a log (ROS 1 bags and sqlite3 rosbag2 have none).
+
+    Attributes:
+        name: attachment name as stored (e.g. ``calibration.yaml``).
+        media_type: media type as stored (e.g. ``text/yaml``; may be empty).
+        log_time_ns: time the attachment was recorded, nanoseconds.
+        create_time_ns: time the attachment was created, nanoseconds (0: unknown).
+        data: the attachment's bytes.
+    """
+
+    name: str
+    media_type: str
+    log_time_ns: int
+    create_time_ns: int
+    data: bytes
 
 
 @dataclass(frozen=True, slots=True, eq=False)

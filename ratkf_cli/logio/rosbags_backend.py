@@ -1,5 +1,10 @@
 """Backend over ``rosbags.highlevel.AnyReader``: ROS 1 bags, rosbag2 directories, bare
-``.db3`` and ros2-profile CDR MCAP files."""
+``.db3`` and ros2-profile CDR MCAP files.
+
+Metadata records and attachments, which AnyReader does not give, are read with the
+``mcap`` reader from the MCAP file itself or from each ``.mcap`` storage file a rosbag2
+directory's ``metadata.yaml`` lists; ROS 1 bags and sqlite3 storage have none.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +24,8 @@ from ratkf_cli.logio.backend import (
     read_failure,
     ros1_type_name,
 )
-from ratkf_cli.logio.records import ChannelInfo, RawMessage
+from ratkf_cli.logio.mcap_records import iter_attachments, read_metadata
+from ratkf_cli.logio.records import AttachmentRecord, ChannelInfo, MetadataRecord, RawMessage
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
 
@@ -79,6 +85,38 @@ class RosbagsBackend:
                         f"{path}: topic {conn.topic}: definition of {conn.msgtype} does not "
                         f"convert to ROS 2: {err}"
                     )
+        try:
+            self._mcap_files = self._storage_mcap_files()
+        except BaseException:
+            self._reader.close()
+            raise
+
+    def _storage_mcap_files(self) -> list[Path]:
+        """The MCAP files holding this log's metadata records and attachments."""
+        if not self._reader.is2:
+            return []
+        if not self.path.is_dir():
+            return [self.path] if self.path.suffix == ".mcap" else []
+        from ruamel.yaml import YAML
+
+        try:
+            info = YAML(typ="safe").load((self.path / "metadata.yaml").read_text())
+            bag = info["rosbag2_bagfile_information"]
+            if bag.get("storage_identifier") != "mcap":
+                return []
+            names = [Path(str(rel)).name for rel in bag.get("relative_file_paths") or []]
+        except Exception as err:  # rosbags has read it already; changed meanwhile?
+            if not is_damaged_input_error(err):
+                raise
+            raise LogReadError(f"{self.path}: cannot read metadata.yaml again: {err}") from err
+        compressed = [n for n in names if not n.endswith(".mcap")]
+        if compressed:
+            self._warnings.append(
+                f"{self.path}: metadata records and attachments of compressed storage files "
+                f"are not read ({', '.join(compressed)})"
+            )
+        # rosbag2 (like rosbags) resolves the storage files by name inside the directory
+        return [self.path / n for n in names if n.endswith(".mcap")]
 
     def close(self) -> None:
         """Release the underlying files."""
@@ -152,6 +190,25 @@ class RosbagsBackend:
                 )
             )
         return out
+
+    def metadata_records(self) -> list[MetadataRecord]:
+        """The MCAP metadata records, in file order, storage file by storage file
+        (``[]`` for ROS 1 bags and sqlite3 storage).
+
+        Raises:
+            LogReadError: a record cannot be read.
+        """
+        return [record for path in self._mcap_files for record in read_metadata(path)]
+
+    def attachments(self) -> Iterator[AttachmentRecord]:
+        """Stream the MCAP attachments, in file order, storage file by storage file
+        (none for ROS 1 bags and sqlite3 storage).
+
+        Raises:
+            LogReadError: an attachment cannot be read.
+        """
+        for path in self._mcap_files:
+            yield from iter_attachments(path)
 
     def schema_text(self, msgtype: str) -> str:
         """The ROS 2 ``.msg`` text of ``msgtype`` with its dependencies (ros2msg schema);
