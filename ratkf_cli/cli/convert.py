@@ -50,7 +50,9 @@ def convert(
     """Copy LOG (any log ratkf reads) into the MCAP file OUT, losslessly.
 
     Messages keep their bytes and channels their schemas and encodings (a ROS 1 bag
-    gives a ros1-profile MCAP); zstd chunks; written to OUT.partial, then renamed.
+    gives a ros1-profile MCAP); every MCAP metadata record and attachment is copied
+    (--topic, --start and --end select messages only); zstd chunks; written to
+    OUT.partial, then renamed.
     """
     config = ConvertConfig(log, out, tuple(topics), start, end, force)
     summary = run_convert(config)
@@ -61,10 +63,12 @@ def convert(
 
 
 def summary_text(summary: ConvertSummary) -> str:
-    """The end-of-convert report: messages and bytes per topic."""
+    """The end-of-convert report: messages and bytes per topic, attachments and metadata
+    records copied."""
     lines = [
         f"{summary.input_path} -> {summary.output_path} "
-        f"(profile {summary.profile or 'none'}, {summary.messages} messages)",
+        f"(profile {summary.profile or 'none'}, {summary.messages} messages, "
+        f"{summary.attachments} attachments, {summary.metadata} metadata records)",
         "",
         format_table(
             ("topic", "type", "encoding", "messages", "bytes"),

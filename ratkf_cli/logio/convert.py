@@ -3,7 +3,10 @@
 Every message keeps its bytes, every channel its schema as stored (name, encoding, data)
 and its message encoding: ROS 1 input stays ``ros1``/``ros1msg`` (profile ``ros1``), ROS 2
 input ``cdr``/``ros2msg`` (profile ``ros2``), protobuf and JSON as they are (no profile
-when encodings are mixed). zstd chunks; written to ``OUT.partial`` and renamed on success.
+when encodings are mixed). Every MCAP metadata record and attachment of the input (of each
+storage file of a rosbag2 directory) is copied as stored, whatever the topic and time
+selection, which selects messages only. zstd chunks; written to ``OUT.partial`` and
+renamed on success.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ _NS = 1_000_000_000
 @dataclass(frozen=True, slots=True)
 class ConvertConfig:
     """What :func:`convert` copies where.
+
+    ``topics``, ``start_s`` and ``end_s`` select messages only: every metadata record and
+    attachment of the input is copied whatever they say.
 
     Attributes:
         input_path: any log :func:`ratkf_cli.logio.open_log` reads.
@@ -74,12 +80,24 @@ class TopicCopy:
 
 @dataclass(slots=True)
 class ConvertSummary:
-    """What :func:`convert` wrote."""
+    """What :func:`convert` wrote.
+
+    Attributes:
+        input_path: the input log.
+        output_path: the MCAP file written.
+        profile: the output's MCAP profile (``ros1``, ``ros2`` or ``""``).
+        messages: messages copied.
+        attachments: MCAP attachments copied (all of the input's).
+        metadata: MCAP metadata records copied (all of the input's).
+        topics: messages and bytes per copied topic, sorted by topic.
+    """
 
     input_path: str
     output_path: str
     profile: str
     messages: int = 0
+    attachments: int = 0
+    metadata: int = 0
     topics: list[TopicCopy] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, object]:
@@ -89,6 +107,8 @@ class ConvertSummary:
             "output": self.output_path,
             "profile": self.profile,
             "messages": self.messages,
+            "attachments": self.attachments,
+            "metadata": self.metadata,
             "topics": [
                 {
                     "topic": t.topic,
@@ -114,8 +134,10 @@ def _profile(channels: list[ChannelInfo]) -> str:
 def convert(config: ConvertConfig) -> ConvertSummary:
     """Copy ``config.input_path`` into the MCAP ``config.output_path``, losslessly.
 
+    The selected messages, and every metadata record and attachment of the input.
+
     Returns:
-        Messages and bytes per topic written.
+        Messages and bytes per topic written, attachments and metadata records copied.
 
     Raises:
         LogReadError: the input cannot be read; ConfigError: a ``--topic`` not in the
@@ -156,6 +178,18 @@ def convert(config: ConvertConfig) -> ConvertSummary:
                     stream, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD
                 )
                 writer.start(profile=summary.profile, library=f"ratkf {__version__} convert")
+                for record in log.metadata_records():
+                    writer.add_metadata(record.name, dict(record.metadata))
+                    summary.metadata += 1
+                for attachment in log.attachments():
+                    writer.add_attachment(
+                        create_time=attachment.create_time_ns,
+                        log_time=attachment.log_time_ns,
+                        name=attachment.name,
+                        media_type=attachment.media_type,
+                        data=attachment.data,
+                    )
+                    summary.attachments += 1
                 ids = _register(writer, channels)
                 sequences: dict[int, int] = {}
                 wanted = list(config.topics) or None

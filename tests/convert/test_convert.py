@@ -1,10 +1,14 @@
 """``ratkf convert``: lossless copies that rosbags and mcap-ros2-support both read (issue 3,
-Done-when 5), ROS 1 kept as ros1, protobuf kept as protobuf, atomic write."""
+Done-when 5), ROS 1 kept as ros1, protobuf kept as protobuf, atomic write, every MCAP
+metadata record and attachment kept."""
 
 from __future__ import annotations
 
+import json
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -14,6 +18,7 @@ from rosbags.highlevel import AnyReader
 
 from ratkf_cli.cli import main
 from ratkf_cli.logio import open_log
+from ratkf_cli.logio.convert import ConvertConfig, convert
 from ratkf_cli.simulate import CorridorScenario, SimulateConfig, simulate
 
 EXTERNAL = Path(__file__).resolve().parents[2].parent / "shared" / "external_logs"
@@ -128,3 +133,60 @@ def test_refuses_existing_output_and_unknown_topic_in_one_line(
     assert out.read_bytes() == b"keep" and not Path(f"{out}.partial").exists()
     _convert(src, out, "--force")
     assert out.read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+METADATA = [
+    ("calibration", {"camera": "left", "fx": "480.0"}),
+    ("ratkf", {"config": "{}"}),  # convert copies every record, whatever its name
+    ("empty", {}),
+]
+ATTACHMENTS = [
+    ("calib.yaml", "text/yaml", 1_700_000_000_000_000_001, 1_600_000_000_000_000_002, b"fx: 1\n"),
+    ("blob.bin", "", 2**63 + 7, 0, bytes(range(256)) * 3),
+]
+
+
+def test_metadata_and_attachments_are_copied_whatever_the_selection(
+    sample_log: Path,
+    tmp_path: Path,
+    mcap_with_extras: Callable[..., Path],
+    read_mcap_records: Callable[[Path], tuple[list[Any], list[Any]]],
+) -> None:
+    src = mcap_with_extras(sample_log, tmp_path / "in.mcap", METADATA, ATTACHMENTS)
+    metadata, attachments = read_mcap_records(src)
+    assert len(metadata) == 4 and attachments == ATTACHMENTS  # ratkf.simulate first
+    for args in ([], ["--topic", "/odom", "--start", "1", "--end", "2"]):
+        out = tmp_path / f"out{len(args)}.mcap"
+        result = CliRunner().invoke(main, ["convert", str(src), str(out), *args])
+        assert result.exit_code == 0, result.output
+        assert result.output.splitlines()[0].endswith(
+            " messages, 2 attachments, 4 metadata records)"
+        )
+        assert read_mcap_records(out) == (metadata, attachments)
+    result = CliRunner().invoke(main, ["convert", str(src), str(out), "--force", "--json"])
+    data = json.loads(result.output)
+    assert (data["attachments"], data["metadata"], data["messages"]) == (2, 4, 701)
+
+
+def test_logs_without_records_copy_none(ros2_inputs: list[Path], tmp_path: Path) -> None:
+    out = tmp_path / "db3.mcap"
+    summary = convert(ConvertConfig(ros2_inputs[0], out))  # sqlite3 storage
+    assert (summary.attachments, summary.metadata) == (0, 0)
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        assert list(reader.iter_metadata()) == [] and list(reader.iter_attachments()) == []
+
+
+def test_reductstore_demo_keeps_its_two_metadata_records(
+    tmp_path: Path, read_mcap_records: Callable[[Path], tuple[list[Any], list[Any]]]
+) -> None:
+    src = EXTERNAL / "reductstore_demo.mcap"
+    if not src.exists():
+        pytest.skip(f"{EXTERNAL} is absent")
+    out = tmp_path / "demo.mcap"
+    summary = convert(ConvertConfig(src, out, topics=("/nissan/vehicle_speed",)))
+    metadata, attachments = read_mcap_records(src)
+    assert [name for name, _m in metadata] == ["rosbag2", "rosbag2"]
+    assert (summary.metadata, summary.attachments) == (2, 0)
+    assert read_mcap_records(out) == (metadata, attachments)
+    assert summary.to_dict()["metadata"] == 2 and summary.messages == 470
