@@ -86,7 +86,8 @@ class RunConfig:
         extrinsics: ``(x, y, z, qx, qy, qz, qw)`` pose-child ``<-`` camera optical frame,
             or ``None`` to use ``/tf_static``.
         map_every: write the full map every this many processed images (and after the last).
-        copy_input: copy every input topic into the output.
+        copy_input: copy every input topic, MCAP metadata record and attachment into the
+            output.
         force: overwrite an existing output.
         max_pose_gap_s: largest gap between poses to interpolate across, seconds.
         pose_sigma: ``(position m, rotation deg)`` std devs replacing the pose source's

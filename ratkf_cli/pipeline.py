@@ -41,6 +41,7 @@ from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.logio.topics import TopicSelection, select_topics
 from ratkf_cli.output.writer import (
+    METADATA_NAME,
     FrameOutput,
     MethodFrame,
     OutputWriter,
@@ -96,7 +97,11 @@ class MethodSummary:
 
 @dataclass(slots=True)
 class RunSummary:
-    """What a run did; printed as a table by the CLI and as ``--json``."""
+    """What a run did; printed as a table by the CLI and as ``--json``.
+
+    ``messages_copied``, ``attachments_copied`` and ``metadata_copied`` count the input
+    messages, MCAP attachments and MCAP metadata records copied into the output.
+    """
 
     input_path: str
     output_path: str
@@ -104,6 +109,8 @@ class RunSummary:
     images_total: int = 0
     images_processed: int = 0
     messages_copied: int = 0
+    attachments_copied: int = 0
+    metadata_copied: int = 0
     skipped: Counter[str] = field(default_factory=Counter)
     first_skip: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -111,7 +118,8 @@ class RunSummary:
     elapsed_s: float = 0.0
 
     def skip(self, reason: str, detail: str) -> None:
-        """Count one skipped message; the first of each reason keeps its detail."""
+        """Count one skipped message (or input record); the first of each reason keeps
+        its detail."""
         self.skipped[reason] += 1
         self.first_skip.setdefault(reason, detail)
 
@@ -124,6 +132,8 @@ class RunSummary:
             "images_total": self.images_total,
             "images_processed": self.images_processed,
             "messages_copied": self.messages_copied,
+            "attachments_copied": self.attachments_copied,
+            "metadata_copied": self.metadata_copied,
             "skipped": dict(sorted(self.skipped.items())),
             "first_skip": dict(sorted(self.first_skip.items())),
             "warnings": list(self.warnings),
@@ -404,6 +414,29 @@ class _Run:
             totals.diverged = bank.diverged_total
 
     # -- copying --------------------------------------------------------------------------
+    def copy_records(self) -> None:
+        """Copy the input's MCAP metadata records and attachments as stored."""
+        for record in self.log.metadata_records():
+            if record.name == METADATA_NAME:
+                # an earlier ratkf output as input: a second record would clash with this
+                # run's own (readers take the "ratkf" record as this run's configuration)
+                self.summary.skip(
+                    "not_copied_ratkf_metadata",
+                    f"metadata record {record.name!r}: input holds ratkf output",
+                )
+                continue
+            self.writer.copy_metadata(record.name, record.metadata)
+            self.summary.metadata_copied += 1
+        for attachment in self.log.attachments():
+            self.writer.copy_attachment(
+                attachment.name,
+                attachment.media_type,
+                attachment.data,
+                attachment.log_time_ns,
+                attachment.create_time_ns,
+            )
+            self.summary.attachments_copied += 1
+
     def copy(self, raw: RawMessage) -> None:
         if is_output_topic(raw.topic):
             # an earlier ratkf output as input: its results would mix with this run's
@@ -525,6 +558,8 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
                     handlers[topics.camera_info_topic] = state.on_camera_info
                 start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
                 wanted = None if config.copy_input else topics.all_topics
+                if config.copy_input:
+                    state.copy_records()
                 for raw in log.messages(wanted):
                     if config.copy_input:
                         state.copy(raw)

@@ -85,12 +85,17 @@ def test_every_topic_decodes_independently_with_contract_schema_names(corridor_r
         assert {c.topic for c in reader.connections} == set(EXPECTED_TYPES)
 
 
-def test_metadata_records_the_configuration(corridor_run: Path) -> None:
+def test_metadata_records_the_configuration(corridor_run: Path, sample_log: Path) -> None:
     with corridor_run.open("rb") as f:
         records = list(make_reader(f).iter_metadata())
     meta = {r.name: r.metadata for r in records}
     assert '"init_depth_m": 10.0' in meta["ratkf"]["config"]
     assert meta["ratkf"]["ratkf_version"]
+    # the input's own metadata record is copied after the run's
+    with sample_log.open("rb") as f:
+        (simulated,) = list(make_reader(f).iter_metadata())
+    assert [r.name for r in records] == ["ratkf", "ratkf.simulate"]
+    assert records[1].metadata == simulated.metadata
 
 
 def _final_map(topics: dict[str, list[object]], method: str) -> dict[str, np.ndarray]:

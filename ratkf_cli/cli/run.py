@@ -137,7 +137,11 @@ Examples:
     help="A damaged log: stop with an error, or (bare MCAP) read what is readable and "
     "report the lost bytes and chunks in the summary.",
 )
-@click.option("--no-copy-input", is_flag=True, help="Do not copy the input topics.")
+@click.option(
+    "--no-copy-input",
+    is_flag=True,
+    help="Do not copy the input topics, MCAP metadata records and attachments.",
+)
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
@@ -290,6 +294,10 @@ def summary_text(summary: RunSummary) -> str:
     lines.append(
         f"images {summary.images_processed}/{summary.images_total} processed, "
         f"{summary.messages_copied} messages copied, {summary.elapsed_s:.1f} s"
+    )
+    lines.append(
+        f"input records copied: {summary.metadata_copied} metadata, "
+        f"{summary.attachments_copied} attachments"
     )
     rows = [
         (m.method, m.landmarks, m.updates, m.corrected, m.rejected, m.diverged, m.mean_r)

@@ -1,5 +1,9 @@
 """The output log: a ROS 2 MCAP (``ros2msg`` schemas, CDR messages, zstd chunks).
 
+Input metadata records and attachments are copied as stored
+(:meth:`OutputWriter.copy_metadata`, :meth:`OutputWriter.copy_attachment`), except a
+metadata record named :data:`METADATA_NAME`, the name of the run's own record.
+
 The writer writes to ``OUT.partial`` and renames it to ``OUT`` in :meth:`OutputWriter.close`;
 on any error (or :meth:`OutputWriter.abort`) the partial file is removed, so a failed
 run never leaves a half-written ``OUT``. The topics and messages are the output contract
@@ -323,6 +327,66 @@ class OutputWriter:
         with self._writing(topic):
             channel_id = self._channel(topic, msgtype, schema_text)
             self._add(channel_id, int(log_time_ns), bytes(data), int(publish), topic)
+
+    def copy_metadata(self, name: str, metadata: Mapping[str, str]) -> None:
+        """Copy one MCAP metadata record of the input, as stored.
+
+        Args:
+            name: record name; not :data:`METADATA_NAME`, which is this run's own record.
+            metadata: its string keys and values.
+
+        Raises:
+            LogWriteError: the name is :data:`METADATA_NAME`, or the write fails (the
+                output is then aborted).
+            TypeError: a key or value is not a ``str``.
+        """
+        if name == METADATA_NAME:
+            raise LogWriteError(
+                f"{self._path}: input metadata record {name!r} would clash with the run's "
+                "own record and cannot be copied"
+            )
+        record = dict(metadata)
+        for key, value in record.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise TypeError(f"metadata must map str to str, got {key!r}: {value!r}")
+        writer, _file = self._open_parts()
+        with self._writing(f"metadata {name!r}"):
+            self._worker().call(writer.add_metadata, name, record)
+
+    def copy_attachment(
+        self, name: str, media_type: str, data: bytes, log_time_ns: int, create_time_ns: int
+    ) -> None:
+        """Copy one MCAP attachment of the input, as stored.
+
+        Args:
+            name: attachment name, e.g. ``"calibration.yaml"``.
+            media_type: media type, e.g. ``"text/yaml"`` (may be empty).
+            data: its bytes.
+            log_time_ns: time it was recorded, ns.
+            create_time_ns: time it was created, ns (0: unknown).
+
+        Raises:
+            LogWriteError: a time is out of ``uint64`` range, or the write fails (the
+                output is then aborted).
+        """
+        for what, value in (("log_time", log_time_ns), ("create_time", create_time_ns)):
+            if not 0 <= int(value) < 2**64:
+                raise LogWriteError(
+                    f"{self._path}: attachment {name!r}: {what} {value!r} ns out of range"
+                )
+        writer, _file = self._open_parts()
+        payload, what = bytes(data), f"attachment {name!r}"
+        with self._writing(what):
+            self._worker().submit(
+                writer.add_attachment,
+                nbytes=len(payload),
+                label=what,
+                create_time=int(create_time_ns),
+                log_time=int(log_time_ns),
+                name=name,
+                media_type=media_type,
+                data=payload,
+            )
 
     def write_frame(self, frame: FrameOutput) -> None:
         """Write every output message of one image (see ``formats/README.md``).
