@@ -17,13 +17,17 @@ costs them alike (pf in rounds of its own), and for the bare
 
 The reference is a per-landmark Python loop over filterpy's ``ExtendedKalmanFilter`` on
 the same data (``predict`` is not called: a static point), the loop everybody writes
-first. A second reference, ``numpy-batched``, is the plain stacked numpy EKF on the same
-data (``(N, 3, 3)`` matmuls and ``np.linalg.inv`` of the ``(N, 2, 2)`` innovation
-covariances): the issue quotes both (about 37,000 and 1.7 million updates/s on its
-machine), so the two together say how fast this machine is. Neither reference computes
-the pose noise, the tracker drift, the rational step, the gate or the diagnostics that
-the banks do. Ratios are measured in the same run, on one core (BLAS threads pinned to 1
-before numpy loads; the process is pinned to one CPU when the OS allows it).
+first (its first ``--filterpy-limit`` points). A second reference, ``numpy-batched``, is
+the plain stacked numpy EKF on the same data (``(N, 3, 3)`` matmuls and ``np.linalg.inv``
+of the ``(N, 2, 2)`` innovation covariances). The issue quotes both (about 37,000 and
+1.7 million updates/s on its machine), so together they say how fast this machine is.
+Neither computes the pose noise, the tracker drift, the rational step, the gate or the
+diagnostics that the banks do.
+
+Ratios are measured in the same run, on one core (BLAS threads pinned to 1 before numpy
+loads; the process is pinned to one CPU when the OS allows it). The references are timed
+in the same shuffled rounds as the banks; a reference row's drift is that of the rounds
+it was timed in (it models white pixel noise only).
 """
 
 from __future__ import annotations
@@ -103,26 +107,27 @@ class Scene:
         self.obs = [project(self.truth, p) + rng.normal(0.0, 1.0, (n, 2)) for p in self.poses]
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+#: A timed call and the number of landmark updates it does.
+Timed = tuple[Callable[[], object], int]
 
 
 def bank_rates(
-    methods: tuple[str, ...], scene: Scene, repeats: int, drift: float
+    methods: tuple[str, ...],
+    scene: Scene,
+    repeats: int,
+    drift: float,
+    references: dict[str, Timed],
 ) -> dict[str, tuple[float, float]]:
-    """``{method: (bank updates/s, core updates/s)}`` on ``scene``.
+    """``{name: (updates/s, core updates/s)}`` of the methods and the references on ``scene``.
 
-    The timed updates go round the methods (one update of each, ``repeats`` times), so a
-    slow phase of the machine costs every method alike and the cost ratios hold. The order
-    is shuffled at every round (fixed seed), so no method always follows the same one (what
-    ran before leaves the caches in its own state: 5-10 % on one update of ``N = 10⁴``).
-    The methods in :data:`TIMED_APART` go round after the others: a pf update of
-    ``N = 10⁴`` takes seconds and leaves the caches cold for whatever follows it.
+    The timed calls go round the methods, the Cartesian core (``batch_update``, for ekf and
+    rational) and the ``references`` (one call of each, ``repeats`` times), so a slow phase
+    of the machine costs them alike and the ratios hold. The order is shuffled at every
+    round (fixed seed), so no call always follows the same one (what ran before leaves the
+    caches in its own state: 5-10 % on one update of ``N = 10⁴``). The methods in
+    :data:`TIMED_APART` go round after the others: a pf update of ``N = 10⁴`` takes seconds
+    and leaves the caches cold for whatever follows it. The core rate is NaN for the other
+    methods and the references.
     """
     params = FilterParams(tracker_drift_px=drift)
     n = scene.ids.shape[0]
@@ -134,34 +139,46 @@ def bank_rates(
             bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
             bank.update(scene.ids, scene.obs[0], K, scene.poses[0])  # warm: leaves the init state
             banks[method].append(bank)
-    times: dict[str, list[float]] = {m: [] for m in methods}
-    rng = np.random.default_rng(0)
-    together = [m for m in methods if m not in TIMED_APART]
-    for group in (together, [m for m in methods if m in TIMED_APART]):
-        for i in range(repeats):
-            for method in rng.permutation(group).tolist():
-                z = scene.obs[1 + i % (len(scene.obs) - 1)]
-                t0 = time.perf_counter()
-                banks[method][i].update(scene.ids, z, K, scene.poses[1])
-                times[method].append(time.perf_counter() - t0)
-    rates = {}
+    calls: dict[str, Callable[[int], object]] = {}
+    counts: dict[str, int] = {}
     for method in methods:
-        core_s = float("nan")
+        calls[method] = lambda i, m=method: banks[m][i].update(
+            scene.ids, scene.obs[1 + i % (len(scene.obs) - 1)], K, scene.poses[1]
+        )
+        counts[method] = n
         if method in ("ekf", "rational"):  # the Cartesian core shared by both
             table = banks[method][0].table(scene.ids)
-            x, P = table.positions_xyz, table.covariances
-            core_s = best_of(
-                lambda x=x, P=P, m=method: batch_update(
-                    x, P, scene.obs[2], K, scene.poses[2], params, rational=m == "rational"
-                ),
-                repeats,
+            calls[f"{method}-core"] = lambda i, t=table, m=method: batch_update(
+                t.positions_xyz,
+                t.covariances,
+                scene.obs[2],
+                K,
+                scene.poses[2],
+                params,
+                rational=m == "rational",
             )
-        rates[method] = (n / min(times[method]), n / core_s)
-    return rates
+            counts[f"{method}-core"] = n
+    for name, (fn, count) in references.items():
+        calls[name] = lambda i, fn=fn: fn()
+        counts[name] = count
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    rng = np.random.default_rng(0)
+    apart = [m for m in methods if m in TIMED_APART]
+    for group in ([name for name in calls if name not in apart], apart):
+        for i in range(repeats):
+            for name in rng.permutation(group).tolist():
+                t0 = time.perf_counter()
+                calls[name](i)
+                times[name].append(time.perf_counter() - t0)
+    rate = {name: counts[name] / min(t) for name, t in times.items()}
+    return {
+        name: (rate[name], rate.get(f"{name}-core", float("nan")))
+        for name in (*methods, *references)
+    }
 
 
-def filterpy_rate(scene: Scene, limit: int) -> float:
-    """Updates/s of a per-landmark loop over filterpy's ExtendedKalmanFilter."""
+def filterpy_loop(scene: Scene, limit: int) -> Timed:
+    """A per-landmark loop over filterpy's ExtendedKalmanFilter on the first ``limit`` points."""
     from filterpy.kalman import ExtendedKalmanFilter
 
     pose = scene.poses[1]
@@ -199,7 +216,7 @@ def filterpy_rate(scene: Scene, limit: int) -> float:
                 lambda x: hx(x.ravel()).reshape(2, 1),
             )
 
-    return n / best_of(loop, 2)
+    return loop, n
 
 
 def numpy_batched_step(
@@ -228,15 +245,15 @@ def numpy_batched_step(
     return x + (G @ (z - h)[:, :, None])[:, :, 0], P - G @ (H @ P)
 
 
-def numpy_batched_rate(scene: Scene, repeats: int) -> float:
-    """Updates/s of :func:`numpy_batched_step` on the data of :func:`filterpy_rate`, all ``N``."""
+def numpy_batched_call(scene: Scene) -> Timed:
+    """:func:`numpy_batched_step` on the data of :func:`filterpy_loop`, all ``N`` points."""
     params = FilterParams()
     bank = make_filter("ekf", params)
     bank.initialize(scene.ids, scene.first_px, scene.first_px, K, scene.first)
     table = bank.table(scene.ids)
     x, P, z = table.positions_xyz, table.covariances, scene.obs[1]
     sigma = float(params.pixel_sigma_px)
-    return x.shape[0] / best_of(lambda: numpy_batched_step(x, P, z, scene.poses[1], sigma), repeats)
+    return (lambda: numpy_batched_step(x, P, z, scene.poses[1], sigma)), x.shape[0]
 
 
 def main() -> None:
@@ -269,21 +286,22 @@ def main() -> None:
     )
     for n in sizes:
         scene = Scene(n, frames=args.repeats + 2)
-        ref = filterpy_rate(scene, args.filterpy_limit)
-        results.setdefault("filterpy", {})[str(n)] = ref
-        print(f"{'filterpy-loop':<14}{n:>7}{'0':>7}{ref:>14,.0f}{'':>14}{1.0:>12.1f}")
-        plain = numpy_batched_rate(scene, args.repeats)
-        results.setdefault("numpy-batched", {})[str(n)] = plain
-        print(f"{'numpy-batched':<14}{n:>7}{'0':>7}{plain:>14,.0f}{'':>14}{plain / ref:>12.1f}")
+        references = {
+            "filterpy": filterpy_loop(scene, args.filterpy_limit),
+            "numpy-batched": numpy_batched_call(scene),
+        }
         for drift in drifts:
-            rates = bank_rates(tuple(METHODS), scene, args.repeats, drift)
-            for method in METHODS:
-                rate, core = rates[method]
-                key = method if drift == drifts[0] else f"{method}@drift={drift:g}"
+            rates = bank_rates(tuple(METHODS), scene, args.repeats, drift, references)
+            ref = rates["filterpy"][0]
+            for name in (*references, *METHODS):
+                rate, core = rates[name]
+                key = name if drift == drifts[0] else f"{name}@drift={drift:g}"
                 results.setdefault(key, {})[str(n)] = rate
-                results.setdefault(f"{key}-core", {})[str(n)] = core
+                if name in METHODS:
+                    results.setdefault(f"{key}-core", {})[str(n)] = core
+                label = "filterpy-loop" if name == "filterpy" else name
                 core_txt = f"{core:>14,.0f}" if np.isfinite(core) else f"{'':>14}"
-                print(f"{method:<14}{n:>7}{drift:>7g}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
+                print(f"{label:<14}{n:>7}{drift:>7g}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
     big = str(max(sizes))
     if "rational" in results:
         for drift in drifts:
@@ -295,15 +313,13 @@ def main() -> None:
                         f"# {method}: {cost:.2f} x rational's cost per update at N={big}, "
                         f"drift {drift:g}"
                     )
-    if "rational" in results:
-        plain = results["numpy-batched"][big]
-        ref = results["filterpy"][big]
-        rate = results["rational"][big]
-        print(
-            f"# the issue's machine: filterpy 37,000/s, numpy-batched 1.7 M/s; this run: "
-            f"{ref:,.0f}/s and {plain / 1e6:.2f} M/s at N={big}; rational {rate / plain:.2f} x "
-            f"numpy-batched"
-        )
+            ref, plain = results[f"filterpy{sfx}"][big], results[f"numpy-batched{sfx}"][big]
+            rate = results[f"rational{sfx}"][big]
+            print(
+                f"# rounds at drift {drift:g}, N={big}: filterpy {ref:,.0f}/s and numpy-batched "
+                f"{plain / 1e6:.2f} M/s (the issue's machine: 37,000/s and 1.7 M/s); rational "
+                f"{rate / ref:.0f} x filterpy, {rate / plain:.2f} x numpy-batched"
+            )
     if args.json:
         print(json.dumps(results, indent=1, sort_keys=True))
 

@@ -22,6 +22,7 @@ def test_filters_script_prints_every_method_and_filterpy() -> None:
 
     out = _run("benchmarks/filters.py", "--sizes", "50", "--repeats", "2", "--filterpy-limit", "20")
     assert "filterpy-loop" in out
+    assert "\nnumpy-batched " in out
     for method in METHODS:
         assert f"\n{method} " in out
 
