@@ -27,7 +27,9 @@ diagnostics that the banks do.
 Ratios are measured in the same run, on one core (BLAS threads pinned to 1 before numpy
 loads; the process is pinned to one CPU when the OS allows it). The references are timed
 in the same shuffled rounds as the banks; a reference row's drift is that of the rounds
-it was timed in (it models white pixel noise only).
+it was timed in (it models white pixel noise only). The rates are those of the best round;
+``x filterpy`` and the cost ratios to rational are medians over the rounds of the ratio
+within each round (a slow phase of the machine then costs both sides of a ratio alike).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -111,14 +114,39 @@ class Scene:
 Timed = tuple[Callable[[], object], int]
 
 
+@dataclass(frozen=True)
+class Timing:
+    """What :func:`bank_rates` measured of one method or reference.
+
+    Attributes:
+        rate: landmark updates/s of the best round.
+        core: updates/s of the best round of the bare ``batch_update`` core (NaN when not
+            timed).
+        per_update_s: seconds per landmark update in each round, in round order.
+        apart: timed in rounds of its own (:data:`TIMED_APART`).
+    """
+
+    rate: float
+    core: float
+    per_update_s: list[float]
+    apart: bool
+
+    def times_faster_than(self, ref: Timing) -> float:
+        """How many times faster than ``ref``: the median over the rounds of the ratio in
+        the same round (the best rates' ratio when the two were not timed together)."""
+        if self.apart or ref.apart:
+            return self.rate / ref.rate
+        return float(np.median(np.divide(ref.per_update_s, self.per_update_s)))
+
+
 def bank_rates(
     methods: tuple[str, ...],
     scene: Scene,
     repeats: int,
     drift: float,
     references: dict[str, Timed],
-) -> dict[str, tuple[float, float]]:
-    """``{name: (updates/s, core updates/s)}`` of the methods and the references on ``scene``.
+) -> dict[str, Timing]:
+    """The :class:`Timing` of every method and reference on ``scene``, by name.
 
     The timed calls go round the methods, the Cartesian core (``batch_update``, for ekf and
     rational) and the ``references`` (one call of each, ``repeats`` times), so a slow phase
@@ -170,9 +198,14 @@ def bank_rates(
                 t0 = time.perf_counter()
                 calls[name](i)
                 times[name].append(time.perf_counter() - t0)
-    rate = {name: counts[name] / min(t) for name, t in times.items()}
+    nan = float("nan")
     return {
-        name: (rate[name], rate.get(f"{name}-core", float("nan")))
+        name: Timing(
+            rate=counts[name] / min(times[name]),
+            core=counts[name] / min(times[f"{name}-core"]) if f"{name}-core" in times else nan,
+            per_update_s=[t / counts[name] for t in times[name]],
+            apart=name in apart,
+        )
         for name in (*methods, *references)
     }
 
@@ -284,6 +317,7 @@ def main() -> None:
     print(
         f"{'method':<14}{'N':>7}{'drift':>7}{'bank upd/s':>14}{'core upd/s':>14}{'x filterpy':>12}"
     )
+    largest: dict[float, dict[str, Timing]] = {}  # per drift, at the largest N
     for n in sizes:
         scene = Scene(n, frames=args.repeats + 2)
         references = {
@@ -291,34 +325,41 @@ def main() -> None:
             "numpy-batched": numpy_batched_call(scene),
         }
         for drift in drifts:
-            rates = bank_rates(tuple(METHODS), scene, args.repeats, drift, references)
-            ref = rates["filterpy"][0]
+            timings = bank_rates(tuple(METHODS), scene, args.repeats, drift, references)
+            if n == max(sizes):
+                largest[drift] = timings
+            ref = timings["filterpy"]
             for name in (*references, *METHODS):
-                rate, core = rates[name]
+                timing = timings[name]
                 key = name if drift == drifts[0] else f"{name}@drift={drift:g}"
-                results.setdefault(key, {})[str(n)] = rate
+                results.setdefault(key, {})[str(n)] = timing.rate
+                times = timing.times_faster_than(ref)
+                results.setdefault(f"{key}-x-filterpy", {})[str(n)] = times
                 if name in METHODS:
-                    results.setdefault(f"{key}-core", {})[str(n)] = core
+                    results.setdefault(f"{key}-core", {})[str(n)] = timing.core
                 label = "filterpy-loop" if name == "filterpy" else name
+                core = timing.core
                 core_txt = f"{core:>14,.0f}" if np.isfinite(core) else f"{'':>14}"
-                print(f"{label:<14}{n:>7}{drift:>7g}{rate:>14,.0f}{core_txt}{rate / ref:>12.1f}")
+                print(f"{label:<14}{n:>7}{drift:>7g}{timing.rate:>14,.0f}{core_txt}{times:>12.1f}")
     big = str(max(sizes))
     if "rational" in results:
         for drift in drifts:
             sfx = "" if drift == drifts[0] else f"@drift={drift:g}"
             for method in METHODS:
                 if method != "rational":
-                    cost = results[f"rational{sfx}"][big] / results[f"{method}{sfx}"][big]
+                    # per update: method / rational = how many times faster rational is
+                    cost = largest[drift]["rational"].times_faster_than(largest[drift][method])
+                    results.setdefault(f"{method}{sfx}-cost-x-rational", {})[big] = cost
                     print(
                         f"# {method}: {cost:.2f} x rational's cost per update at N={big}, "
                         f"drift {drift:g}"
                     )
             ref, plain = results[f"filterpy{sfx}"][big], results[f"numpy-batched{sfx}"][big]
-            rate = results[f"rational{sfx}"][big]
+            times = results[f"rational{sfx}-x-filterpy"][big]
             print(
                 f"# rounds at drift {drift:g}, N={big}: filterpy {ref:,.0f}/s and numpy-batched "
                 f"{plain / 1e6:.2f} M/s (the issue's machine: 37,000/s and 1.7 M/s); rational "
-                f"{rate / ref:.0f} x filterpy, {rate / plain:.2f} x numpy-batched"
+                f"{times:.0f} x filterpy"
             )
     if args.json:
         print(json.dumps(results, indent=1, sort_keys=True))

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -69,3 +71,26 @@ def test_numpy_batched_reference_is_the_ekf_update() -> None:
     np.testing.assert_allclose(x, core.positions_xyz, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(P, core.covariances, rtol=1e-6, atol=1e-12)
     assert not np.allclose(x, table.positions_xyz)  # the update moved the points
+
+
+def test_ratios_are_medians_of_the_same_rounds() -> None:
+    """A slow round costs both sides of a ratio: the median of per-round ratios ignores it."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import filters as bench
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    nan = float("nan")
+    # the reference is 100x slower in every round; round 2 is 10x slower for both
+    fast = bench.Timing(rate=1e6, core=nan, per_update_s=[1e-6, 1e-6, 1e-5], apart=False)
+    ref = bench.Timing(rate=1e4, core=nan, per_update_s=[1e-4, 1e-4, 1e-3], apart=False)
+    assert fast.times_faster_than(ref) == pytest.approx(100.0)
+    # 200x slower in the same rounds, but its best round fell where the other was slow:
+    # the best rates' ratio would say 100x
+    a = bench.Timing(rate=1e6, core=nan, per_update_s=[1e-6, 2e-6, 2e-6, 2e-6, 2e-6], apart=False)
+    b = bench.Timing(rate=1e4, core=nan, per_update_s=[4e-4, 4e-4, 4e-4, 4e-4, 1e-4], apart=False)
+    assert a.times_faster_than(b) == pytest.approx(200.0)
+    assert b.times_faster_than(a) == pytest.approx(1 / 200.0)
+    # timed apart (pf): no common rounds, the best rates' ratio
+    apart = bench.Timing(rate=2e6, core=nan, per_update_s=[5e-7], apart=True)
+    assert apart.times_faster_than(ref) == pytest.approx(200.0)
