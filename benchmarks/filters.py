@@ -356,10 +356,13 @@ def main() -> None:
                     )
             ref, plain = results[f"filterpy{sfx}"][big], results[f"numpy-batched{sfx}"][big]
             times = results[f"rational{sfx}-x-filterpy"][big]
+            over_plain = largest[drift]["rational"].times_faster_than(
+                largest[drift]["numpy-batched"]
+            )
             print(
                 f"# rounds at drift {drift:g}, N={big}: filterpy {ref:,.0f}/s and numpy-batched "
                 f"{plain / 1e6:.2f} M/s (the issue's machine: 37,000/s and 1.7 M/s); rational "
-                f"{times:.0f} x filterpy"
+                f"{times:.0f} x filterpy, {over_plain:.2f} x numpy-batched"
             )
     if args.json:
         print(json.dumps(results, indent=1, sort_keys=True))
