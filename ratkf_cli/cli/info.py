@@ -43,7 +43,8 @@ def info(
     as_json: bool,
 ) -> None:
     """Describe LOG: container, profile, encodings, duration, every topic with type, count
-    and rate, CameraInfo, the tf tree, and the camera/pose pairing run would use."""
+    and rate, CameraInfo, the tf tree, the MCAP metadata records and attachments, and the
+    camera/pose pairing run would use."""
     described = describe_log(
         log,
         camera_topic=camera_topic,
@@ -82,6 +83,19 @@ def info_text(d: LogInfo) -> str:
             kind = "static" if link.static else f"dynamic x{link.count}"
             lines.append(f"  {link.parent} -> {link.child} ({kind}, {link.topic})")
     if d.camera_infos or d.tf_links:
+        lines.append("")
+    if d.metadata:
+        lines.append("metadata records:")
+        for m in d.metadata:
+            lines.append(f"  {m.name} ({len(m.keys)} key{'' if len(m.keys) == 1 else 's'})")
+    if d.attachments:
+        lines.append("attachments:")
+        for a in d.attachments:
+            lines.append(
+                f"  {a.name} ({a.media_type or 'no media type'}, {a.size} bytes, "
+                f"log time {a.log_time_ns / 1e9:.3f} s)"
+            )
+    if d.metadata or d.attachments:
         lines.append("")
     if d.selection is not None:
         s = d.selection

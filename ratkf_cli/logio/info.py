@@ -17,7 +17,15 @@ from ratkf_cli.logio.topics import (
     select_topics,
 )
 
-__all__ = ["CameraInfoSummary", "LogInfo", "TfLink", "TopicSummary", "describe_log"]
+__all__ = [
+    "AttachmentSummary",
+    "CameraInfoSummary",
+    "LogInfo",
+    "MetadataSummary",
+    "TfLink",
+    "TopicSummary",
+    "describe_log",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +66,33 @@ class TfLink:
 
 
 @dataclass(frozen=True, slots=True)
+class MetadataSummary:
+    """One MCAP metadata record: its name and its key names, sorted (values left out)."""
+
+    name: str
+    keys: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentSummary:
+    """One MCAP attachment without its bytes.
+
+    Attributes:
+        name: attachment name as stored.
+        media_type: media type as stored (may be empty).
+        size: length of its data, bytes.
+        log_time_ns: time it was recorded, nanoseconds since the epoch.
+        create_time_ns: time it was created, nanoseconds since the epoch (0: unknown).
+    """
+
+    name: str
+    media_type: str
+    size: int
+    log_time_ns: int
+    create_time_ns: int
+
+
+@dataclass(frozen=True, slots=True)
 class LogInfo:
     """What a log holds and which topics ``ratkf run`` would read."""
 
@@ -74,6 +109,10 @@ class LogInfo:
     camera_infos: tuple[CameraInfoSummary, ...] = ()
     tf_links: tuple[TfLink, ...] = ()
     warnings: tuple[str, ...] = ()
+    #: the MCAP metadata records, in file order (none for ROS 1 bags and sqlite3 storage)
+    metadata: tuple[MetadataSummary, ...] = ()
+    #: the MCAP attachments, in file order (none for ROS 1 bags and sqlite3 storage)
+    attachments: tuple[AttachmentSummary, ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -97,6 +136,8 @@ class LogInfo:
             "run_selection": dataclasses.asdict(self.selection) if self.selection else None,
             "run_problem": self.selection_problem,
             "warnings": list(self.warnings),
+            "metadata": [{"name": m.name, "keys": list(m.keys)} for m in self.metadata],
+            "attachments": [dataclasses.asdict(a) for a in self.attachments],
         }
 
 
@@ -155,6 +196,32 @@ def _tf_links(log: Log, topics: list[TopicInfo], problems: list[str]) -> list[Tf
     ]
 
 
+def _metadata(log: Log, problems: list[str]) -> list[MetadataSummary]:
+    """The metadata records' names and keys; a damaged record becomes a problem."""
+    try:
+        records = log.metadata_records()
+    except LogReadError as err:
+        problems.append(str(err))
+        return []
+    return [MetadataSummary(r.name, tuple(sorted(r.metadata))) for r in records]
+
+
+def _attachments(log: Log, problems: list[str]) -> list[AttachmentSummary]:
+    """The attachments without their bytes (one held at a time); those before a damaged
+    one are kept and the damage becomes a problem."""
+    out: list[AttachmentSummary] = []
+    try:
+        for a in log.attachments():
+            out.append(
+                AttachmentSummary(
+                    a.name, a.media_type, len(a.data), a.log_time_ns, a.create_time_ns
+                )
+            )
+    except LogReadError as err:
+        problems.append(str(err))
+    return out
+
+
 def describe_log(
     path: str | Path,
     camera_topic: str | None = None,
@@ -163,8 +230,9 @@ def describe_log(
     pose_tf: tuple[str, str] | None = None,
     need_camera_info: bool = True,
 ) -> LogInfo:
-    """Describe a log: its index, the first message of each CameraInfo topic and the links
-    of its tf topics (never the image or pose streams).
+    """Describe a log: its index, the first message of each CameraInfo topic, the links
+    of its tf topics (never the image or pose streams), its MCAP metadata records and
+    attachments (their names, keys and sizes; a damaged one becomes a warning).
 
     Args:
         path: the log.
@@ -203,6 +271,8 @@ def describe_log(
         problems: list[str] = []
         cameras = _camera_infos(log, topics, problems)
         links = _tf_links(log, topics, problems)
+        metadata = _metadata(log, problems)
+        attachments = _attachments(log, problems)
         return LogInfo(
             path=str(path),
             container=log.container,
@@ -217,4 +287,6 @@ def describe_log(
             camera_infos=tuple(cameras),
             tf_links=tuple(links),
             warnings=(*log.warnings, *problems),
+            metadata=tuple(metadata),
+            attachments=tuple(attachments),
         )
