@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 from mcap.reader import make_reader
 from mcap.records import (
@@ -112,13 +112,16 @@ class RecoveringMcapBackend(McapBackend):
         """What could not be read, in file order."""
         return tuple(self._losses)
 
+    def _records(self, stream: IO[bytes]) -> Iterator[Any]:
+        """The records of ``stream`` (this file), chunks whole, CRCs not checked."""
+        return StreamReader(
+            stream, emit_chunks=True, validate_crcs=False, record_size_limit=self._size
+        ).records
+
     def _stream(self, scan: bool) -> Iterator[Message]:
         """Messages in file order (each chunk's messages sorted by log time)."""
         self._file.seek(0)
-        reader = StreamReader(
-            self._file, emit_chunks=True, validate_crcs=False, record_size_limit=self._size
-        )
-        records = reader.records
+        records = self._records(self._file)
         last_ns = 0
         while True:
             start = self._file.tell()
@@ -200,9 +203,7 @@ class RecoveringMcapBackend(McapBackend):
         except OSError as err:
             raise LogReadError(f"{self.path}: cannot read: {err.strerror}") from err
         with stream:
-            records = StreamReader(
-                stream, emit_chunks=True, validate_crcs=False, record_size_limit=self._size
-            ).records
+            records = self._records(stream)
             while True:
                 try:
                     record = next(records)
