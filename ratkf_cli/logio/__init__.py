@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import (
+    AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
     MetadataRecord,
@@ -14,6 +15,7 @@ from ratkf_cli.logio.records import (
 )
 
 __all__ = [
+    "AttachmentInfo",
     "AttachmentRecord",
     "ChannelInfo",
     "Log",

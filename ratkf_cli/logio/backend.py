@@ -11,6 +11,7 @@ from rosbags.typesys import Stores
 
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.records import (
+    AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
     MetadataRecord,
@@ -109,6 +110,11 @@ class LogBackend(Protocol):
     def attachments(self) -> Iterator[AttachmentRecord]:
         """Stream the MCAP attachments, in file order (like :meth:`metadata_records`);
         none for ROS 1 bags and sqlite3 rosbag2."""
+        ...
+
+    def attachment_infos(self) -> Iterator[AttachmentInfo]:
+        """What :meth:`attachments` gives, without the bytes (from the attachment index
+        where the file has a complete one)."""
         ...
 
     def decode(self, msg: RawMessage) -> Any:

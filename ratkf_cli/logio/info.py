@@ -9,7 +9,7 @@ from pathlib import Path
 from ratkf_cli.errors import LogReadError, MissingInputError
 from ratkf_cli.logio import adapters
 from ratkf_cli.logio.reader import Log, open_log
-from ratkf_cli.logio.records import TopicInfo
+from ratkf_cli.logio.records import AttachmentInfo, TopicInfo
 from ratkf_cli.logio.topics import (
     TopicSelection,
     dynamic_tf_topics,
@@ -18,7 +18,6 @@ from ratkf_cli.logio.topics import (
 )
 
 __all__ = [
-    "AttachmentSummary",
     "CameraInfoSummary",
     "LogInfo",
     "MetadataSummary",
@@ -74,25 +73,6 @@ class MetadataSummary:
 
 
 @dataclass(frozen=True, slots=True)
-class AttachmentSummary:
-    """One MCAP attachment without its bytes.
-
-    Attributes:
-        name: attachment name as stored.
-        media_type: media type as stored (may be empty).
-        size: length of its data, bytes.
-        log_time_ns: time it was recorded, nanoseconds since the epoch.
-        create_time_ns: time it was created, nanoseconds since the epoch (0: unknown).
-    """
-
-    name: str
-    media_type: str
-    size: int
-    log_time_ns: int
-    create_time_ns: int
-
-
-@dataclass(frozen=True, slots=True)
 class LogInfo:
     """What a log holds and which topics ``ratkf run`` would read."""
 
@@ -112,7 +92,7 @@ class LogInfo:
     #: the MCAP metadata records, in file order (none for ROS 1 bags and sqlite3 storage)
     metadata: tuple[MetadataSummary, ...] = ()
     #: the MCAP attachments, in file order (none for ROS 1 bags and sqlite3 storage)
-    attachments: tuple[AttachmentSummary, ...] = ()
+    attachments: tuple[AttachmentInfo, ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -206,17 +186,13 @@ def _metadata(log: Log, problems: list[str]) -> list[MetadataSummary]:
     return [MetadataSummary(r.name, tuple(sorted(r.metadata))) for r in records]
 
 
-def _attachments(log: Log, problems: list[str]) -> list[AttachmentSummary]:
-    """The attachments without their bytes (one held at a time); those before a damaged
-    one are kept and the damage becomes a problem."""
-    out: list[AttachmentSummary] = []
+def _attachments(log: Log, problems: list[str]) -> list[AttachmentInfo]:
+    """The attachments without their bytes (from the attachment index when complete);
+    those before a damaged one are kept and the damage becomes a problem."""
+    out: list[AttachmentInfo] = []
     try:
-        for a in log.attachments():
-            out.append(
-                AttachmentSummary(
-                    a.name, a.media_type, len(a.data), a.log_time_ns, a.create_time_ns
-                )
-            )
+        for info in log.attachment_infos():
+            out.append(info)
     except LogReadError as err:
         problems.append(str(err))
     return out

@@ -28,8 +28,14 @@ from ratkf_cli.logio.backend import (
     read_failure,
     ros2_type_name,
 )
-from ratkf_cli.logio.mcap_records import iter_attachments, read_metadata
-from ratkf_cli.logio.records import AttachmentRecord, ChannelInfo, MetadataRecord, RawMessage
+from ratkf_cli.logio.mcap_records import iter_attachment_infos, iter_attachments, read_metadata
+from ratkf_cli.logio.records import (
+    AttachmentInfo,
+    AttachmentRecord,
+    ChannelInfo,
+    MetadataRecord,
+    RawMessage,
+)
 
 __all__ = ["JsonMessage", "McapBackend", "is_plain_ros2_mcap"]
 
@@ -223,6 +229,14 @@ class McapBackend:
             LogReadError: an attachment cannot be read.
         """
         return iter_attachments(self.path)
+
+    def attachment_infos(self) -> Iterator[AttachmentInfo]:
+        """:meth:`attachments` without the bytes, from the attachment index when complete.
+
+        Raises:
+            LogReadError: an attachment cannot be read.
+        """
+        return iter_attachment_infos(self.path)
 
     # -- decoding -------------------------------------------------------------------------
     def _store(self, schema: Schema) -> Any:

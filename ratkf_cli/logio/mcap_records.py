@@ -10,21 +10,30 @@ record is never lost for want of an index.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, TypeVar
 
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import Attachment, DataEnd, Footer, Metadata
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import is_damaged_input_error
-from ratkf_cli.logio.records import AttachmentRecord, MetadataRecord
+from ratkf_cli.logio.records import AttachmentInfo, AttachmentRecord, MetadataRecord
 
-__all__ = ["attachment_record", "iter_attachments", "metadata_record", "read_metadata"]
+__all__ = [
+    "attachment_info",
+    "attachment_record",
+    "iter_attachment_infos",
+    "iter_attachments",
+    "metadata_record",
+    "read_metadata",
+]
 
 _R = TypeVar("_R", Metadata, Attachment)
+_T = TypeVar("_T")
 
 
 def metadata_record(record: Metadata) -> MetadataRecord:
@@ -67,11 +76,60 @@ def iter_attachments(path: Path) -> Iterator[AttachmentRecord]:
         LogReadError: the file cannot be opened or an attachment cannot be read (the
             attachments before it have been given).
     """
+    return _guarded(path, lambda f: map(attachment_record, _records(f, Attachment)))
+
+
+def iter_attachment_infos(path: Path) -> Iterator[AttachmentInfo]:
+    """Name, media type, size and times of every attachment of the MCAP file ``path``.
+
+    Taken from the summary's attachment indexes when they hold every attachment (no
+    attachment is read), else from the attachments streamed one at a time.
+
+    Raises:
+        LogReadError: as :func:`iter_attachments`.
+    """
+
+    def infos(f: IO[bytes]) -> Iterator[AttachmentInfo]:
+        found = _indexed(f, Attachment)
+        if found is None:
+            return (attachment_info(a) for a in _streamed(f, Attachment))
+        return (
+            AttachmentInfo(
+                name=str(i.name),
+                media_type=str(i.media_type),
+                size=int(i.data_size),
+                log_time_ns=int(i.log_time),
+                create_time_ns=int(i.create_time),
+            )
+            for i in found[1].attachment_indexes
+        )
+
+    return _guarded(path, infos)
+
+
+def attachment_info(record: AttachmentRecord | Attachment) -> AttachmentInfo:
+    """The :class:`AttachmentInfo` of an attachment read whole."""
+    if isinstance(record, AttachmentRecord):
+        times = (record.log_time_ns, record.create_time_ns)
+    else:
+        times = (int(record.log_time), int(record.create_time))
+    return AttachmentInfo(
+        name=str(record.name),
+        media_type=str(record.media_type),
+        size=len(record.data),
+        log_time_ns=times[0],
+        create_time_ns=times[1],
+    )
+
+
+def _guarded(path: Path, items: Callable[[IO[bytes]], Iterable[_T]]) -> Iterator[_T]:
+    """``items`` of the open file ``path``; a damaged file ends in one :class:`LogReadError`
+    naming how many attachments came before the damage."""
     done = 0
     try:
         with path.open("rb") as f:
-            for record in _records(f, Attachment):
-                yield attachment_record(record)
+            for item in items(f):
+                yield item
                 done += 1
     except Exception as err:
         if not is_damaged_input_error(err):
@@ -81,27 +139,40 @@ def iter_attachments(path: Path) -> Iterator[AttachmentRecord]:
         ) from err
 
 
+def _indexed(f: IO[bytes], kind: type[_R]) -> tuple[SeekingReader, Summary] | None:
+    """The reader and summary of ``f`` when its indexes hold every record of ``kind``
+    that its statistics count (with no statistics: when there is an index at all)."""
+    reader = make_reader(f)
+    summary = reader.get_summary() if isinstance(reader, SeekingReader) else None
+    if summary is None:
+        return None
+    indexes = summary.metadata_indexes if kind is Metadata else summary.attachment_indexes
+    indexed = len(indexes)
+    stats = summary.statistics
+    if stats is None:
+        complete = indexed > 0
+    else:
+        counted = stats.metadata_count if kind is Metadata else stats.attachment_count
+        complete = int(counted) <= indexed
+    return (reader, summary) if complete else None
+
+
 def _records(f: IO[bytes], kind: type[_R]) -> Iterator[_R]:
     """The records of type ``kind``: through the summary's indexes when they hold every
     record the statistics count, else by streaming the file (chunks not decompressed)."""
-    reader = make_reader(f)
-    summary = reader.get_summary() if isinstance(reader, SeekingReader) else None
-    if summary is not None:
-        if kind is Metadata:
-            indexed, source = len(summary.metadata_indexes), reader.iter_metadata()
-        else:
-            indexed, source = len(summary.attachment_indexes), reader.iter_attachments()
-        stats = summary.statistics
-        if stats is None:
-            complete = indexed > 0
-        else:
-            counted = stats.metadata_count if kind is Metadata else stats.attachment_count
-            complete = int(counted) <= indexed
-        if complete:
-            for record in source:
-                if isinstance(record, kind):
-                    yield record
-            return
+    found = _indexed(f, kind)
+    if found is None:
+        yield from _streamed(f, kind)
+        return
+    reader = found[0]
+    source = reader.iter_metadata() if kind is Metadata else reader.iter_attachments()
+    for record in source:
+        if isinstance(record, kind):
+            yield record
+
+
+def _streamed(f: IO[bytes], kind: type[_R]) -> Iterator[_R]:
+    """The records of type ``kind`` of ``f`` read from its start (chunks not decompressed)."""
     f.seek(0)
     for item in StreamReader(f, skip_magic=False, emit_chunks=True).records:
         if isinstance(item, kind):

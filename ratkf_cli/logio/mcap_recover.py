@@ -32,8 +32,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import Ros1ToCdr, is_damaged_input_error
 from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
-from ratkf_cli.logio.mcap_records import attachment_record, metadata_record
-from ratkf_cli.logio.records import AttachmentRecord, MetadataRecord, RawMessage
+from ratkf_cli.logio.mcap_records import attachment_info, attachment_record, metadata_record
+from ratkf_cli.logio.records import AttachmentInfo, AttachmentRecord, MetadataRecord, RawMessage
 
 __all__ = ["Loss", "RecoveringMcapBackend"]
 
@@ -217,6 +217,11 @@ class RecoveringMcapBackend(McapBackend):
                     yield attachment_record(record)
                 elif isinstance(record, (DataEnd, Footer)):
                     return
+
+    def attachment_infos(self) -> Iterator[AttachmentInfo]:
+        """:meth:`attachments` without the bytes (read one at a time: a damaged file has no
+        index to trust)."""
+        return map(attachment_info, self.attachments())
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Stream the readable messages (``topics``: restrict to these)."""

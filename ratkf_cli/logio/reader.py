@@ -10,16 +10,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import LogBackend, topics_from_channels
 from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
 from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
 from ratkf_cli.logio.records import (
+    AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
     MetadataRecord,
@@ -29,6 +30,8 @@ from ratkf_cli.logio.records import (
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
+
+_T = TypeVar("_T")
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _ROSBAG_MAGIC = b"#ROSBAG V2.0\n"
@@ -149,12 +152,7 @@ class Log:
         Raises:
             LogReadError: the log is damaged past the messages already given.
         """
-        try:
-            yield from self._backend.messages(topics)
-        except LogReadError as err:
-            if not self._corrupt_hint:
-                raise
-            raise LogReadError(f"{err}{self._corrupt_hint}") from err
+        return self._hinted(lambda: self._backend.messages(topics))
 
     def metadata_records(self) -> list[MetadataRecord]:
         """The MCAP metadata records (name and string map), in file order; those of every
@@ -179,8 +177,22 @@ class Log:
         Raises:
             LogReadError: an attachment cannot be read (damaged file).
         """
+        return self._hinted(self._backend.attachments)
+
+    def attachment_infos(self) -> Iterator[AttachmentInfo]:
+        """:meth:`attachments` without their bytes: name, media type, size and times, from
+        the file's attachment index when it is complete (no attachment is read then).
+
+        Raises:
+            LogReadError: an attachment cannot be read (damaged file).
+        """
+        return self._hinted(self._backend.attachment_infos)
+
+    def _hinted(self, items: Callable[[], Iterator[_T]]) -> Iterator[_T]:
+        """What ``items()`` gives, as a generator (nothing runs before the first item); a
+        :class:`LogReadError` gets the ``--on-corrupt`` hint when it applies."""
         try:
-            yield from self._backend.attachments()
+            yield from items()
         except LogReadError as err:
             if not self._corrupt_hint:
                 raise

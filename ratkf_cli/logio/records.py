@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "AttachmentInfo",
     "AttachmentRecord",
     "ChannelInfo",
     "MetadataRecord",
@@ -120,6 +121,25 @@ class AttachmentRecord:
     log_time_ns: int
     create_time_ns: int
     data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class AttachmentInfo:
+    """One MCAP attachment without its bytes (what the file's attachment index holds).
+
+    Attributes:
+        name: attachment name as stored.
+        media_type: media type as stored (may be empty).
+        size: length of its data, bytes.
+        log_time_ns: time it was recorded, nanoseconds since the epoch.
+        create_time_ns: time it was created, nanoseconds since the epoch (0: unknown).
+    """
+
+    name: str
+    media_type: str
+    size: int
+    log_time_ns: int
+    create_time_ns: int
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -24,8 +24,14 @@ from ratkf_cli.logio.backend import (
     read_failure,
     ros1_type_name,
 )
-from ratkf_cli.logio.mcap_records import iter_attachments, read_metadata
-from ratkf_cli.logio.records import AttachmentRecord, ChannelInfo, MetadataRecord, RawMessage
+from ratkf_cli.logio.mcap_records import iter_attachment_infos, iter_attachments, read_metadata
+from ratkf_cli.logio.records import (
+    AttachmentInfo,
+    AttachmentRecord,
+    ChannelInfo,
+    MetadataRecord,
+    RawMessage,
+)
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
 
@@ -209,6 +215,16 @@ class RosbagsBackend:
         """
         for path in self._mcap_files:
             yield from iter_attachments(path)
+
+    def attachment_infos(self) -> Iterator[AttachmentInfo]:
+        """:meth:`attachments` without the bytes (each storage file's attachment index
+        when complete).
+
+        Raises:
+            LogReadError: an attachment cannot be read.
+        """
+        for path in self._mcap_files:
+            yield from iter_attachment_infos(path)
 
     def schema_text(self, msgtype: str) -> str:
         """The ROS 2 ``.msg`` text of ``msgtype`` with its dependencies (ros2msg schema);

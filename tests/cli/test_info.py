@@ -12,7 +12,8 @@ from click.testing import CliRunner
 from mcap.writer import IndexType
 
 from ratkf_cli.cli import main
-from ratkf_cli.logio.info import AttachmentSummary, MetadataSummary, describe_log
+from ratkf_cli.logio.info import MetadataSummary, describe_log
+from ratkf_cli.logio.records import AttachmentInfo
 from ratkf_cli.simulate import CorridorScenario, SimulateConfig, simulate
 
 #: added to a copy of the sample: the first of each before the messages, the rest after
@@ -120,16 +121,16 @@ def test_library_gives_typed_summaries_without_bytes(extras_log: Path) -> None:
         MetadataSummary("empty", ()),
     )
     assert info.attachments == (
-        AttachmentSummary(
+        AttachmentInfo(
             "calibration.yaml",
             "text/yaml",
             1234,
             1_700_000_000_500_000_000,
             1_600_000_000_000_000_000,
         ),
-        AttachmentSummary("blob.bin", "", 0, 7, 0),
+        AttachmentInfo("blob.bin", "", 0, 7, 0),
     )
-    assert [f.name for f in dataclasses.fields(AttachmentSummary)] == [
+    assert [f.name for f in dataclasses.fields(AttachmentInfo)] == [
         "name",
         "media_type",
         "size",

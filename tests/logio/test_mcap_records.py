@@ -9,10 +9,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from mcap.reader import SeekingReader
 from mcap.writer import IndexType, Writer
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio import AttachmentRecord, MetadataRecord, open_log
+from ratkf_cli.logio import AttachmentInfo, AttachmentRecord, MetadataRecord, mcap_records, open_log
 from ratkf_cli.simulate import CorridorScenario, SimulateConfig, simulate
 
 EXTERNAL = Path(__file__).resolve().parents[2].parent / "shared" / "external_logs"
@@ -158,3 +159,59 @@ def test_reductstore_demo_metadata(read_mcap_records: Callable[[Path], Records])
     metadata, attachments = read_mcap_records(src)
     assert [n for n, _m in metadata] == ["rosbag2", "rosbag2"] and attachments == []
     assert _read(src) == _as_records(metadata, attachments)
+
+
+def _infos(records: list[AttachmentRecord]) -> list[AttachmentInfo]:
+    return [
+        AttachmentInfo(a.name, a.media_type, len(a.data), a.log_time_ns, a.create_time_ns)
+        for a in records
+    ]
+
+
+@pytest.mark.parametrize("index_types", [IndexType.ALL, IndexType.NONE], ids=["indexed", "bare"])
+def test_attachment_infos_without_the_bytes(
+    tmp_path: Path,
+    mcap_with_extras: Callable[..., Path],
+    index_types: IndexType,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Names, media types, sizes and times: from the index when complete, where no
+    attachment is read, else from the attachments streamed."""
+    src = mcap_with_extras(
+        _json_mcap(tmp_path / "plain.mcap"), tmp_path / "x.mcap", METADATA, ATTACHMENTS, index_types
+    )
+    expected = _infos(_as_records(METADATA, ATTACHMENTS)[1])
+    assert [i.size for i in expected] == [6, 768, 0]
+    with open_log(src) as log:
+        if index_types == IndexType.ALL:
+
+            def no_read(*_args: object, **_kwargs: object) -> None:
+                raise AssertionError("an attachment was read")
+
+            monkeypatch.setattr(SeekingReader, "iter_attachments", no_read)
+            monkeypatch.setattr(mcap_records, "_streamed", no_read)
+        assert list(log.attachment_infos()) == expected
+
+
+def test_attachment_infos_of_rosbag2_storage_and_a_damaged_file(
+    tmp_path: Path, sample_log: Path, mcap_with_extras: Callable[..., Path]
+) -> None:
+    bag = tmp_path / "bag"
+    simulate(
+        SimulateConfig(
+            out=bag, scenario=CorridorScenario(seconds=0.5, fps=5.0), format="rosbag2-mcap"
+        )
+    )
+    (storage,) = sorted(bag.glob("*.mcap"))
+    plain = tmp_path / "storage.mcap"
+    storage.replace(plain)
+    mcap_with_extras(plain, storage, METADATA, ATTACHMENTS)
+    with open_log(bag) as log:
+        assert list(log.attachment_infos()) == _infos(list(log.attachments()))
+        assert len(list(log.attachment_infos())) == len(ATTACHMENTS)
+    src = mcap_with_extras(sample_log, tmp_path / "corridor.mcap", METADATA, ATTACHMENTS)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    with open_log(cut, "skip") as log:  # the recovery reader: those before the damage
+        assert list(log.attachment_infos()) == _infos(list(log.attachments()))
+        assert len(list(log.attachment_infos())) == 1
