@@ -94,6 +94,24 @@ def test_bare_mcap_gives_every_record_as_stored(
         ]
 
 
+def _rosbag2_with_extras(
+    tmp_path: Path, mcap_with_extras: Callable[..., Path]
+) -> tuple[Path, Path]:
+    """A simulated rosbag2 directory whose MCAP storage file holds METADATA and ATTACHMENTS
+    besides its own records: ``(directory, storage file)``."""
+    bag = tmp_path / "bag"
+    simulate(
+        SimulateConfig(
+            out=bag, scenario=CorridorScenario(seconds=0.5, fps=5.0), format="rosbag2-mcap"
+        )
+    )
+    (storage,) = sorted(bag.glob("*.mcap"))
+    plain = tmp_path / "storage.mcap"
+    storage.replace(plain)
+    mcap_with_extras(plain, storage, METADATA, ATTACHMENTS)
+    return bag, storage
+
+
 def test_ros2_mcap_file_and_rosbag2_mcap_storage(
     tmp_path: Path,
     sample_log: Path,
@@ -105,16 +123,7 @@ def test_ros2_mcap_file_and_rosbag2_mcap_storage(
     assert [n for n, _m in metadata] == ["ratkf.simulate", "calibration", "empty", "unicode ü"]
     assert _read(src) == _as_records(metadata, attachments)
 
-    bag = tmp_path / "bag"
-    simulate(
-        SimulateConfig(
-            out=bag, scenario=CorridorScenario(seconds=0.5, fps=5.0), format="rosbag2-mcap"
-        )
-    )
-    (storage,) = sorted(bag.glob("*.mcap"))
-    plain = tmp_path / "storage.mcap"
-    storage.replace(plain)
-    mcap_with_extras(plain, storage, METADATA, ATTACHMENTS)
+    bag, storage = _rosbag2_with_extras(tmp_path, mcap_with_extras)
     metadata, attachments = read_mcap_records(storage)
     assert attachments == ATTACHMENTS and metadata[-3:] == METADATA
     with open_log(bag) as log:
@@ -196,16 +205,7 @@ def test_attachment_infos_without_the_bytes(
 def test_attachment_infos_of_rosbag2_storage_and_a_damaged_file(
     tmp_path: Path, sample_log: Path, mcap_with_extras: Callable[..., Path]
 ) -> None:
-    bag = tmp_path / "bag"
-    simulate(
-        SimulateConfig(
-            out=bag, scenario=CorridorScenario(seconds=0.5, fps=5.0), format="rosbag2-mcap"
-        )
-    )
-    (storage,) = sorted(bag.glob("*.mcap"))
-    plain = tmp_path / "storage.mcap"
-    storage.replace(plain)
-    mcap_with_extras(plain, storage, METADATA, ATTACHMENTS)
+    bag, _storage = _rosbag2_with_extras(tmp_path, mcap_with_extras)
     with open_log(bag) as log:
         assert list(log.attachment_infos()) == _infos(list(log.attachments()))
         assert len(list(log.attachment_infos())) == len(ATTACHMENTS)
