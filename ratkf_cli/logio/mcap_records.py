@@ -107,18 +107,14 @@ def iter_attachment_infos(path: Path) -> Iterator[AttachmentInfo]:
     return _guarded(path, infos)
 
 
-def attachment_info(record: AttachmentRecord | Attachment) -> AttachmentInfo:
-    """The :class:`AttachmentInfo` of an attachment read whole."""
-    if isinstance(record, AttachmentRecord):
-        times = (record.log_time_ns, record.create_time_ns)
-    else:
-        times = (int(record.log_time), int(record.create_time))
+def attachment_info(record: Attachment) -> AttachmentInfo:
+    """The :class:`AttachmentInfo` of an ``mcap`` attachment record read whole."""
     return AttachmentInfo(
         name=str(record.name),
         media_type=str(record.media_type),
         size=len(record.data),
-        log_time_ns=times[0],
-        create_time_ns=times[1],
+        log_time_ns=int(record.log_time),
+        create_time_ns=int(record.create_time),
     )
 
 

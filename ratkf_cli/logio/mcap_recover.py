@@ -70,6 +70,7 @@ class RecoveringMcapBackend(McapBackend):
         self._channels: dict[int, Channel] = {}
         self._counts: dict[int, int] = {}
         self._metadata: list[MetadataRecord] = []
+        self._attachment_infos: list[AttachmentInfo] = []
         self._count = self._start = self._end = 0
         self._profile = ""
         self._decoders = {}
@@ -152,6 +153,8 @@ class RecoveringMcapBackend(McapBackend):
                 self._channels[record.id] = record
             elif isinstance(record, Metadata) and scan:
                 self._metadata.append(metadata_record(record))
+            elif isinstance(record, Attachment) and scan:
+                self._attachment_infos.append(attachment_info(record))
             elif isinstance(record, Message):
                 last_ns = int(record.log_time)
                 yield record
@@ -219,9 +222,9 @@ class RecoveringMcapBackend(McapBackend):
                     return
 
     def attachment_infos(self) -> Iterator[AttachmentInfo]:
-        """:meth:`attachments` without the bytes (read one at a time: a damaged file has no
-        index to trust)."""
-        return map(attachment_info, self.attachments())
+        """:meth:`attachments` without the bytes, as the scan at open found them (a damaged
+        file has no index to trust)."""
+        return iter(self._attachment_infos)
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """Stream the readable messages (``topics``: restrict to these)."""

@@ -162,12 +162,7 @@ class Log:
         Raises:
             LogReadError: a record cannot be read (damaged file).
         """
-        try:
-            return self._backend.metadata_records()
-        except LogReadError as err:
-            if not self._corrupt_hint:
-                raise
-            raise LogReadError(f"{err}{self._corrupt_hint}") from err
+        return list(self._hinted(lambda: iter(self._backend.metadata_records())))
 
     def attachments(self) -> Iterator[AttachmentRecord]:
         """Stream the MCAP attachments (name, media type, times in ns, bytes), in file
