@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ratkf_cli.cli.options import on_corrupt_option
 from ratkf_cli.cli.table import format_table
 from ratkf_cli.config import parse_pose_tf
 from ratkf_cli.logio.info import LogInfo, describe_log
@@ -20,6 +21,7 @@ Examples:
   ratkf info sample_logs/corridor.mcap
   ratkf info my_bag_dir --json | jq .topics
   ratkf info robot.bag --pose-tf odom:base_link
+  ratkf info damaged.mcap --on-corrupt skip
 """
 )
 @click.argument("log", type=click.Path(path_type=Path))
@@ -33,6 +35,7 @@ Examples:
     is_flag=True,
     help="Show the pairing run would use with --intrinsics (no CameraInfo needed).",
 )
+@on_corrupt_option
 @click.option("--json", "as_json", is_flag=True, help="Print the description as JSON.")
 def info(
     log: Path,
@@ -40,6 +43,7 @@ def info(
     pose_topic: str | None,
     pose_tf: str | None,
     intrinsics: bool,
+    on_corrupt: str,
     as_json: bool,
 ) -> None:
     """Describe LOG: container, profile, encodings, duration, every topic with type, count
@@ -51,6 +55,7 @@ def info(
         pose_topic=pose_topic,
         pose_tf=parse_pose_tf(pose_tf) if pose_tf is not None else None,
         need_camera_info=not intrinsics,
+        on_corrupt=on_corrupt,
     )
     if as_json:
         click.echo(json.dumps(described.to_dict(), indent=2))

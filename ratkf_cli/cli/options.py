@@ -13,10 +13,21 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["POSITIVE", "load_config_file"]
+__all__ = ["POSITIVE", "load_config_file", "on_corrupt_option"]
 
 #: A strictly positive float.
 POSITIVE = click.FloatRange(min=0.0, min_open=True)
+
+#: ``--on-corrupt stop|skip``, for every command that reads a log (``run``, ``convert``,
+#: ``info``): the parameter ``on_corrupt``, given to ``open_log``.
+on_corrupt_option = click.option(
+    "--on-corrupt",
+    type=click.Choice(["stop", "skip"]),
+    default="stop",
+    show_default=True,
+    help="A damaged log: stop with an error, or (bare MCAP) read what is readable and "
+    "report the lost bytes and chunks in the summary.",
+)
 
 
 def load_config_file(ctx: click.Context, param: click.Parameter, value: str | None) -> None:

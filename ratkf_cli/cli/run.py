@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from ratkf_cli.cli.options import POSITIVE, load_config_file
+from ratkf_cli.cli.options import POSITIVE, load_config_file, on_corrupt_option
 from ratkf_cli.cli.table import format_table
 from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
 from ratkf_cli.estimation import METHODS, FilterParams
@@ -129,14 +129,7 @@ Examples:
     show_default=True,
     help="Largest gap (s) between two poses to interpolate across.",
 )
-@click.option(
-    "--on-corrupt",
-    type=click.Choice(["stop", "skip"]),
-    default="stop",
-    show_default=True,
-    help="A damaged log: stop with an error, or (bare MCAP) read what is readable and "
-    "report the lost bytes and chunks in the summary.",
-)
+@on_corrupt_option
 @click.option(
     "--no-copy-input",
     is_flag=True,

@@ -6,12 +6,14 @@ input ``cdr``/``ros2msg`` (profile ``ros2``), protobuf and JSON as they are (no 
 when encodings are mixed). Every MCAP metadata record and attachment of the input (of each
 storage file of a rosbag2 directory) is copied as stored, whatever the topic and time
 selection, which selects messages only. zstd chunks; written to ``OUT.partial`` and
-renamed on success.
+renamed on success. With ``on_corrupt="skip"`` a damaged bare MCAP is copied as far as
+it is readable (like ``mcap recover``), and what was lost is in the summary.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +25,7 @@ from mcap.writer import Writer as McapWriter
 
 from ratkf_cli import __version__
 from ratkf_cli.errors import ConfigError, LogWriteError
-from ratkf_cli.logio.reader import open_log
+from ratkf_cli.logio.reader import ON_CORRUPT, Loss, open_log
 from ratkf_cli.logio.records import ChannelInfo
 
 __all__ = ["ConvertConfig", "ConvertSummary", "TopicCopy", "convert"]
@@ -48,6 +50,8 @@ class ConvertConfig:
         end_s: skip messages later than this many seconds after the log's first message,
             or ``None``.
         force: overwrite an existing output.
+        on_corrupt: ``stop`` (a damaged input is an error) or ``skip`` (copy what is
+            readable of a damaged bare MCAP; see :func:`ratkf_cli.logio.open_log`).
     """
 
     input_path: Path
@@ -56,8 +60,11 @@ class ConvertConfig:
     start_s: float | None = None
     end_s: float | None = None
     force: bool = False
+    on_corrupt: str = "stop"
 
     def __post_init__(self) -> None:
+        if self.on_corrupt not in ON_CORRUPT:
+            raise ConfigError(f"--on-corrupt must be stop or skip, got {self.on_corrupt!r}")
         if self.output_path.resolve() == self.input_path.resolve():
             raise ConfigError(f"{self.output_path}: output would overwrite the input log")
         for name, value in (("--start", self.start_s), ("--end", self.end_s)):
@@ -90,6 +97,8 @@ class ConvertSummary:
         attachments: MCAP attachments copied (all of the input's).
         metadata: MCAP metadata records copied (all of the input's).
         topics: messages and bytes per copied topic, sorted by topic.
+        losses: what could not be read of a damaged input (``on_corrupt="skip"``), in
+            file order: its messages are not in the output.
     """
 
     input_path: str
@@ -99,6 +108,7 @@ class ConvertSummary:
     attachments: int = 0
     metadata: int = 0
     topics: list[TopicCopy] = field(default_factory=list)
+    losses: tuple[Loss, ...] = ()
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready summary (stable keys)."""
@@ -119,6 +129,7 @@ class ConvertSummary:
                 }
                 for t in self.topics
             ],
+            "losses": [dataclasses.asdict(loss) for loss in self.losses],
         }
 
 
@@ -137,7 +148,8 @@ def convert(config: ConvertConfig) -> ConvertSummary:
     The selected messages, and every metadata record and attachment of the input.
 
     Returns:
-        Messages and bytes per topic written, attachments and metadata records copied.
+        Messages and bytes per topic written, attachments and metadata records copied,
+        and what could not be read (``on_corrupt="skip"``).
 
     Raises:
         LogReadError: the input cannot be read; ConfigError: a ``--topic`` not in the
@@ -152,7 +164,7 @@ def convert(config: ConvertConfig) -> ConvertSummary:
     if not out.parent.is_dir():
         raise LogWriteError(f"{out}: directory {str(out.parent)!r} does not exist")
     partial = out.with_name(f"{out.name}.partial")
-    with open_log(config.input_path) as log:
+    with open_log(config.input_path, config.on_corrupt) as log:
         channels = log.channels()
         present = {c.topic for c in channels}
         missing = [t for t in config.topics if t not in present]
@@ -164,6 +176,7 @@ def convert(config: ConvertConfig) -> ConvertSummary:
         if config.topics:
             channels = [c for c in channels if c.topic in config.topics]
         summary = ConvertSummary(str(config.input_path), str(out), _profile(channels))
+        summary.losses = log.losses
         start = log.start_ns
         lo = None if config.start_s is None else start + round(config.start_s * _NS)
         hi = None if config.end_s is None else start + round(config.end_s * _NS)

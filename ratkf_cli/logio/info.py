@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ratkf_cli.errors import LogReadError, MissingInputError
 from ratkf_cli.logio import adapters
-from ratkf_cli.logio.reader import Log, open_log
+from ratkf_cli.logio.reader import Log, Loss, open_log
 from ratkf_cli.logio.records import AttachmentInfo, TopicInfo
 from ratkf_cli.logio.topics import (
     TopicSelection,
@@ -93,6 +93,8 @@ class LogInfo:
     metadata: tuple[MetadataSummary, ...] = ()
     #: the MCAP attachments, in file order (none for ROS 1 bags and sqlite3 storage)
     attachments: tuple[AttachmentInfo, ...] = ()
+    #: what could not be read of a damaged MCAP (``on_corrupt="skip"``), in file order
+    losses: tuple[Loss, ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -118,6 +120,7 @@ class LogInfo:
             "warnings": list(self.warnings),
             "metadata": [{"name": m.name, "keys": list(m.keys)} for m in self.metadata],
             "attachments": [dataclasses.asdict(a) for a in self.attachments],
+            "losses": [dataclasses.asdict(loss) for loss in self.losses],
         }
 
 
@@ -205,6 +208,7 @@ def describe_log(
     *,
     pose_tf: tuple[str, str] | None = None,
     need_camera_info: bool = True,
+    on_corrupt: str = "stop",
 ) -> LogInfo:
     """Describe a log: its index, the first message of each CameraInfo topic, the links
     of its tf topics (never the image or pose streams), its MCAP metadata records and
@@ -215,11 +219,13 @@ def describe_log(
         camera_topic, pose_topic, pose_tf, need_camera_info: as ``ratkf run`` would be
             given them (``--camera-topic``, ``--pose-topic``, ``--pose-tf``,
             ``--intrinsics``), for the pairing shown.
+        on_corrupt: as :func:`~ratkf_cli.logio.reader.open_log`: ``skip`` describes what
+            is readable of a damaged bare MCAP and lists the rest in ``losses``.
 
     Raises:
         LogReadError: the log cannot be opened.
     """
-    with open_log(path) as log:
+    with open_log(path, on_corrupt) as log:
         topics = log.topics()
         duration = (log.end_ns - log.start_ns) / 1e9
         summaries = tuple(
@@ -265,4 +271,5 @@ def describe_log(
             warnings=(*log.warnings, *problems),
             metadata=tuple(metadata),
             attachments=tuple(attachments),
+            losses=log.losses,
         )

@@ -214,7 +214,7 @@ class Log:
 #: What to do with a damaged log: stop with an error, or skip what cannot be read.
 ON_CORRUPT = ("stop", "skip")
 
-_SKIP_HINT = " (use --on-corrupt skip to read what is readable)"
+_SKIP_HINT = " (ratkf run, convert and info take --on-corrupt skip to read what is readable)"
 
 
 def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:

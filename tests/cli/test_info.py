@@ -109,7 +109,7 @@ def test_json_lists_metadata_and_attachments(extras_log: Path, sample_log: Path)
         {"name": "blob.bin", "media_type": "", "size": 0, "log_time_ns": 7, "create_time_ns": 0},
     ]
     # every earlier key is kept, in its place, with the values the sample itself gives
-    assert list(doc) == [*OLD_KEYS, "metadata", "attachments"]
+    assert list(doc) == [*OLD_KEYS, "metadata", "attachments", "losses"]
     plain = json.loads(_info(str(sample_log), "--json"))
     assert {k: doc[k] for k in OLD_KEYS[1:]} == {k: plain[k] for k in OLD_KEYS[1:]}
 

@@ -13,6 +13,7 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
 from ratkf_cli.cli import main
+from ratkf_cli.logio.reader import open_log
 
 FAST = ["--max-features", "50", "--no-copy-input"]
 
@@ -99,6 +100,86 @@ def test_bad_magic(mcap_log: Path, tmp_path: Path) -> None:
         code, output = _run(log, tmp_path, *flags)
         assert code == 1
         assert str(log) in _one_error(output)
+
+
+def _bad_crc_copy(mcap_log: Path, tmp_path: Path) -> Path:
+    """``mcap_log`` with one byte flipped in its second chunk."""
+    data = bytearray(mcap_log.read_bytes())
+    start, length = _chunk_offsets(mcap_log)[1]
+    data[start + length // 2] ^= 0x55
+    log = tmp_path / "crc.mcap"
+    log.write_bytes(bytes(data))
+    return log
+
+
+def _invoke(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(main, list(args))
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    return result.exit_code, result.output
+
+
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    with open_log(path) as log:
+        return [(m.topic, m.log_time_ns, m.data) for m in log.messages()]
+
+
+@pytest.mark.parametrize("damage", ["bad_crc", "truncated"])
+def test_convert_copies_what_is_readable(mcap_log: Path, tmp_path: Path, damage: str) -> None:
+    if damage == "bad_crc":
+        log, reason = _bad_crc_copy(mcap_log, tmp_path), "mcap_bad_chunk"
+    else:
+        data = mcap_log.read_bytes()
+        log, reason = tmp_path / "cut.mcap", "mcap_truncated"
+        log.write_bytes(data[: int(len(data) * 0.7)])
+    out = tmp_path / "recovered.mcap"
+    code, output = _invoke("convert", str(log), str(out))
+    assert code == 1
+    line = _one_error(output)
+    assert str(log) in line and "--on-corrupt skip" in line
+    assert not out.exists() and not Path(f"{out}.partial").exists()
+
+    code, output = _invoke("convert", str(log), str(out), "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert [loss["reason"] for loss in summary["losses"]] == [reason]
+    assert str(log) in summary["losses"][0]["detail"]
+    # the output is a clean MCAP holding exactly the readable messages, bytes unchanged
+    copied = _messages(out)
+    original = _messages(mcap_log)
+    assert summary["messages"] == len(copied)
+    assert 0 < len(copied) < len(original)
+    assert set(copied) <= set(original)
+    assert summary["metadata"] >= 1  # the simulator's record precedes the damage
+
+    code, output = _invoke("convert", str(log), str(out), "--on-corrupt", "skip", "--force")
+    assert code == 0, output
+    assert f"lost ({reason}): {log}" in output
+
+
+def test_info_describes_what_is_readable(mcap_log: Path, tmp_path: Path) -> None:
+    data = mcap_log.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    code, output = _invoke("info", str(cut))
+    assert code == 1
+    line = _one_error(output)
+    assert str(cut) in line and "--on-corrupt skip" in line
+    with open_log(mcap_log) as intact:
+        total = intact.message_count
+    # a bad chunk behind an intact index: info reads the index only, unless told to scan
+    for log, reason in (
+        (cut, "mcap_truncated"),
+        (_bad_crc_copy(mcap_log, tmp_path), "mcap_bad_chunk"),
+    ):
+        code, output = _invoke("info", str(log), "--on-corrupt", "skip", "--json")
+        assert code == 0, output
+        described = json.loads(output)
+        assert [loss["reason"] for loss in described["losses"]] == [reason]
+        assert any("recovery mode" in w for w in described["warnings"])
+        assert 0 < described["message_count"] < total
+    code, output = _invoke("info", str(mcap_log), "--json")
+    assert code == 0 and json.loads(output)["losses"] == []
 
 
 @pytest.fixture(scope="module")
