@@ -57,14 +57,21 @@ class RecoveringMcapBackend(McapBackend):
 
     Args:
         path: the MCAP file; it must at least start with the MCAP magic.
+        bag: the rosbag2 directory whose storage file ``path`` is, if any (said in
+            :attr:`warnings`: its ``metadata.yaml`` is not used).
 
     Raises:
         LogReadError: not an MCAP file (bad magic), or nothing readable at all.
     """
 
-    def __init__(self, path: Path) -> None:  # noqa: D107 - documented on the class
+    def __init__(self, path: Path, bag: Path | None = None) -> None:  # noqa: D107
         self.path = path
         self._warnings: list[str] = []
+        if bag is not None:
+            self._warnings.append(
+                f"{bag}: rosbag2 directory read from its storage file {path.name} in "
+                "recovery mode (metadata.yaml not used)"
+            )
         self._losses: list[Loss] = []
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
@@ -141,7 +148,7 @@ class RecoveringMcapBackend(McapBackend):
                             "mcap_truncated",
                             f"{self.path}: bytes {start} to {self._size} unreadable "
                             f"({self._size - start} bytes after log time {last_ns} ns): "
-                            f"{err or type(err).__name__}",
+                            f"{str(err) or type(err).__name__}",
                         )
                     )
                 return
@@ -170,7 +177,7 @@ class RecoveringMcapBackend(McapBackend):
                                 "mcap_bad_chunk",
                                 f"{self.path}: chunk at bytes {start} to {self._file.tell()} "
                                 f"skipped (log times {record.message_start_time} to "
-                                f"{record.message_end_time} ns): {err or type(err).__name__}",
+                                f"{record.message_end_time} ns): {str(err) or type(err).__name__}",
                             )
                         )
                     continue

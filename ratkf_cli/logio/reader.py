@@ -27,6 +27,7 @@ from ratkf_cli.logio.records import (
     RawMessage,
     TopicInfo,
 )
+from ratkf_cli.logio.rosbag2_storage import missing_metadata_hint, recoverable_mcap
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
@@ -42,7 +43,9 @@ def _check_path(path: Path) -> None:
         raise LogReadError(f"{path}: no such file or directory")
     if path.is_dir():
         if not (path / "metadata.yaml").exists():
-            raise LogReadError(f"{path}: not a rosbag2 directory (no metadata.yaml)")
+            raise LogReadError(
+                f"{path}: not a rosbag2 directory (no metadata.yaml){missing_metadata_hint(path)}"
+            )
         return
     if path.stat().st_size == 0:
         raise LogReadError(f"{path}: empty file")
@@ -225,9 +228,11 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
             (sqlite3 or MCAP storage), a bare ``.db3``, or a bare ``.mcap`` (ros2msg/CDR,
             ros1msg, protobuf or JSON schemas).
         on_corrupt: ``stop``: a damaged file raises :class:`LogReadError` (at open or when
-            the damage is reached); ``skip``: a bare MCAP file is streamed in recovery
-            mode (bad chunks skipped, a damaged tail dropped, every loss in
-            :attr:`Log.losses`). Other containers have no recovery mode: they stop.
+            the damage is reached); ``skip``: a bare MCAP file, or the one MCAP storage
+            file of a rosbag2 directory (found without ``metadata.yaml`` too), is
+            streamed in recovery mode (bad chunks skipped, a damaged tail dropped, every
+            loss in :attr:`Log.losses`). Other containers have no recovery mode: they
+            stop.
 
     Returns:
         An open :class:`Log` (a context manager).
@@ -239,6 +244,11 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
     if on_corrupt not in ON_CORRUPT:
         raise ValueError(f"on_corrupt must be one of {ON_CORRUPT}, got {on_corrupt!r}")
     p = Path(path)
+    if p.is_dir() and on_corrupt == "skip":
+        storage = recoverable_mcap(p)
+        if storage is not None:
+            _check_path(storage)
+            return Log(RecoveringMcapBackend(storage, bag=p))
     _check_path(p)
     if p.is_file() and p.suffix != ".bag" and _has_magic(p, _ROSBAG_MAGIC):
         raise LogReadError(
@@ -254,4 +264,18 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
             return Log(RosbagsBackend(p), corrupt_hint=_SKIP_HINT)
         except LogReadError as err:
             raise LogReadError(f"{err}{_SKIP_HINT}") from err
-    return Log(RosbagsBackend(p))
+    hint = _SKIP_HINT if p.is_dir() and _recoverable(p) else ""
+    try:
+        return Log(RosbagsBackend(p), corrupt_hint=hint)
+    except LogReadError as err:
+        if not hint:
+            raise
+        raise LogReadError(f"{err}{hint}") from err
+
+
+def _recoverable(directory: Path) -> bool:
+    """A rosbag2 directory that ``on_corrupt="skip"`` would read in recovery mode."""
+    try:
+        return recoverable_mcap(directory) is not None
+    except LogReadError:  # several storage files
+        return False

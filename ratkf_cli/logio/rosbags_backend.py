@@ -32,6 +32,7 @@ from ratkf_cli.logio.records import (
     MetadataRecord,
     RawMessage,
 )
+from ratkf_cli.logio.rosbag2_storage import read_storage
 
 __all__ = ["DEFAULT_TYPESTORE", "RosbagsBackend"]
 
@@ -103,26 +104,16 @@ class RosbagsBackend:
             return []
         if not self.path.is_dir():
             return [self.path] if self.path.suffix == ".mcap" else []
-        from ruamel.yaml import YAML
-
-        try:
-            info = YAML(typ="safe").load((self.path / "metadata.yaml").read_text())
-            bag = info["rosbag2_bagfile_information"]
-            if bag.get("storage_identifier") != "mcap":
-                return []
-            names = [Path(str(rel)).name for rel in bag.get("relative_file_paths") or []]
-        except Exception as err:  # rosbags has read it already; changed meanwhile?
-            if not is_damaged_input_error(err):
-                raise
-            raise LogReadError(f"{self.path}: cannot read metadata.yaml again: {err}") from err
-        compressed = [n for n in names if not n.endswith(".mcap")]
+        storage = read_storage(self.path)
+        if storage.identifier != "mcap":
+            return []
+        compressed = [f.name for f in storage.files if f.suffix != ".mcap"]
         if compressed:
             self._warnings.append(
                 f"{self.path}: metadata records and attachments of compressed storage files "
                 f"are not read ({', '.join(compressed)})"
             )
-        # rosbag2 (like rosbags) resolves the storage files by name inside the directory
-        return [self.path / n for n in names if n.endswith(".mcap")]
+        return [f for f in storage.files if f.suffix == ".mcap"]
 
     def close(self) -> None:
         """Release the underlying files."""

@@ -225,3 +225,77 @@ def test_rosbag2_broken_metadata(rosbag2_dir: Path, tmp_path: Path) -> None:
     meta.write_text(meta.read_text()[:200] + "\n  : - [ broken")
     code, output = _run(bag, tmp_path)
     assert code == 1 and str(bag) in _one_error(output)
+
+
+def test_rosbag2_without_metadata_says_what_to_do(rosbag2_dir: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_dir, bag)
+    (bag / "metadata.yaml").unlink()
+    for flags in ([], ["--on-corrupt", "skip"]):  # sqlite3 storage has no recovery mode
+        code, output = _run(bag, tmp_path, *flags)
+        assert code == 1
+        line = _one_error(output)
+        assert str(bag) in line and "no metadata.yaml" in line and "ros2 bag reindex" in line
+
+
+@pytest.fixture(scope="module")
+def rosbag2_mcap_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("r2m") / "bag"
+    result = CliRunner().invoke(
+        main, ["simulate", str(out), "--seconds", "4", "--format", "rosbag2-mcap"]
+    )
+    assert result.exit_code == 0, result.output
+    return out
+
+
+@pytest.mark.parametrize("metadata", ["kept", "missing", "broken"])
+def test_rosbag2_mcap_storage_truncated(
+    rosbag2_mcap_dir: Path, tmp_path: Path, metadata: str
+) -> None:
+    """A recorder killed mid-write: the storage file has no end, and maybe no metadata.yaml."""
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_mcap_dir, bag)
+    (storage,) = bag.glob("*.mcap")
+    data = storage.read_bytes()
+    storage.write_bytes(data[: int(len(data) * 0.6)])
+    meta = bag / "metadata.yaml"
+    if metadata == "missing":
+        meta.unlink()
+    elif metadata == "broken":
+        meta.write_text(meta.read_text()[:200] + "\n  : - [ broken")
+    code, output = _run(bag, tmp_path)
+    assert code == 1
+    line = _one_error(output)
+    assert str(bag) in line and "--on-corrupt skip" in line
+    code, output = _run(bag, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["skipped"]["mcap_truncated"] == 1
+    assert str(storage) in summary["first_skip"]["mcap_truncated"]
+    assert 0 < summary["images_processed"] < 40
+
+
+def test_rosbag2_mcap_intact_reads_the_same_in_recovery_mode(
+    rosbag2_mcap_dir: Path, tmp_path: Path
+) -> None:
+    runs = []
+    for flags in ([], ["--on-corrupt", "skip"]):
+        code, output = _run(rosbag2_mcap_dir, tmp_path, "--json", *flags)
+        assert code == 0, output
+        runs.append(json.loads(output))
+    plain, recovered = runs
+    assert recovered["images_processed"] == plain["images_processed"] == 40
+    assert recovered["methods"] == plain["methods"]
+    assert "mcap_truncated" not in recovered["skipped"]
+
+
+def test_rosbag2_mcap_several_storage_files(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_mcap_dir, bag)
+    (storage,) = bag.glob("*.mcap")
+    shutil.copy(storage, bag / "second.mcap")
+    (bag / "metadata.yaml").unlink()
+    code, output = _run(bag, tmp_path, "--on-corrupt", "skip")
+    assert code == 1
+    line = _one_error(output)
+    assert "one MCAP storage file at a time" in line and "second.mcap" in line
