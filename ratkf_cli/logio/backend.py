@@ -37,8 +37,18 @@ READ_LIBRARIES = ("rosbags", "mcap", "zstandard", "lz4", "backports", "apsw", "s
 
 
 #: Built-in exceptions that the readers raise on damaged bytes (rosbags' ROS 1 reader
-#: checks chunks with ``assert``; a garbled record length can exhaust memory).
-_DAMAGE_TYPES = (OSError, ValueError, KeyError, EOFError, AssertionError, MemoryError, struct.error)
+#: checks chunks with ``assert``; a garbled record length can exhaust memory, or not fit
+#: a read size at all: OverflowError).
+_DAMAGE_TYPES = (
+    OSError,
+    ValueError,
+    KeyError,
+    EOFError,
+    AssertionError,
+    MemoryError,
+    OverflowError,
+    struct.error,
+)
 
 
 def is_damaged_input_error(err: BaseException) -> bool:
