@@ -1,4 +1,4 @@
-"""Fuzz ``ratkf info`` and ``ratkf run`` with truncated and bit-flipped logs.
+"""Fuzz ``ratkf info``, ``convert`` and ``run`` with truncated and bit-flipped logs.
 
 Usage: python benchmarks/fuzz.py [--long] [--cases N] [--seed S]
 
@@ -18,10 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from click.testing import CliRunner  # noqa: E402
-from faults.fuzzing import fuzz  # noqa: E402
-
-from ratkf_cli.cli import main  # noqa: E402
+from faults.fuzzing import fuzz, simulate_sources  # noqa: E402
 
 
 def main_() -> int:
@@ -32,15 +29,7 @@ def main_() -> int:
     args = parser.parse_args()
     cases = 20_000 if args.long else args.cases
     with tempfile.TemporaryDirectory() as tmp:
-        sources = []
-        for name, fmt in (("tiny.mcap", "mcap"), ("tiny_db3", "db3"), ("tiny.bag", "bag")):
-            out = Path(tmp) / name
-            result = CliRunner().invoke(
-                main, ["simulate", str(out), "--seconds", "1", "--format", fmt]
-            )
-            if result.exit_code != 0:
-                raise SystemExit(result.output)
-            sources.append(out)
+        sources = simulate_sources(Path(tmp))
         started = time.perf_counter()
         report = fuzz(sources, cases=cases, seed=args.seed)
         elapsed = time.perf_counter() - started

@@ -1,4 +1,5 @@
-"""Seeded fuzzing of ``ratkf info`` and ``ratkf run`` with truncated and bit-flipped logs.
+"""Seeded fuzzing of ``ratkf info``, ``convert`` and ``run`` with truncated and bit-flipped
+logs.
 
 Every case must end with exit status 0 or 1 and no traceback. Used by the CI test (500
 cases) and by ``benchmarks/fuzz.py --long`` (20,000 cases).
@@ -31,6 +32,32 @@ RUN_FLAGS = [
 ]
 
 
+#: The logs to mutate: (name, ``ratkf simulate --format``), one per container.
+SOURCE_FORMATS = (
+    ("tiny.mcap", "mcap"),
+    ("tiny_db3", "db3"),
+    ("tiny.bag", "bag"),
+    ("tiny_r2mcap", "rosbag2-mcap"),
+)
+
+
+def simulate_sources(directory: Path) -> list[Path]:
+    """One 1-second simulated log per :data:`SOURCE_FORMATS` entry, in ``directory``.
+
+    Raises:
+        RuntimeError: ``ratkf simulate`` failed (its output).
+    """
+    sources = []
+    for name, fmt in SOURCE_FORMATS:
+        out = directory / name
+        args = ["simulate", str(out), "--seconds", "1", "--format", fmt]
+        result = CliRunner().invoke(main, args)
+        if result.exit_code != 0:
+            raise RuntimeError(result.output)
+        sources.append(out)
+    return sources
+
+
 @dataclass
 class FuzzReport:
     """Counts of a fuzz run: cases per exit status and per mutation, and the failures."""
@@ -61,7 +88,8 @@ def mutate(data: bytes, rng: random.Random) -> tuple[bytes, str]:
 def fuzz(
     sources: list[Path], cases: int, seed: int, progress: Callable[[int], None] | None = None
 ) -> FuzzReport:
-    """Run ``cases`` mutated logs through ``info`` (1 in 4) or ``run``.
+    """Run ``cases`` mutated logs through ``info`` (1 in 5), ``convert`` (1 in 5) or ``run``,
+    each with ``--on-corrupt skip`` half of the time.
 
     Args:
         sources: good logs (files, or rosbag2 directories whose storage file is mutated).
@@ -80,12 +108,14 @@ def fuzz(
             victim = _victim(target)
             data, kind = mutate(victim.read_bytes(), rng)
             victim.write_bytes(data)
-            command = "info" if rng.random() < 0.25 else "run"
+            command = rng.choice(["info", "convert", "run", "run", "run"])
             args = [command, str(target)]
             if command == "run":
                 args += ["-o", str(work / "out.mcap"), *RUN_FLAGS]
-                if rng.random() < 0.5:
-                    args += ["--on-corrupt", "skip"]
+            elif command == "convert":
+                args += [str(work / "out.mcap"), "--force"]
+            if rng.random() < 0.5:
+                args += ["--on-corrupt", "skip"]
             result = runner.invoke(main, args)
             report.cases += 1
             report.exit_codes[result.exit_code] += 1

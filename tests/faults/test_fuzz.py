@@ -5,24 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
-from ratkf_cli.cli import main
-
-from .fuzzing import fuzz
+from .fuzzing import fuzz, simulate_sources
 
 
 @pytest.fixture(scope="module")
 def tiny_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    root = tmp_path_factory.mktemp("fuzz_src")
-    logs = []
-    for name, fmt in (("tiny.mcap", "mcap"), ("tiny_db3", "db3"), ("tiny.bag", "bag")):
-        out = root / name
-        args = ["simulate", str(out), "--seconds", "1", "--format", fmt]
-        result = CliRunner().invoke(main, args)
-        assert result.exit_code == 0, result.output
-        logs.append(out)
-    return logs
+    return simulate_sources(tmp_path_factory.mktemp("fuzz_src"))
 
 
 def test_fuzzed_logs_never_crash(tiny_logs: list[Path]) -> None:
