@@ -176,9 +176,12 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
     images are scaled to 8 bits.
 
     Raises:
-        MessageError: unknown encoding, wrong data length, or undecodable JPEG/PNG.
+        MessageError: unknown encoding, wrong data length, undecodable JPEG/PNG, or a
+            JPEG cut short (no end-of-image marker).
     """
     msg = _ros_like_image(msg)
+    if hasattr(msg, "format"):
+        _check_jpeg_end(msg.data)
     try:
         if hasattr(msg, "format"):
             # CompressedImage: decoded as stored (grey or BGR), converted below; asking
@@ -205,6 +208,24 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
     if img.dtype != np.uint8:
         img = _to_uint8(img)
     return np.ascontiguousarray(img)
+
+
+def _check_jpeg_end(data: Any) -> None:
+    """A JPEG (by its start-of-image marker) must end with its end-of-image marker, zero
+    padding aside. OpenCV gives no image for one cut short either, but only after
+    libjpeg has printed "Corrupt JPEG data: premature end of data segment" on stderr, a
+    line per image that no caller can catch: checked first, it is a counted skip only.
+
+    Raises:
+        MessageError: ``bad_image``, the data is a JPEG cut short.
+    """
+    if bytes(data[:2]) != b"\xff\xd8":
+        return
+    if not bytes(data[-64:]).rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise MessageError(
+            "bad_image",
+            f"JPEG of {len(data)} bytes ends without its end-of-image marker (cut short)",
+        )
 
 
 def _to_uint8(img: NDArray[Any]) -> NDArray[np.uint8]:

@@ -84,6 +84,11 @@ def _garbage_jpeg(msg: Any) -> Any:
     return msg
 
 
+def _cut_jpeg(msg: Any) -> Any:
+    msg.data = msg.data[: len(msg.data) * 6 // 10].copy()
+    return msg
+
+
 def _zero_focal(msg: Any) -> Any:
     msg.k = np.zeros(9)
     return msg
@@ -155,6 +160,19 @@ def test_one_bad_message_is_one_counted_skip(
     # images wait for a valid CameraInfo, so a bad first one costs no image
     expected_images = 29 if topic in (IMAGE, RAW_IMAGE) else 30
     assert summary["images_processed"] == expected_images
+
+
+def test_a_jpeg_cut_short_is_skipped_before_libjpeg_sees_it(
+    jpeg_log: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.mcap"
+    rewrite_log(jpeg_log, bad, _set(IMAGE, 5, _cut_jpeg))
+    capfd.readouterr()
+    summary = _run(bad, tmp_path)
+    assert summary["skipped"] == {"bad_image": 1}
+    assert "without its end-of-image marker" in summary["first_skip"]["bad_image"]
+    # libjpeg would print "Corrupt JPEG data: premature end of data segment" on fd 2
+    assert "JPEG" not in capfd.readouterr().err
 
 
 def test_time_going_backwards_and_duplicates(jpeg_log: Path, tmp_path: Path) -> None:
