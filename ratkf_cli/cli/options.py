@@ -25,8 +25,9 @@ on_corrupt_option = click.option(
     type=click.Choice(["stop", "skip"]),
     default="stop",
     show_default=True,
-    help="A damaged log: stop with an error, or (bare MCAP) read what is readable and "
-    "report the lost bytes and chunks in the summary.",
+    help="A damaged log: stop with an error, or (a bare MCAP, or a rosbag2 bag's MCAP "
+    "storage file) read what is readable and report the lost bytes and chunks in the "
+    "summary.",
 )
 
 
