@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 from click.testing import CliRunner
@@ -34,6 +35,19 @@ def _one_error(output: str) -> str:
     return lines[0]
 
 
+def _stops_then_skips(log: Path, tmp_path: Path) -> dict[str, Any]:
+    """``run`` stops on ``log`` with one error line suggesting ``--on-corrupt skip``, and
+    succeeds with it; its ``--json`` summary."""
+    code, output = _run(log, tmp_path)
+    assert code == 1
+    line = _one_error(output)
+    assert str(log) in line and "--on-corrupt skip" in line
+    code, output = _run(log, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary: dict[str, Any] = json.loads(output)
+    return summary
+
+
 @pytest.fixture(scope="module")
 def mcap_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mcap") / "log.mcap"
@@ -48,13 +62,7 @@ def test_truncated_mcap(mcap_log: Path, tmp_path: Path, fraction: float) -> None
     cut = int(len(data) * fraction)
     log = tmp_path / "cut.mcap"
     log.write_bytes(data[:cut])
-    code, output = _run(log, tmp_path)
-    assert code == 1
-    line = _one_error(output)
-    assert str(log) in line and "--on-corrupt skip" in line
-    code, output = _run(log, tmp_path, "--on-corrupt", "skip", "--json")
-    assert code == 0, output
-    summary = json.loads(output)
+    summary = _stops_then_skips(log, tmp_path)
     assert summary["skipped"]["mcap_truncated"] == 1
     assert f"to {cut} unreadable" in summary["first_skip"]["mcap_truncated"]
     # whole chunks (about 1 MB, a dozen images here) are lost with a damaged tail
@@ -263,13 +271,7 @@ def test_rosbag2_mcap_storage_truncated(
         meta.unlink()
     elif metadata == "broken":
         meta.write_text(meta.read_text()[:200] + "\n  : - [ broken")
-    code, output = _run(bag, tmp_path)
-    assert code == 1
-    line = _one_error(output)
-    assert str(bag) in line and "--on-corrupt skip" in line
-    code, output = _run(bag, tmp_path, "--on-corrupt", "skip", "--json")
-    assert code == 0, output
-    summary = json.loads(output)
+    summary = _stops_then_skips(bag, tmp_path)
     assert summary["skipped"]["mcap_truncated"] == 1
     assert str(storage) in summary["first_skip"]["mcap_truncated"]
     assert 0 < summary["images_processed"] < 40
