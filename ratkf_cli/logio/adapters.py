@@ -180,10 +180,11 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
             JPEG cut short (no end-of-image marker).
     """
     msg = _ros_like_image(msg)
-    if hasattr(msg, "format"):
+    compressed = hasattr(msg, "format")
+    if compressed:
         _check_jpeg_end(msg.data)
     try:
-        if hasattr(msg, "format"):
+        if compressed:
             # CompressedImage: decoded as stored (grey or BGR), converted below; asking
             # rosbags-image for mono8 fails on grey JPEGs
             img = message_to_cvimage(msg)

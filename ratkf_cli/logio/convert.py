@@ -6,8 +6,9 @@ input ``cdr``/``ros2msg`` (profile ``ros2``), protobuf and JSON as they are (no 
 when encodings are mixed). Every MCAP metadata record and attachment of the input (of each
 storage file of a rosbag2 directory) is copied as stored, whatever the topic and time
 selection, which selects messages only. zstd chunks; written to ``OUT.partial`` and
-renamed on success. With ``on_corrupt="skip"`` a damaged bare MCAP is copied as far as
-it is readable (like ``mcap recover``), and what was lost is in the summary.
+renamed on success. With ``on_corrupt="skip"`` a damaged MCAP (bare, or a rosbag2 bag's
+storage file) is copied as far as it is readable (like ``mcap recover``), and what was
+lost is in the summary.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ class ConvertConfig:
             or ``None``.
         force: overwrite an existing output.
         on_corrupt: ``stop`` (a damaged input is an error) or ``skip`` (copy what is
-            readable of a damaged bare MCAP; see :func:`ratkf_cli.logio.open_log`).
+            readable of a damaged MCAP; see :func:`ratkf_cli.logio.open_log`).
     """
 
     input_path: Path

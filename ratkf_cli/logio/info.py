@@ -220,7 +220,7 @@ def describe_log(
             given them (``--camera-topic``, ``--pose-topic``, ``--pose-tf``,
             ``--intrinsics``), for the pairing shown.
         on_corrupt: as :func:`~ratkf_cli.logio.reader.open_log`: ``skip`` describes what
-            is readable of a damaged bare MCAP and lists the rest in ``losses``.
+            is readable of a damaged MCAP and lists the rest in ``losses``.
 
     Raises:
         LogReadError: the log cannot be opened.

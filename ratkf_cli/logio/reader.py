@@ -264,18 +264,20 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
             return Log(RosbagsBackend(p), corrupt_hint=_SKIP_HINT)
         except LogReadError as err:
             raise LogReadError(f"{err}{_SKIP_HINT}") from err
-    hint = _SKIP_HINT if p.is_dir() and _recoverable(p) else ""
     try:
-        return Log(RosbagsBackend(p), corrupt_hint=hint)
+        backend = RosbagsBackend(p)
     except LogReadError as err:
-        if not hint:
-            raise
-        raise LogReadError(f"{err}{hint}") from err
+        if p.is_dir() and _recoverable(p):
+            raise LogReadError(f"{err}{_SKIP_HINT}") from err
+        raise
+    # a rosbag2 directory with one MCAP storage file: skip would read it in recovery mode
+    one_mcap = p.is_dir() and len(backend.mcap_files) == 1
+    return Log(backend, corrupt_hint=_SKIP_HINT if one_mcap else "")
 
 
 def _recoverable(directory: Path) -> bool:
     """A rosbag2 directory that ``on_corrupt="skip"`` would read in recovery mode."""
     try:
         return recoverable_mcap(directory) is not None
-    except LogReadError:  # several storage files
+    except LogReadError:  # several storage files, or a metadata.yaml that does not read
         return False

@@ -115,6 +115,12 @@ class RosbagsBackend:
             )
         return [f for f in storage.files if f.suffix == ".mcap"]
 
+    @property
+    def mcap_files(self) -> tuple[Path, ...]:
+        """The MCAP files of this log: the file itself, or a rosbag2 directory's ``.mcap``
+        storage files (none for ROS 1 bags and sqlite3 storage)."""
+        return tuple(self._mcap_files)
+
     def close(self) -> None:
         """Release the underlying files."""
         self._reader.close()

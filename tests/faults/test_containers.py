@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -301,3 +302,22 @@ def test_rosbag2_mcap_several_storage_files(rosbag2_mcap_dir: Path, tmp_path: Pa
     assert code == 1
     line = _one_error(output)
     assert "one MCAP storage file at a time" in line and "second.mcap" in line
+
+
+def test_rosbag2_mcap_storage_with_a_bad_chunk(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
+    """The bag opens (its index is intact); the damage is met while streaming.
+
+    rosbags writes uncompressed chunks without CRCs, so a flipped payload byte would go
+    unnoticed: the damage is a record length no reader can follow.
+    """
+    bag = tmp_path / "bag"
+    shutil.copytree(rosbag2_mcap_dir, bag)
+    (storage,) = bag.glob("*.mcap")
+    data = bytearray(storage.read_bytes())
+    start, _length = _chunk_offsets(storage)[1]
+    assert data[start] == 0x05  # the chunk's first record, a message: opcode, length
+    data[start + 1 : start + 9] = struct.pack("<Q", 2**64 - 1)
+    storage.write_bytes(bytes(data))
+    summary = _stops_then_skips(bag, tmp_path)
+    assert summary["skipped"]["mcap_bad_chunk"] == 1
+    assert summary["images_processed"] > 0
