@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import LogBackend, topics_from_channels
 from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
+from ratkf_cli.logio.mcap_merge import MergedMcapBackend
 from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
 from ratkf_cli.logio.records import (
     AttachmentInfo,
@@ -27,7 +28,7 @@ from ratkf_cli.logio.records import (
     RawMessage,
     TopicInfo,
 )
-from ratkf_cli.logio.rosbag2_storage import missing_metadata_hint, recoverable_mcap
+from ratkf_cli.logio.rosbag2_storage import missing_metadata_hint, recoverable_mcaps
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
@@ -111,7 +112,9 @@ class Log:
     @property
     def losses(self) -> tuple[Loss, ...]:
         """Data that could not be read (``on_corrupt="skip"`` on a damaged MCAP), else ()."""
-        return self._backend.losses if isinstance(self._backend, RecoveringMcapBackend) else ()
+        backend = self._backend
+        recovering = isinstance(backend, (RecoveringMcapBackend, MergedMcapBackend))
+        return backend.losses if recovering else ()
 
     @property
     def start_ns(self) -> int:
@@ -228,11 +231,11 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
             (sqlite3 or MCAP storage), a bare ``.db3``, or a bare ``.mcap`` (ros2msg/CDR,
             ros1msg, protobuf or JSON schemas).
         on_corrupt: ``stop``: a damaged file raises :class:`LogReadError` (at open or when
-            the damage is reached); ``skip``: a bare MCAP file, or the one MCAP storage
-            file of a rosbag2 directory (found without ``metadata.yaml`` too), is
-            streamed in recovery mode (bad chunks skipped, a damaged tail dropped, every
-            loss in :attr:`Log.losses`). Other containers have no recovery mode: they
-            stop.
+            the damage is reached); ``skip``: a bare MCAP file, or the MCAP storage
+            files of a rosbag2 directory (found without ``metadata.yaml`` too; several
+            are merged by log time), is streamed in recovery mode (bad chunks skipped, a
+            damaged tail dropped, every loss in :attr:`Log.losses`). Other containers
+            have no recovery mode: they stop.
 
     Returns:
         An open :class:`Log` (a context manager).
@@ -245,10 +248,9 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
         raise ValueError(f"on_corrupt must be one of {ON_CORRUPT}, got {on_corrupt!r}")
     p = Path(path)
     if p.is_dir() and on_corrupt == "skip":
-        storage = recoverable_mcap(p)
-        if storage is not None:
-            _check_path(storage)
-            return Log(RecoveringMcapBackend(storage, bag=p))
+        files = recoverable_mcaps(p)
+        if files:
+            return Log(_recovering_bag(p, files))
     _check_path(p)
     if p.is_file() and p.suffix != ".bag" and _has_magic(p, _ROSBAG_MAGIC):
         raise LogReadError(
@@ -270,14 +272,31 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
         if p.is_dir() and _recoverable(p):
             raise LogReadError(f"{err}{_SKIP_HINT}") from err
         raise
-    # a rosbag2 directory with one MCAP storage file: skip would read it in recovery mode
-    one_mcap = p.is_dir() and len(backend.mcap_files) == 1
-    return Log(backend, corrupt_hint=_SKIP_HINT if one_mcap else "")
+    # a rosbag2 directory with MCAP storage: skip would read it in recovery mode
+    mcap_bag = p.is_dir() and bool(backend.mcap_files)
+    return Log(backend, corrupt_hint=_SKIP_HINT if mcap_bag else "")
 
 
 def _recoverable(directory: Path) -> bool:
     """A rosbag2 directory that ``on_corrupt="skip"`` would read in recovery mode."""
+    return bool(recoverable_mcaps(directory))
+
+
+def _recovering_bag(
+    bag: Path, files: tuple[Path, ...]
+) -> RecoveringMcapBackend | MergedMcapBackend:
+    """The MCAP storage files of ``bag`` in recovery mode: one reader, or one per file
+    merged by log time."""
+    for f in files:
+        _check_path(f)
+    if len(files) == 1:
+        return RecoveringMcapBackend(files[0], bag=bag)
+    parts: list[RecoveringMcapBackend] = []
     try:
-        return recoverable_mcap(directory) is not None
-    except LogReadError:  # several storage files, or a metadata.yaml that does not read
-        return False
+        for f in files:
+            parts.append(RecoveringMcapBackend(f))
+    except BaseException:
+        for part in parts:
+            part.close()
+        raise
+    return MergedMcapBackend(parts, bag)

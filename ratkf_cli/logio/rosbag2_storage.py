@@ -14,7 +14,7 @@ from pathlib import Path
 from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import is_damaged_input_error
 
-__all__ = ["Rosbag2Storage", "missing_metadata_hint", "read_storage", "recoverable_mcap"]
+__all__ = ["Rosbag2Storage", "missing_metadata_hint", "read_storage", "recoverable_mcaps"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,33 +54,23 @@ def read_storage(directory: Path) -> Rosbag2Storage:
     return Rosbag2Storage(identifier, tuple(directory / name for name in names))
 
 
-def recoverable_mcap(directory: Path) -> Path | None:
-    """The one MCAP storage file of a rosbag2 directory, to read in recovery mode.
+def recoverable_mcaps(directory: Path) -> tuple[Path, ...]:
+    """The MCAP storage files of a rosbag2 directory, to read in recovery mode.
 
     From ``metadata.yaml`` when it reads; otherwise (missing or broken: the recorder did
-    not finish) the ``*.mcap`` files in the directory.
+    not finish) the ``*.mcap`` files in the directory, by name.
 
     Returns:
-        The file, or ``None`` when the storage is not MCAP (sqlite3, or a compressed
-        ``.mcap.zstd`` file, which has no recovery mode).
-
-    Raises:
-        LogReadError: several MCAP storage files (each can be read on its own).
+        The files, or none when the storage is not MCAP (sqlite3, or compressed
+        ``.mcap.zstd`` files, which have no recovery mode).
     """
     try:
         storage = read_storage(directory)
     except LogReadError:
-        files = tuple(sorted(directory.glob("*.mcap")))
-    else:
-        if storage.identifier != "mcap" or not all(f.suffix == ".mcap" for f in storage.files):
-            return None
-        files = storage.files
-    if len(files) > 1:
-        raise LogReadError(
-            f"{directory}: --on-corrupt skip reads one MCAP storage file at a time; this "
-            f"bag has {len(files)} ({', '.join(f.name for f in files)}): give each file"
-        )
-    return files[0] if files else None
+        return tuple(sorted(directory.glob("*.mcap")))
+    if storage.identifier != "mcap" or not all(f.suffix == ".mcap" for f in storage.files):
+        return ()
+    return storage.files
 
 
 def missing_metadata_hint(directory: Path) -> str:
@@ -88,7 +78,7 @@ def missing_metadata_hint(directory: Path) -> str:
     it holds no storage file)."""
     if any(directory.glob("*.mcap")):
         return (
-            " (its MCAP storage file can be read: ratkf run, convert and info take "
+            " (its MCAP storage files can be read: ratkf run, convert and info take "
             "--on-corrupt skip)"
         )
     if any(directory.glob("*.db3")):

@@ -292,16 +292,58 @@ def test_rosbag2_mcap_intact_reads_the_same_in_recovery_mode(
     assert "mcap_truncated" not in recovered["skipped"]
 
 
-def test_rosbag2_mcap_several_storage_files(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
-    bag = tmp_path / "bag"
-    shutil.copytree(rosbag2_mcap_dir, bag)
-    (storage,) = bag.glob("*.mcap")
-    shutil.copy(storage, bag / "second.mcap")
-    (bag / "metadata.yaml").unlink()
-    code, output = _run(bag, tmp_path, "--on-corrupt", "skip")
+def _split_bag(intact: Path, bag: Path) -> list[Path]:
+    """``intact``'s messages in two MCAP storage files (up to 2 s, after), as a recorder
+    splitting by duration writes them, and no ``metadata.yaml`` (it was killed)."""
+    bag.mkdir()
+    parts = [bag / "bag_0.mcap", bag / "bag_1.mcap"]
+    for part, window in zip(parts, (["--end", "2"], ["--start", "2.000000001"]), strict=True):
+        code, output = _invoke("convert", str(intact), str(part), *window)
+        assert code == 0, output
+    return parts
+
+
+def test_rosbag2_mcap_split_storage_is_merged(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
+    (tmp_path / "whole").mkdir()
+    code, output = _run(rosbag2_mcap_dir, tmp_path / "whole", "--json")
+    assert code == 0, output
+    whole = json.loads(output)
+    bag = tmp_path / "split"
+    _split_bag(rosbag2_mcap_dir, bag)
+    code, output = _run(bag, tmp_path)
     assert code == 1
     line = _one_error(output)
-    assert "one MCAP storage file at a time" in line and "second.mcap" in line
+    assert "no metadata.yaml" in line and "--on-corrupt skip" in line
+    code, output = _run(bag, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    merged = json.loads(output)
+    # the same messages in the same order: the same estimates
+    assert merged["images_processed"] == whole["images_processed"] == 40
+    assert merged["methods"] == whole["methods"]
+    assert merged["skipped"] == whole["skipped"]
+    assert any("2 storage files (bag_0.mcap, bag_1.mcap)" in w for w in merged["warnings"])
+    # one channel per topic, as in the intact bag
+    code, output = _invoke("info", str(bag), "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    with open_log(rosbag2_mcap_dir) as intact:
+        expected = {t.topic: t.count for t in intact.topics()}
+    assert {t["topic"]: t["count"] for t in json.loads(output)["topics"]} == expected
+
+
+def test_rosbag2_mcap_split_storage_with_a_cut_last_file(
+    rosbag2_mcap_dir: Path, tmp_path: Path
+) -> None:
+    bag = tmp_path / "split"
+    _, last = _split_bag(rosbag2_mcap_dir, bag)
+    data = last.read_bytes()
+    last.write_bytes(data[: len(data) // 2])
+    code, output = _run(bag, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["skipped"]["mcap_truncated"] == 1
+    assert str(last) in summary["first_skip"]["mcap_truncated"]
+    # the first 2 s (20 images) are in the intact file; the cut one loses its first chunk
+    assert summary["images_processed"] == 20
 
 
 def test_rosbag2_mcap_storage_with_a_bad_chunk(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
