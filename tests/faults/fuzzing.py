@@ -42,20 +42,31 @@ SOURCE_FORMATS = (
 
 
 def simulate_sources(directory: Path) -> list[Path]:
-    """One 1-second simulated log per :data:`SOURCE_FORMATS` entry, in ``directory``.
+    """One 1-second simulated log per :data:`SOURCE_FORMATS` entry, in ``directory``, and
+    a rosbag2-MCAP bag split into two storage files without ``metadata.yaml`` (a killed
+    recorder; ``--on-corrupt skip`` merges the files).
 
     Raises:
-        RuntimeError: ``ratkf simulate`` failed (its output).
+        RuntimeError: ``ratkf simulate`` or ``ratkf convert`` failed (its output).
     """
     sources = []
     for name, fmt in SOURCE_FORMATS:
         out = directory / name
-        args = ["simulate", str(out), "--seconds", "1", "--format", fmt]
-        result = CliRunner().invoke(main, args)
-        if result.exit_code != 0:
-            raise RuntimeError(result.output)
+        _invoke(["simulate", str(out), "--seconds", "1", "--format", fmt])
         sources.append(out)
+    split = directory / "tiny_split"
+    split.mkdir()
+    whole = str(directory / "tiny_r2mcap")
+    _invoke(["convert", whole, str(split / "split_0.mcap"), "--end", "0.5"])
+    _invoke(["convert", whole, str(split / "split_1.mcap"), "--start", "0.500000001"])
+    sources.append(split)
     return sources
+
+
+def _invoke(args: list[str]) -> None:
+    result = CliRunner().invoke(main, args)
+    if result.exit_code != 0:
+        raise RuntimeError(result.output)
 
 
 @dataclass
