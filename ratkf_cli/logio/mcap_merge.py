@@ -42,13 +42,18 @@ class MergedMcapBackend:
     """Several MCAP files, in the order given, read as one log (see the module docstring).
 
     Args:
-        parts: the files' recovery readers; they are closed with this backend.
+        parts: the readable files' recovery readers; they are closed with this backend.
         bag: the rosbag2 directory the files belong to (its :attr:`path`).
+        unreadable: a ``mcap_unreadable_file`` loss for each storage file of the bag
+            with nothing readable (empty, or not MCAP), in :attr:`losses` first.
     """
 
-    def __init__(self, parts: list[RecoveringMcapBackend], bag: Path) -> None:  # noqa: D107
+    def __init__(  # noqa: D107
+        self, parts: list[RecoveringMcapBackend], bag: Path, unreadable: tuple[Loss, ...] = ()
+    ) -> None:
         self.path = bag
         self._parts = parts
+        self._unreadable = unreadable
         self._warnings = [
             f"{bag}: rosbag2 directory read from its {len(parts)} storage files "
             f"({', '.join(p.path.name for p in parts)}) in recovery mode "
@@ -94,8 +99,8 @@ class MergedMcapBackend:
 
     @property
     def losses(self) -> tuple[Loss, ...]:
-        """What could not be read, file by file."""
-        return tuple(loss for part in self._parts for loss in part.losses)
+        """What could not be read: the unreadable files, then the others' losses."""
+        return (*self._unreadable, *(loss for part in self._parts for loss in part.losses))
 
     @property
     def start_ns(self) -> int:

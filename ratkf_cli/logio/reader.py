@@ -286,17 +286,28 @@ def _recovering_bag(
     bag: Path, files: tuple[Path, ...]
 ) -> RecoveringMcapBackend | MergedMcapBackend:
     """The MCAP storage files of ``bag`` in recovery mode: one reader, or one per file
-    merged by log time."""
-    for f in files:
-        _check_path(f)
+    merged by log time. Of several files, one with nothing readable (the empty last file
+    of a recorder killed as it split) is a loss, not an error.
+
+    Raises:
+        LogReadError: no file is readable.
+    """
     if len(files) == 1:
+        _check_path(files[0])
         return RecoveringMcapBackend(files[0], bag=bag)
     parts: list[RecoveringMcapBackend] = []
+    unreadable: list[Loss] = []
     try:
         for f in files:
-            parts.append(RecoveringMcapBackend(f))
+            try:
+                _check_path(f)
+                parts.append(RecoveringMcapBackend(f))
+            except LogReadError as err:
+                unreadable.append(Loss("mcap_unreadable_file", str(err)))
     except BaseException:
         for part in parts:
             part.close()
         raise
-    return MergedMcapBackend(parts, bag)
+    if not parts:
+        raise LogReadError(f"{bag}: no storage file is readable: {unreadable[0].detail}")
+    return MergedMcapBackend(parts, bag, tuple(unreadable))

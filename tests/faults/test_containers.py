@@ -346,6 +346,26 @@ def test_rosbag2_mcap_split_storage_with_a_cut_last_file(
     assert summary["images_processed"] == 20
 
 
+def test_rosbag2_mcap_split_storage_with_an_empty_last_file(
+    rosbag2_mcap_dir: Path, tmp_path: Path
+) -> None:
+    """A recorder killed as it opened its next file leaves it empty, or with the magic only."""
+    bag = tmp_path / "split"
+    first, second = _split_bag(rosbag2_mcap_dir, bag)
+    second.write_bytes(b"")
+    code, output = _run(bag, tmp_path, "--on-corrupt", "skip", "--json")
+    assert code == 0, output
+    summary = json.loads(output)
+    assert summary["skipped"]["mcap_unreadable_file"] == 1
+    assert f"{second}: empty file" in summary["first_skip"]["mcap_unreadable_file"]
+    assert summary["images_processed"] == 20
+    first.write_bytes(b"")
+    (tmp_path / "again").mkdir()
+    code, output = _run(bag, tmp_path / "again", "--on-corrupt", "skip")
+    assert code == 1
+    assert "no storage file is readable" in _one_error(output)
+
+
 def test_rosbag2_mcap_storage_with_a_bad_chunk(rosbag2_mcap_dir: Path, tmp_path: Path) -> None:
     """The bag opens (its index is intact); the damage is met while streaming.
 
