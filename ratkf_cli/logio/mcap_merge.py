@@ -105,8 +105,7 @@ class MergedMcapBackend:
     @property
     def start_ns(self) -> int:
         """Log time of the first readable message, ns (0 for none)."""
-        starts = [p.start_ns for p in self._parts if p.message_count]
-        return min(starts) if starts else 0
+        return min((p.start_ns for p in self._parts if p.message_count), default=0)
 
     @property
     def end_ns(self) -> int:
