@@ -244,8 +244,8 @@ class McapBackend:
         store = self._stores.get(schema.id)
         if store is None:
             name = _msgtype(schema)
-            text = bytes(schema.data).decode("utf-8")
             try:
+                text = bytes(schema.data).decode("utf-8")
                 if schema.encoding == "ros2idl":
                     types = get_types_from_idl(text)
                 else:
@@ -345,8 +345,13 @@ class McapBackend:
                 and _msgtype(schema) == msgtype
             ):
                 if schema.encoding == "ros1msg":  # the ROS 2 definition to_cdr converts into
-                    self._ros1.add_definition(msgtype, bytes(schema.data).decode("utf-8"))
-                    return self._ros1.schema_text(msgtype)
+                    try:
+                        self._ros1.add_definition(msgtype, bytes(schema.data).decode("utf-8"))
+                        return self._ros1.schema_text(msgtype)
+                    except Exception as err:  # rosbags raises several types
+                        raise LogReadError(
+                            f"{self.path}: ros1msg schema of {msgtype!r} does not convert: {err}"
+                        ) from err
                 return str(self._store(schema).generate_msgdef(msgtype, ros_version=2)[0])
         raise LogReadError(f"{self.path}: no ROS definition for type {msgtype!r}")
 
