@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from ratkf_cli import __version__
 from ratkf_cli.config import RunConfig
-from ratkf_cli.errors import MissingInputError, RatkfError, SyncError
+from ratkf_cli.errors import LogReadError, MissingInputError, RatkfError, SyncError
 from ratkf_cli.estimation import LandmarkFilterBank, make_filter
 from ratkf_cli.estimation.records import FLAG_CORRECTED
 from ratkf_cli.geometry.camera import CameraModel
@@ -179,11 +179,19 @@ class _Run:
             summary.methods[m] = MethodSummary(m)
 
     # -- input messages -------------------------------------------------------------------
+    def _decode(self, raw: RawMessage) -> Any:
+        """The decoded message; bytes that do not decode are one bad message, a
+        :class:`~ratkf_cli.logio.adapters.MessageError` (``undecodable``) to count."""
+        try:
+            return self.log.decode(raw)
+        except LogReadError as err:
+            raise adapters.MessageError("undecodable", str(err)) from err
+
     def on_camera_info(self, raw: RawMessage) -> None:
         if self.camera is not None:
             return
         try:
-            self.camera = adapters.camera_model_from_info(self.log.decode(raw))
+            self.camera = adapters.camera_model_from_info(self._decode(raw))
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
@@ -192,7 +200,7 @@ class _Run:
 
     def on_tf_static(self, raw: RawMessage) -> None:
         try:
-            for link in adapters.transforms_from_tf(self.log.decode(raw)):
+            for link in adapters.transforms_from_tf(self._decode(raw)):
                 self.tf.add(link)
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
@@ -201,7 +209,7 @@ class _Run:
         """A dynamic tf message when the pose is a frame pair (``--pose-tf``)."""
         assert isinstance(self.poses, TfChainPoses)  # handler only registered then
         try:
-            links = adapters.stamped_transforms_from_tf(self.log.decode(raw))
+            links = adapters.stamped_transforms_from_tf(self._decode(raw))
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
@@ -217,7 +225,7 @@ class _Run:
 
     def on_pose(self, raw: RawMessage) -> None:
         try:
-            pose = adapters.pose_from_message(self.log.decode(raw))
+            pose = adapters.pose_from_message(self._decode(raw))
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return

@@ -14,7 +14,8 @@ Mutation = Callable[[str, int, Any], Any]
 
 
 def rewrite_log(src: Path, dst: Path, mutate: Mutation) -> None:
-    """Copy a ROS 2 log into a bare MCAP, passing every decoded message through ``mutate``."""
+    """Copy a ROS 2 log into a bare MCAP, passing every decoded message through ``mutate``
+    (which returns the message to write, its CDR bytes as they are, or ``None`` to drop it)."""
     with AnyReader([src]) as reader, dst.open("wb") as f:
         writer = Writer(f)
         writer.start(profile="ros2", library="ratkf-tests")
@@ -37,7 +38,7 @@ def rewrite_log(src: Path, dst: Path, mutate: Mutation) -> None:
                 channels[conn.topic] = writer.register_channel(
                     conn.topic, "cdr", schemas[conn.msgtype]
                 )
-            data = bytes(store.serialize_cdr(msg, conn.msgtype))
+            data = msg if isinstance(msg, bytes) else bytes(store.serialize_cdr(msg, conn.msgtype))
             writer.add_message(channels[conn.topic], log_time, data, log_time)
         writer.finish()
 

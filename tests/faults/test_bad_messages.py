@@ -89,6 +89,10 @@ def _cut_jpeg(msg: Any) -> Any:
     return msg
 
 
+def _garbage_cdr(msg: Any) -> bytes:
+    return b"\x00\x01\x00\x00\x07"  # a CDR header, then too little for any field
+
+
 def _zero_focal(msg: Any) -> Any:
     msg.k = np.zeros(9)
     return msg
@@ -128,6 +132,8 @@ CASES = [
     ("raw", RAW_IMAGE, 5, _encoding, "bad_image_encoding"),
     ("jpeg", IMAGE, 5, _garbage_jpeg, "bad_image"),
     ("jpeg", INFO, 0, _zero_focal, "bad_camera_info"),
+    ("jpeg", INFO, 0, _garbage_cdr, "undecodable"),
+    ("jpeg", ODOM, 40, _garbage_cdr, "undecodable"),
     ("jpeg", INFO, 0, _nan_focal, "bad_camera_info"),
     ("jpeg", ODOM, 40, _nan_pose, "pose_nonfinite"),
     ("jpeg", ODOM, 40, _inf_pose, "pose_nonfinite"),
