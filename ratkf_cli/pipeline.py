@@ -586,10 +586,18 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
 
 
 def _nothing_processed(config: RunConfig, summary: RunSummary) -> Exception:
-    """The error for a run in which no image could be used, with the first reason."""
+    """The error for a run in which no image could be used: the most common skip reason
+    with its first occurrence, then the other reasons (often the cause: an undecodable
+    ``/tf_static`` leaves every image without its camera mount)."""
     path = config.input_path
     if summary.images_total == 0:
         return MissingInputError(f"{path}: no image messages on the camera topic")
-    reason, count = summary.skipped.most_common(1)[0] if summary.skipped else ("unknown", 0)
+    ranked = summary.skipped.most_common() or [("unknown", 0)]
+    (reason, count), others = ranked[0], ranked[1:]
     detail = summary.first_skip.get(reason, "")
-    return SyncError(f"{path}: no image could be used ({count} skipped as {reason}: {detail})")
+    message = f"{path}: no image could be used ({count} skipped as {reason}: {detail})"
+    if others:
+        listed = ", ".join(f"{n} {r}" for r, n in others)
+        first, _ = others[0]
+        message += f"; also skipped: {listed} (first {first}: {summary.first_skip.get(first, '')})"
+    return SyncError(message)

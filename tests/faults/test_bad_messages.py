@@ -181,6 +181,17 @@ def test_a_jpeg_cut_short_is_skipped_before_libjpeg_sees_it(
     assert "JPEG" not in capfd.readouterr().err
 
 
+def test_no_usable_image_names_the_skip_behind_it(jpeg_log: Path, tmp_path: Path) -> None:
+    """The one /tf_static does not decode: every image lacks its camera mount."""
+    bad = tmp_path / "bad.mcap"
+    rewrite_log(jpeg_log, bad, _set("/tf_static", 0, _garbage_cdr))
+    result = CliRunner().invoke(main, ["run", str(bad), "-o", str(tmp_path / "o.mcap"), *FAST])
+    assert result.exit_code == 1
+    (line,) = result.output.strip().splitlines()
+    assert "skipped as no_extrinsic" in line
+    assert "also skipped: 1 undecodable (first undecodable: " in line and "/tf_static" in line
+
+
 def test_time_going_backwards_and_duplicates(jpeg_log: Path, tmp_path: Path) -> None:
     stamps: dict[tuple[str, int], int] = {}
 
