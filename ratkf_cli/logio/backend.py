@@ -14,6 +14,7 @@ from ratkf_cli.logio.records import (
     AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
+    Loss,
     MetadataRecord,
     RawMessage,
     TopicInfo,
@@ -102,6 +103,11 @@ class LogBackend(Protocol):
     @property
     def message_count(self) -> int:
         """Number of messages."""
+        ...
+
+    @property
+    def losses(self) -> tuple[Loss, ...]:
+        """Data that could not be read (recovery mode only), in file order; else ()."""
         ...
 
     def channels(self) -> list[ChannelInfo]:

@@ -33,6 +33,7 @@ from ratkf_cli.logio.records import (
     AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
+    Loss,
     MetadataRecord,
     RawMessage,
 )
@@ -175,6 +176,11 @@ class McapBackend:
     def warnings(self) -> tuple[str, ...]:
         """See :attr:`LogBackend.warnings`."""
         return tuple(self._warnings)
+
+    @property
+    def losses(self) -> tuple[Loss, ...]:
+        """None: a file read whole (damage is an error, not a loss)."""
+        return ()
 
     @property
     def start_ns(self) -> int:

@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from ratkf_cli.errors import LogReadError
-from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
+from ratkf_cli.logio.mcap_recover import RecoveringMcapBackend
 from ratkf_cli.logio.records import (
     AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
+    Loss,
     MetadataRecord,
     RawMessage,
 )

@@ -11,7 +11,6 @@ record.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -33,23 +32,15 @@ from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import Ros1ToCdr, is_damaged_input_error
 from ratkf_cli.logio.mcap_backend import McapBackend, _msgtype
 from ratkf_cli.logio.mcap_records import attachment_info, attachment_record, metadata_record
-from ratkf_cli.logio.records import AttachmentInfo, AttachmentRecord, MetadataRecord, RawMessage
+from ratkf_cli.logio.records import (
+    AttachmentInfo,
+    AttachmentRecord,
+    Loss,
+    MetadataRecord,
+    RawMessage,
+)
 
-__all__ = ["Loss", "RecoveringMcapBackend"]
-
-
-@dataclass(frozen=True, slots=True)
-class Loss:
-    """Data that could not be read.
-
-    Attributes:
-        reason: ``mcap_bad_chunk`` (one chunk skipped) or ``mcap_truncated`` (the tail
-            from ``start_byte`` on could not be read).
-        detail: one line naming the file, the byte range and the log times around it.
-    """
-
-    reason: str
-    detail: str
+__all__ = ["RecoveringMcapBackend"]
 
 
 class RecoveringMcapBackend(McapBackend):

@@ -19,11 +19,12 @@ from ratkf_cli.errors import LogReadError
 from ratkf_cli.logio.backend import LogBackend, topics_from_channels
 from ratkf_cli.logio.mcap_backend import McapBackend, is_plain_ros2_mcap
 from ratkf_cli.logio.mcap_merge import MergedMcapBackend
-from ratkf_cli.logio.mcap_recover import Loss, RecoveringMcapBackend
+from ratkf_cli.logio.mcap_recover import RecoveringMcapBackend
 from ratkf_cli.logio.records import (
     AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
+    Loss,
     MetadataRecord,
     RawMessage,
     TopicInfo,
@@ -112,9 +113,7 @@ class Log:
     @property
     def losses(self) -> tuple[Loss, ...]:
         """Data that could not be read (``on_corrupt="skip"`` on a damaged MCAP), else ()."""
-        backend = self._backend
-        recovering = isinstance(backend, (RecoveringMcapBackend, MergedMcapBackend))
-        return backend.losses if recovering else ()
+        return self._backend.losses
 
     @property
     def start_ns(self) -> int:

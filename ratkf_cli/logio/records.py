@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "Loss",
     "AttachmentInfo",
     "AttachmentRecord",
     "ChannelInfo",
@@ -17,6 +18,21 @@ __all__ = [
     "StaticTransform",
     "TopicInfo",
 ]
+
+
+@dataclass(frozen=True, slots=True)
+class Loss:
+    """Data that could not be read.
+
+    Attributes:
+        reason: ``mcap_bad_chunk`` (one chunk skipped), ``mcap_truncated`` (the tail
+            from ``start_byte`` on could not be read) or ``mcap_unreadable_file`` (one
+            storage file of a split rosbag2 bag).
+        detail: one line naming the file, the byte range and the log times around it.
+    """
+
+    reason: str
+    detail: str
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,6 +29,7 @@ from ratkf_cli.logio.records import (
     AttachmentInfo,
     AttachmentRecord,
     ChannelInfo,
+    Loss,
     MetadataRecord,
     RawMessage,
 )
@@ -142,6 +143,11 @@ class RosbagsBackend:
     def warnings(self) -> tuple[str, ...]:
         """See :attr:`LogBackend.warnings`."""
         return tuple(self._warnings)
+
+    @property
+    def losses(self) -> tuple[Loss, ...]:
+        """None: a file read whole (damage is an error, not a loss)."""
+        return ()
 
     @property
     def start_ns(self) -> int:
