@@ -98,6 +98,8 @@ class RunConfig:
             model (CameraInfo is then not needed), or ``None``.
         on_corrupt: ``stop`` (a damaged log is an error) or ``skip`` (read what is
             readable of a damaged MCAP and count what was lost).
+        hash_input: also record a SHA-256 of the input's bytes in the output's provenance
+            (``ratkf batch --check-content``); reads the input once more.
     """
 
     input_path: Path
@@ -116,6 +118,7 @@ class RunConfig:
     pose_tf: tuple[str, str] | None = None
     intrinsics_path: Path | None = None
     on_corrupt: str = "stop"
+    hash_input: bool = False
 
     def __post_init__(self) -> None:
         if self.on_corrupt not in ("stop", "skip"):

@@ -48,6 +48,7 @@ from ratkf_cli.output.writer import (
     TrackOverlay,
     is_output_topic,
 )
+from ratkf_cli.provenance import PROVENANCE_KEY, provenance
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_chain import TfChainPoses
 from ratkf_cli.sync.tf_tree import StaticTfTree
@@ -552,6 +553,7 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
             "ratkf_version": __version__,
             "input": str(config.input_path),
             "config": json.dumps(config.to_metadata(), sort_keys=True),
+            PROVENANCE_KEY: json.dumps(provenance(config), sort_keys=True),
         }
         with OutputWriter(config.output_path, metadata=metadata, force=config.force) as writer:
             state = _Run(config, log, writer, summary)
