@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from ratkf_cli.batch.executors import DaskExecutor, Executor, ProcessPoolExecutor, make_executor
+from ratkf_cli.batch.freshness import OutputState, output_state
 from ratkf_cli.batch.jobs import (
     BatchJob,
     BatchSummary,
+    JobEntry,
     JobResult,
     is_complete_output,
+    plan_entries,
     plan_jobs,
     run_batch,
     run_job,
@@ -18,10 +21,14 @@ __all__ = [
     "BatchSummary",
     "DaskExecutor",
     "Executor",
+    "JobEntry",
     "JobResult",
+    "OutputState",
     "ProcessPoolExecutor",
     "is_complete_output",
     "make_executor",
+    "output_state",
+    "plan_entries",
     "plan_jobs",
     "run_batch",
     "run_job",

@@ -44,10 +44,22 @@ class ProcessPoolExecutor:
             return
         context = multiprocessing.get_context("spawn")
         workers = min(self.workers, len(jobs))
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+        try:
             futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
             for future in concurrent.futures.as_completed(futures):
                 yield futures[future], future.result()
+        except BaseException:
+            # interrupted (Ctrl-C, SIGTERM) or abandoned: queued jobs must not start and
+            # running ones must not go on writing once the batch has stopped
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
+            for process in processes:
+                process.join(timeout=10)
+            raise
+        pool.shutdown(wait=True)
 
 
 class DaskExecutor:

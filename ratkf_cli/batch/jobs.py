@@ -12,19 +12,22 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-
+from ratkf_cli import __version__
 from ratkf_cli.batch.executors import Executor
+from ratkf_cli.batch.freshness import is_complete_output, output_state
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import ConfigError, LogWriteError, RatkfError
+from ratkf_cli.provenance import effective_options, options_digest
 
 __all__ = [
     "BatchJob",
     "BatchSummary",
+    "JobEntry",
     "JobResult",
     "is_complete_output",
+    "plan_entries",
     "plan_jobs",
     "run_batch",
     "run_job",
@@ -52,16 +55,24 @@ class BatchJob:
 
 @dataclass(frozen=True, slots=True)
 class JobResult:
-    """Outcome of one job.
+    """Outcome of one job (one record of ``summary.json``).
 
     Attributes:
         input: input path as given.
         output: output MCAP path.
-        status: ``ok``, ``skipped`` (complete output already there) or ``failed``.
-        duration_s: wall time of the job, seconds.
+        status: ``ok``, ``skipped`` (complete output already there), ``failed``, or
+            ``pending`` (in a ``summary.json`` written while the batch runs).
+        reason: why the job ran (``"no output yet"``, ``"options changed: …"``,
+            ``"--force"`` …) or, for a skipped job, ``"complete"``.
+        duration_s: wall time of the run, seconds (a skipped job keeps its run's).
         images: images processed.
         landmarks: landmarks per method.
         diverged: diverged landmarks per method.
+        methods: every per-method figure of the run summary (``ratkf run --json``'s
+            ``methods``), by method name.
+        skipped_messages: input messages skipped per reason.
+        warnings: the run's warnings.
+        options_sha256: canonical digest of the job's options and ratkf version.
         error: the one-line error for a failed job, else ``None``.
         traceback: the traceback of an unexpected exception (a bug), else ``None``.
     """
@@ -69,10 +80,15 @@ class JobResult:
     input: str
     output: str
     status: str
+    reason: str | None = None
     duration_s: float = 0.0
     images: int = 0
     landmarks: dict[str, int] = field(default_factory=dict)
     diverged: dict[str, int] = field(default_factory=dict)
+    methods: dict[str, dict[str, Any]] = field(default_factory=dict)
+    skipped_messages: dict[str, int] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    options_sha256: str | None = None
     error: str | None = None
     traceback: str | None = None
 
@@ -80,15 +96,33 @@ class JobResult:
         """JSON-ready record (stable keys)."""
         return dataclasses.asdict(self)
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> JobResult:
+        """A record read back from ``summary.json`` (unknown keys are ignored).
+
+        Raises:
+            TypeError, ValueError: not a job record.
+        """
+        known = {f.name for f in dataclasses.fields(cls)}
+        result = cls(**{k: v for k, v in data.items() if k in known})
+        if not isinstance(result.input, str) or not isinstance(result.output, str):
+            raise ValueError("not a job record")
+        return result
+
 
 @dataclass(frozen=True, slots=True)
 class BatchSummary:
-    """Every job's result, in input order, and where the report was written."""
+    """Every job's result, in input order, and where the report was written.
+
+    ``complete`` is false in the ``summary.json`` written while the batch runs (jobs not
+    finished yet are ``pending``).
+    """
 
     results: tuple[JobResult, ...]
     summary_path: Path
     elapsed_s: float
     executor: str
+    complete: bool = True
 
     @property
     def failed(self) -> int:
@@ -97,10 +131,13 @@ class BatchSummary:
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready report (the content of ``summary.json``)."""
-        counts = {s: sum(r.status == s for r in self.results) for s in ("ok", "skipped", "failed")}
+        statuses = ("ok", "skipped", "failed") + (() if self.complete else ("pending",))
+        counts = {s: sum(r.status == s for r in self.results) for s in statuses}
         return {
+            "ratkf_version": __version__,
             "executor": self.executor,
             "elapsed_s": self.elapsed_s,
+            "complete": self.complete,
             "counts": counts,
             "jobs": [r.to_dict() for r in self.results],
         }
@@ -145,7 +182,7 @@ def _output_names(inputs: Sequence[Path]) -> list[str]:
 
 
 def plan_jobs(inputs: Sequence[str], outdir: Path, template: RunConfig) -> list[BatchJob]:
-    """One job per input log (files, bag directories or glob patterns).
+    """One job per input log (files, bag directories or glob patterns), same options.
 
     Args:
         inputs: INPUT arguments; each is a path or a glob pattern (``**`` allowed).
@@ -161,47 +198,82 @@ def plan_jobs(inputs: Sequence[str], outdir: Path, template: RunConfig) -> list[
     """
     if not inputs:
         raise ConfigError("batch needs at least one INPUT")
-    paths: list[Path] = []
-    problems: list[str] = []
-    for pattern in inputs:
-        found = _expand(pattern)
-        if not found:
-            problems.append(pattern)
-        for item in found:
-            p = Path(item)
-            if p not in paths:
-                paths.append(p)
-    paths.sort()
-    names = _output_names(paths)
+    return plan_entries([JobEntry(tuple(inputs), template)], outdir)
+
+
+@dataclass(frozen=True, slots=True)
+class JobEntry:
+    """Inputs that share run options (one ``[[log]]`` of a manifest, or the command line).
+
+    Attributes:
+        inputs: paths or glob patterns.
+        template: run options; input and output paths are replaced per job.
+        label: names the entry in errors (``"fleet.toml [[log]] 2"``), or ``None``.
+    """
+
+    inputs: tuple[str, ...]
+    template: RunConfig
+    label: str | None = None
+
+
+def plan_entries(entries: Sequence[JobEntry], outdir: Path) -> list[BatchJob]:
+    """One job per input log of every entry, each with its entry's options.
+
+    Output names are chosen over all entries together (see :func:`_output_names`).
+
+    Returns:
+        Jobs in sorted input order, then one job with a ``problem`` per pattern that
+        matches nothing.
+
+    Raises:
+        ConfigError: an input matched by two entries.
+    """
+    owner: dict[Path, int] = {}
+    found: list[tuple[Path, int]] = []
+    problems: list[tuple[str, int]] = []
+    for number, entry in enumerate(entries):
+        for pattern in entry.inputs:
+            matches = _expand(pattern)
+            if not matches:
+                problems.append((pattern, number))
+            for item in matches:
+                key = Path(item).resolve()
+                if key not in owner:
+                    owner[key] = number
+                    found.append((Path(item), number))
+                elif owner[key] != number:
+                    raise _claimed_twice(item, entry, entries[owner[key]])
+    found.sort(key=lambda pair: pair[0])
+    names = _output_names([p for p, _ in found])
     jobs = [
-        BatchJob(dataclasses.replace(template, input_path=p, output_path=outdir / name))
-        for p, name in zip(paths, names, strict=True)
+        BatchJob(dataclasses.replace(entries[n].template, input_path=p, output_path=outdir / name))
+        for (p, n), name in zip(found, names, strict=True)
     ]
-    for pattern in problems:
+    for pattern, n in problems:
         missing = Path(pattern)
         config = dataclasses.replace(
-            template, input_path=missing, output_path=outdir / f"{_base_name(missing)}.mcap"
+            entries[n].template,
+            input_path=missing,
+            output_path=outdir / f"{_base_name(missing)}.mcap",
         )
-        jobs.append(BatchJob(config, problem=f"{pattern}: no such file, directory or match"))
+        where = f"{entries[n].label}: " if entries[n].label else ""
+        jobs.append(BatchJob(config, problem=f"{where}{pattern}: no such file, directory or match"))
     return jobs
 
 
-def is_complete_output(path: Path) -> bool:
-    """Whether ``path`` is a finished ratkf output (MCAP summary and ``ratkf`` metadata)."""
-    try:
-        with path.open("rb") as f:
-            reader = make_reader(f)
-            if reader.get_summary() is None:
-                return False
-            return any(m.name == "ratkf" for m in reader.iter_metadata())
-    except (OSError, McapError, ValueError, EOFError):
-        return False
+def _claimed_twice(item: str, entry: JobEntry, first: JobEntry) -> ConfigError:
+    """The error for an input matched by two entries, naming a manifest entry first."""
+    if entry.label is None:
+        entry, first = first, entry
+    where = first.label or "the command line"
+    return ConfigError(f"{entry.label}: {item} is also an input of {where}")
 
 
 def run_job(job: BatchJob) -> JobResult:
-    """Run one job, never raising: failures become a ``failed`` result.
+    """Run one job (overwriting its output), never raising: failures become ``failed``.
 
     This is the function the executors ship to their workers (it is picklable).
+    Whether a job needs to run at all is decided by :func:`run_batch`.
     """
     from ratkf_cli.pipeline import run
 
@@ -210,8 +282,6 @@ def run_job(job: BatchJob) -> JobResult:
     base = JobResult(str(config.input_path), str(config.output_path), "failed")
     if job.problem is not None:
         return dataclasses.replace(base, error=job.problem)
-    if not config.force and is_complete_output(config.output_path):
-        return dataclasses.replace(base, status="skipped")
     try:
         _limit_threads()
         summary = run(dataclasses.replace(config, force=True))
@@ -226,6 +296,7 @@ def run_job(job: BatchJob) -> JobResult:
             error=f"internal error {type(err).__name__}: {err}",
             traceback=traceback.format_exc(),
         )
+    methods = {m: s.to_dict() for m, s in summary.methods.items()}
     return dataclasses.replace(
         base,
         status="ok",
@@ -233,6 +304,9 @@ def run_job(job: BatchJob) -> JobResult:
         images=summary.images_processed,
         landmarks={m: s.landmarks for m, s in summary.methods.items()},
         diverged={m: s.diverged for m, s in summary.methods.items()},
+        methods=json.loads(json.dumps(methods)),
+        skipped_messages=dict(sorted(summary.skipped.items())),
+        warnings=list(summary.warnings),
     )
 
 
@@ -249,13 +323,20 @@ def run_batch(
     executor: Executor,
     progress: Callable[[JobResult], None] | None = None,
 ) -> BatchSummary:
-    """Run every job on ``executor`` and write ``outdir/summary.json``.
+    """Run the jobs whose output is missing or stale on ``executor``; keep the others.
+
+    A job is skipped when its output is complete (see
+    :func:`ratkf_cli.batch.freshness.output_state`) and ``outdir/summary.json`` holds its
+    result from the run that made it: the result is kept, marked ``skipped`` with reason
+    ``complete``. Every other job runs (``--force``: every job), with the reason.
+    ``summary.json`` is rewritten atomically as jobs finish (``complete: false`` and
+    ``pending`` jobs until the end), so an interrupted batch keeps what it finished.
 
     Args:
-        jobs: from :func:`plan_jobs`.
+        jobs: from :func:`plan_jobs` or :func:`plan_entries`.
         outdir: output directory (created if missing).
         executor: where the jobs run.
-        progress: called with each result as it completes.
+        progress: called with each result as it is known (skipped ones first).
 
     Returns:
         Results in job order.
@@ -268,19 +349,106 @@ def run_batch(
         outdir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise LogWriteError(f"{outdir}: cannot create output directory: {err.strerror}") from err
-    results: dict[int, JobResult] = {}
-    for index, result in executor.run_unordered(run_job, list(jobs)):
-        results[index] = result
-        if progress is not None:
+    report = _SummaryFile(outdir / SUMMARY_NAME, executor.description, started)
+    previous = report.previous_results()
+    results: list[JobResult] = []
+    to_run: list[int] = []
+    for job in jobs:
+        result = _decide(job, previous)
+        results.append(result)
+        if result.status == "pending":
+            to_run.append(len(results) - 1)
+        elif progress is not None:
             progress(result)
-    summary = BatchSummary(
-        results=tuple(results[i] for i in range(len(jobs))),
-        summary_path=outdir / SUMMARY_NAME,
-        elapsed_s=time.perf_counter() - started,
-        executor=executor.description,
-    )
-    _write_json_atomically(summary.summary_path, summary.to_dict())
-    return summary
+    report.write(results, complete=False, now=True)
+    try:
+        pending = [jobs[i] for i in to_run]
+        for k, result in executor.run_unordered(run_job, pending):
+            i = to_run[k]
+            done = dataclasses.replace(
+                result, reason=results[i].reason, options_sha256=results[i].options_sha256
+            )
+            results[i] = done
+            if progress is not None:
+                progress(done)
+            report.write(results, complete=False)
+    finally:
+        stopped = [r for r in results if r.status == "pending"]
+        for r in stopped:  # a worker stopped mid-run leaves its partial file
+            Path(f"{r.output}.partial").unlink(missing_ok=True)
+        if stopped:
+            report.write(results, complete=False, now=True, quiet=True)
+    return report.write(results, complete=True, now=True)
+
+
+def _decide(job: BatchJob, previous: dict[str, JobResult]) -> JobResult:
+    """The kept result of a job that needs no run, or a ``pending`` one with its reason."""
+    config = job.config
+    base = JobResult(str(config.input_path), str(config.output_path), "pending")
+    if job.problem is not None:
+        return dataclasses.replace(base, status="failed", error=job.problem)
+    if config.force:
+        digest = options_digest(effective_options(config), __version__)
+        return dataclasses.replace(base, reason="--force", options_sha256=digest)
+    state = output_state(config)
+    record = previous.get(str(config.output_path))
+    if (
+        state.complete
+        and record is not None
+        and record.status in ("ok", "skipped")
+        and record.options_sha256 == state.options_sha256
+    ):
+        kept = dataclasses.replace(record, input=base.input, status="skipped", reason="complete")
+        return kept
+    reason = state.reason if not state.complete else "complete, but no result in summary.json"
+    return dataclasses.replace(base, reason=reason, options_sha256=state.options_sha256)
+
+
+class _SummaryFile:
+    """``summary.json``: the previous batch's results, rewritten atomically as jobs end."""
+
+    #: Seconds between two rewrites while the batch runs.
+    MIN_INTERVAL_S = 0.5
+
+    def __init__(self, path: Path, executor: str, started: float) -> None:
+        self.path = path
+        self.executor = executor
+        self.started = started
+        self.last_write = -1e9
+
+    def previous_results(self) -> dict[str, JobResult]:
+        """Job results of the last batch in this directory, by output path ({} if none)."""
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+            records = [JobResult.from_dict(d) for d in data["jobs"]]
+        except (OSError, ValueError, TypeError, KeyError):
+            return {}
+        return {r.output: r for r in records}
+
+    def write(
+        self,
+        results: Sequence[JobResult],
+        *,
+        complete: bool,
+        now: bool = False,
+        quiet: bool = False,
+    ) -> BatchSummary:
+        """Write the summary (at most every :attr:`MIN_INTERVAL_S` unless ``now``)."""
+        summary = BatchSummary(
+            results=tuple(results),
+            summary_path=self.path,
+            elapsed_s=time.perf_counter() - self.started,
+            executor=self.executor,
+            complete=complete,
+        )
+        if now or time.monotonic() - self.last_write >= self.MIN_INTERVAL_S:
+            try:
+                _write_json_atomically(self.path, summary.to_dict())
+            except LogWriteError:
+                if not quiet:
+                    raise
+            self.last_write = time.monotonic()
+        return summary
 
 
 def _write_json_atomically(path: Path, data: dict[str, object]) -> None:

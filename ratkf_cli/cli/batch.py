@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -10,11 +11,22 @@ from typing import Any
 
 import click
 
-from ratkf_cli.batch import BatchSummary, JobResult, make_executor, plan_jobs, run_batch
+from ratkf_cli.batch import (
+    BatchSummary,
+    JobEntry,
+    JobResult,
+    make_executor,
+    plan_entries,
+    run_batch,
+)
+from ratkf_cli.batch.freshness import NO_OUTPUT
+from ratkf_cli.batch.manifest import Manifest, read_manifest
 from ratkf_cli.cli.options import load_config_file
 from ratkf_cli.cli.run import JOB_OPTION_NAMES, build_run_config
 from ratkf_cli.cli.run import run as run_command
 from ratkf_cli.cli.table import format_table
+from ratkf_cli.config import RunConfig
+from ratkf_cli.errors import ConfigError
 
 __all__ = ["batch"]
 
@@ -24,11 +36,23 @@ __all__ = ["batch"]
 Examples:
   ratkf batch logs/*.mcap -o results/
   ratkf batch 'fleet/**/*.bag' day2/run_dir -o results/ --workers 2 --method ekf --method rational
-  ratkf batch logs/*.mcap -o /shared/results --scheduler tcp://10.0.0.5:8786
+  ratkf batch --manifest fleet.toml -o results/ --method rational
+  ratkf batch logs/*.mcap -o /shared/results --scheduler tls://10.0.0.5:8786
   ratkf batch logs/*.mcap -o results/ --scheduler local --workers 2
+
+\b
+A manifest (fleet.toml) gives inputs their own `ratkf run` options:
+  [defaults]
+  init-depth = 5
+  [[log]]
+  input = "robot_a/*.mcap"
+  extrinsics = "0.1 0 0.2 -0.5 0.5 -0.5 0.5"
+  [[log]]
+  input = ["robot_b/day1.bag", "robot_b/day2.bag"]
+  pose-topic = "/odom"
 """
 )
-@click.argument("inputs", nargs=-1, required=True)
+@click.argument("inputs", nargs=-1)
 @click.option(
     "-o",
     "--output-dir",
@@ -36,6 +60,13 @@ Examples:
     required=True,
     type=click.Path(path_type=Path),
     help="Directory for one output MCAP per input and summary.json.",
+)
+@click.option(
+    "--manifest",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="TOML file of inputs, each [[log]] with its own run options; the options given "
+    "here are the defaults under the manifest's.",
 )
 @click.option(
     "--workers",
@@ -50,9 +81,22 @@ Examples:
     help="Run on Dask: tcp://host:port of a scheduler, or 'local' for a "
     "LocalCluster of --workers processes (needs ratkf[dask]).",
 )
-@click.option("--force", is_flag=True, help="Redo inputs whose output is already complete.")
+@click.option(
+    "--force", is_flag=True, help="Rerun every input, even those whose output is up to date."
+)
+@click.option(
+    "--check-content",
+    is_flag=True,
+    help="Tell a changed input by a SHA-256 of its bytes (recorded in each output), not by "
+    "its size and modification time; reads every input once more.",
+)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
-@click.option("--json", "as_json", is_flag=True, help="Print the batch summary as JSON.")
+@click.option(
+    "--json",
+    "as_json",
+    is_flag=True,
+    help="Print one JSON line per job as it finishes, then the batch summary (summary.json).",
+)
 @click.option(
     "--config",
     type=click.Path(dir_okay=False),
@@ -64,9 +108,11 @@ Examples:
 def batch(
     inputs: tuple[str, ...],
     outdir: Path,
+    manifest: Path | None,
     workers: int | None,
     scheduler: str | None,
     force: bool,
+    check_content: bool,
     quiet: bool,
     as_json: bool,
     **options: Any,
@@ -74,15 +120,31 @@ def batch(
     """Run ratkf on every INPUT (files, bag directories or glob patterns).
 
     Each input gets OUTDIR/<name>.mcap (name from the input; inputs sharing a name are
-    told apart by their parent directory). An input whose output is already complete is
-    skipped unless --force. A bad log is reported and the others go on; the exit status
-    is 1 if any input failed. Every option of `ratkf run` applies to every input.
+    told apart by their parent directory). An input whose output is up to date (made by
+    this ratkf version, with the same options, from the same input) is skipped and keeps
+    its result in OUTDIR/summary.json; any other is rerun, and the summary says why. A bad
+    log is reported and the others go on; the exit status is 1 if any input failed.
+    Every option of `ratkf run` applies to every input, under those of --manifest.
     """
-    template = build_run_config(Path("<batch>"), Path("<batch>.mcap"), force=force, **options)
-    jobs = plan_jobs(inputs, outdir, template)
+    if not inputs and manifest is None:
+        raise ConfigError("batch needs at least one INPUT or --manifest")
+    ctx = click.get_current_context()
+    entries = []
+    if manifest is not None:
+        entries += manifest_entries(ctx, read_manifest(manifest), options, force, check_content)
+    if inputs:
+        template = _template(options, force, check_content)
+        entries.append(JobEntry(tuple(inputs), template))
+    jobs = plan_entries(entries, outdir)
     executor = make_executor(workers or os.cpu_count() or 1, scheduler)
     show_progress = not quiet and not as_json and sys.stderr.isatty()
-    if show_progress:
+    if as_json:
+
+        def print_line(result: JobResult) -> None:
+            click.echo(json.dumps({"event": "job", **result.to_dict()}, sort_keys=True))
+
+        summary = run_batch(jobs, outdir, executor, print_line)
+    elif show_progress:
         with click.progressbar(length=len(jobs), label="ratkf batch", file=sys.stderr) as bar:
 
             def progress(_: JobResult) -> None:
@@ -92,27 +154,98 @@ def batch(
     else:
         summary = run_batch(jobs, outdir, executor)
     if as_json:
-        click.echo(json.dumps(summary.to_dict(), indent=2))
+        click.echo(json.dumps({"event": "summary", **summary.to_dict()}, sort_keys=True))
     elif not quiet:
         click.echo(batch_text(summary))
     if summary.failed:
         click.echo(f"Error: {summary.failed} of {len(summary.results)} inputs failed", err=True)
-        click.get_current_context().exit(1)
+        ctx.exit(1)
+
+
+def _template(options: dict[str, Any], force: bool, check_content: bool) -> RunConfig:
+    config = build_run_config(Path("<batch>"), Path("<batch>.mcap"), force=force, **options)
+    return dataclasses.replace(config, hash_input=check_content)
+
+
+def _run_option_keys() -> dict[str, click.Parameter]:
+    """Manifest key (``init_depth``, ``method`` …, dashes as underscores) -> run option."""
+    keys: dict[str, click.Parameter] = {}
+    for p in run_command.params:
+        if isinstance(p, click.Option) and p.name in JOB_OPTION_NAMES:
+            keys[p.name] = p
+            for opt in p.opts:
+                keys[opt.lstrip("-").replace("-", "_")] = p
+    return keys
+
+
+def _convert(ctx: click.Context, table: dict[str, Any], label: str, base: Path) -> dict[str, Any]:
+    """Manifest options as the values click would give the flags (checked by their types)."""
+    keys = _run_option_keys()
+    values: dict[str, Any] = {}
+    for key, raw in table.items():
+        param = keys.get(key.replace("-", "_"))
+        if param is None or param.name is None:
+            raise ConfigError(f"{label}: unknown option {key!r} (keys are `ratkf run` flags)")
+        value = raw
+        if param.multiple and not isinstance(value, list):
+            value = [value]
+        try:
+            converted = param.type_cast_value(ctx, value)
+        except click.BadParameter as err:
+            raise ConfigError(f"{label}: {key}: {err.message}") from err
+        if isinstance(converted, Path) and not converted.is_absolute():
+            converted = base / converted
+        values[param.name] = converted
+    return values
+
+
+def manifest_entries(
+    ctx: click.Context,
+    manifest: Manifest,
+    options: dict[str, Any],
+    force: bool,
+    check_content: bool,
+) -> list[JobEntry]:
+    """One job entry per ``[[log]]``: its options over ``[defaults]`` over ``options``.
+
+    Raises:
+        ConfigError: an unknown key or a bad value, naming the entry.
+    """
+    defaults = _convert(ctx, manifest.defaults, f"{manifest.path} [defaults]", manifest.base)
+    entries = []
+    for entry in manifest.entries:
+        merged = {**options, **defaults, **_convert(ctx, entry.options, entry.label, manifest.base)}
+        try:
+            template = _template(merged, force, check_content)
+        except ConfigError as err:
+            raise ConfigError(f"{entry.label}: {err}") from err
+        entries.append(JobEntry(entry.inputs, template, entry.label))
+    return entries
+
+
+def _status(result: JobResult) -> str:
+    return "skipped (complete)" if result.status == "skipped" else result.status
 
 
 def batch_text(summary: BatchSummary) -> str:
-    """The end-of-batch table: one row per input."""
+    """The end-of-batch table: one row per input, then errors and why jobs were rerun."""
     methods = sorted({m for r in summary.results for m in r.landmarks})
+    verdicts = sorted({m for r in summary.results for m, d in r.methods.items() if "health" in d})
     header = ["input", "status", "s", "images"]
     for m in methods:
-        header += [f"{m} lm", f"{m} div"]
+        header += [f"{m} lm", f"{m} div"] + ([f"{m} health"] if m in verdicts else [])
     rows = []
     for r in summary.results:
-        row: list[object] = [r.input, r.status, f"{r.duration_s:.1f}", r.images]
+        row: list[object] = [r.input, _status(r), f"{r.duration_s:.1f}", r.images]
         for m in methods:
             row += [r.landmarks.get(m, ""), r.diverged.get(m, "")]
+            if m in verdicts:
+                row.append(r.methods.get(m, {}).get("health", ""))
         rows.append(row)
     lines = [format_table(header, rows)]
+    for r in summary.results:
+        if r.status != "skipped" and r.reason not in (None, NO_OUTPUT):
+            lines.append(f"{r.input}: rerun: {r.reason}")
     for r in summary.results:
         if r.error:
             lines.append(r.error if r.error.startswith(r.input) else f"{r.input}: {r.error}")

@@ -104,13 +104,21 @@ def test_complete_outputs_are_skipped_unless_forced(logs: dict[str, Path], tmp_p
         "--max-features",
         "40",
     ]
-    first = json.loads(CliRunner().invoke(main, args).output)
+
+    def summary(*extra: str) -> dict[str, object]:
+        lines = CliRunner().invoke(main, [*args, *extra]).output.splitlines()
+        last: dict[str, object] = json.loads(lines[-1])  # --json: one line per job, then this
+        assert last["event"] == "summary"
+        return last
+
+    first = summary()
     assert first["counts"] == {"ok": 1, "skipped": 0, "failed": 0}
     assert is_complete_output(outdir / "beta.mcap")
-    second = json.loads(CliRunner().invoke(main, args).output)
+    second = summary()
     assert second["counts"] == {"ok": 0, "skipped": 1, "failed": 0}
-    third = json.loads(CliRunner().invoke(main, [*args, "--force"]).output)
+    third = summary("--force")
     assert third["counts"] == {"ok": 1, "skipped": 0, "failed": 0}
+    assert third["jobs"][0]["reason"] == "--force"
 
 
 def test_a_truncated_output_is_not_complete(logs: dict[str, Path], tmp_path: Path) -> None:
