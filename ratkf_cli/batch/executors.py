@@ -7,6 +7,7 @@ import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol, TypeVar
 
+from ratkf_cli.batch.security import TlsFiles, connect_error, scheduler_security
 from ratkf_cli.errors import ConfigError
 
 __all__ = ["DaskExecutor", "Executor", "ProcessPoolExecutor", "make_executor"]
@@ -16,9 +17,15 @@ R = TypeVar("R")
 
 
 class Executor(Protocol):
-    """Runs a function over jobs, yielding ``(index, result)`` as results complete."""
+    """Runs a function over jobs, yielding ``(index, result)`` as results complete.
+
+    ``shares_cwd`` is false when the jobs run on other machines (a remote Dask
+    scheduler's workers), whose working directory is not this one: the batch then gives
+    them absolute paths.
+    """
 
     description: str
+    shares_cwd: bool
 
     def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
         """Yield ``(index into jobs, fn(job))`` in completion order."""
@@ -37,6 +44,7 @@ class ProcessPoolExecutor:
             raise ConfigError(f"--workers must be at least 1, got {workers!r}")
         self.workers = workers
         self.description = f"process pool ({workers} workers)"
+        self.shares_cwd = True
 
     def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
         """Yield ``(index, fn(job))`` as the pool finishes jobs."""
@@ -66,15 +74,23 @@ class DaskExecutor:
     """Jobs on a Dask distributed cluster (``pip install ratkf[dask]``).
 
     Args:
-        address: ``tcp://host:port`` of a running scheduler, or ``local`` to start a
-            :class:`distributed.LocalCluster` of ``workers`` processes for this batch.
+        address: ``tls://host:port`` (or ``tcp://host:port``) of a running scheduler, or
+            ``local`` to start a :class:`distributed.LocalCluster` of ``workers``
+            processes on 127.0.0.1 for this batch.
         workers: worker processes of the local cluster.
+        tls: the client's certificate files for a ``tls://`` scheduler; ``None`` to take
+            them from Dask's configuration (see
+            :func:`ratkf_cli.batch.security.scheduler_security`).
 
     The workers must have ratkf installed and see the input and output paths (a shared
     file system on a real cluster).
+
+    Raises:
+        ConfigError: Dask is not installed, or the TLS settings are incomplete or name a
+            missing file (checked here, before any connection).
     """
 
-    def __init__(self, address: str, workers: int) -> None:
+    def __init__(self, address: str, workers: int, tls: TlsFiles | None = None) -> None:
         try:
             import distributed  # noqa: F401
         except ImportError as err:
@@ -85,6 +101,8 @@ class DaskExecutor:
             raise ConfigError(f"--workers must be at least 1, got {workers!r}")
         self.address = address
         self.workers = workers
+        self.security = scheduler_security(address, tls)
+        self.shares_cwd = address == "local"
         where = f"local cluster ({workers} workers)" if address == "local" else address
         self.description = f"dask {where}"
 
@@ -100,10 +118,11 @@ class DaskExecutor:
                 dashboard_address=None,
             )
             return Client(cluster), cluster
+        extra = {"security": self.security} if self.security is not None else {}
         try:
-            return Client(self.address, timeout="20s"), None
-        except (OSError, TimeoutError) as err:
-            raise ConfigError(f"cannot reach Dask scheduler {self.address!r}: {err}") from err
+            return Client(self.address, timeout="20s", **extra), None
+        except (OSError, TimeoutError, ValueError) as err:  # ValueError: tornado's TLS start
+            raise ConfigError(connect_error(self.address, err)) from err
 
     def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
         """Submit every job to the cluster; yield ``(index, result)`` as they finish."""
@@ -123,8 +142,14 @@ class DaskExecutor:
                 cluster.close()
 
 
-def make_executor(workers: int, scheduler: str | None) -> Executor:
-    """The process pool, or a Dask executor when ``scheduler`` is given."""
+def make_executor(workers: int, scheduler: str | None, tls: TlsFiles | None = None) -> Executor:
+    """The process pool, or a Dask executor when ``scheduler`` is given.
+
+    Raises:
+        ConfigError: TLS files without a ``tls://`` scheduler (see :class:`DaskExecutor`).
+    """
     if scheduler is None:
+        if tls is not None:
+            raise ConfigError("--tls-ca-file, --tls-cert and --tls-key need a tls:// --scheduler")
         return ProcessPoolExecutor(workers)
-    return DaskExecutor(scheduler, workers)
+    return DaskExecutor(scheduler, workers, tls)

@@ -115,7 +115,8 @@ class BatchSummary:
     """Every job's result, in input order, and where the report was written.
 
     ``complete`` is false in the ``summary.json`` written while the batch runs (jobs not
-    finished yet are ``pending``).
+    finished yet are ``pending``) and in that of a batch that stopped; ``error`` is the
+    one-line error that stopped it (e.g. the Dask scheduler cannot be reached), or ``None``.
     """
 
     results: tuple[JobResult, ...]
@@ -123,6 +124,7 @@ class BatchSummary:
     elapsed_s: float
     executor: str
     complete: bool = True
+    error: str | None = None
 
     @property
     def failed(self) -> int:
@@ -138,6 +140,7 @@ class BatchSummary:
             "executor": self.executor,
             "elapsed_s": self.elapsed_s,
             "complete": self.complete,
+            "error": self.error,
             "counts": counts,
             "jobs": [r.to_dict() for r in self.results],
         }
@@ -361,24 +364,45 @@ def run_batch(
         elif progress is not None:
             progress(result)
     report.write(results, complete=False, now=True)
+    failure: str | None = None
     try:
-        pending = [jobs[i] for i in to_run]
+        pending = [jobs[i] if executor.shares_cwd else _absolute(jobs[i]) for i in to_run]
         for k, result in executor.run_unordered(run_job, pending):
             i = to_run[k]
             done = dataclasses.replace(
-                result, reason=results[i].reason, options_sha256=results[i].options_sha256
+                result,
+                input=results[i].input,
+                output=results[i].output,
+                reason=results[i].reason,
+                options_sha256=results[i].options_sha256,
             )
             results[i] = done
             if progress is not None:
                 progress(done)
             report.write(results, complete=False)
+    except RatkfError as err:  # e.g. the cluster cannot be reached
+        failure = " ".join(str(err).split())
+        raise
     finally:
         stopped = [r for r in results if r.status == "pending"]
         for r in stopped:  # a worker stopped mid-run leaves its partial file
             Path(f"{r.output}.partial").unlink(missing_ok=True)
-        if stopped:
-            report.write(results, complete=False, now=True, quiet=True)
+        if stopped or failure:
+            report.write(results, complete=False, now=True, quiet=True, error=failure)
     return report.write(results, complete=True, now=True)
+
+
+def _absolute(job: BatchJob) -> BatchJob:
+    """The job with absolute paths, for workers whose working directory is not ours."""
+    c = job.config
+    intrinsics = c.intrinsics_path.absolute() if c.intrinsics_path is not None else None
+    config = dataclasses.replace(
+        c,
+        input_path=c.input_path.absolute(),
+        output_path=c.output_path.absolute(),
+        intrinsics_path=intrinsics,
+    )
+    return dataclasses.replace(job, config=config)
 
 
 def _decide(job: BatchJob, previous: dict[str, JobResult]) -> JobResult:
@@ -432,6 +456,7 @@ class _SummaryFile:
         complete: bool,
         now: bool = False,
         quiet: bool = False,
+        error: str | None = None,
     ) -> BatchSummary:
         """Write the summary (at most every :attr:`MIN_INTERVAL_S` unless ``now``)."""
         summary = BatchSummary(
@@ -440,6 +465,7 @@ class _SummaryFile:
             elapsed_s=time.perf_counter() - self.started,
             executor=self.executor,
             complete=complete,
+            error=error,
         )
         if now or time.monotonic() - self.last_write >= self.MIN_INTERVAL_S:
             try:

@@ -21,6 +21,7 @@ from ratkf_cli.batch import (
 )
 from ratkf_cli.batch.freshness import NO_OUTPUT
 from ratkf_cli.batch.manifest import Manifest, read_manifest
+from ratkf_cli.batch.security import plain_tcp_warning, tls_files
 from ratkf_cli.cli.options import load_config_file
 from ratkf_cli.cli.run import JOB_OPTION_NAMES, build_run_config
 from ratkf_cli.cli.run import run as run_command
@@ -37,7 +38,8 @@ Examples:
   ratkf batch logs/*.mcap -o results/
   ratkf batch 'fleet/**/*.bag' day2/run_dir -o results/ --workers 2 --method ekf --method rational
   ratkf batch --manifest fleet.toml -o results/ --method rational
-  ratkf batch logs/*.mcap -o /shared/results --scheduler tls://10.0.0.5:8786
+  ratkf batch logs/*.mcap -o /shared/results --scheduler tls://10.0.0.5:8786 \\
+      --tls-ca-file ca.pem --tls-cert client.pem --tls-key client-key.pem
   ratkf batch logs/*.mcap -o results/ --scheduler local --workers 2
 
 \b
@@ -78,8 +80,29 @@ A manifest (fleet.toml) gives inputs their own `ratkf run` options:
     "--scheduler",
     default=None,
     metavar="ADDRESS",
-    help="Run on Dask: tcp://host:port of a scheduler, or 'local' for a "
-    "LocalCluster of --workers processes (needs ratkf[dask]).",
+    help="Run on Dask: tls://host:port of a scheduler (or tcp://, unencrypted), or "
+    "'local' for a LocalCluster of --workers processes on 127.0.0.1 (needs ratkf[dask]).",
+)
+@click.option(
+    "--tls-ca-file",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="With a tls:// scheduler: CA certificate (PEM) that signed the scheduler's "
+    "certificate. [default: Dask's distributed.comm.tls.ca-file]",
+)
+@click.option(
+    "--tls-cert",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="With a tls:// scheduler: this client's certificate (PEM). "
+    "[default: Dask's distributed.comm.tls.client.cert]",
+)
+@click.option(
+    "--tls-key",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="With a tls:// scheduler: this client's private key (PEM). "
+    "[default: Dask's distributed.comm.tls.client.key]",
 )
 @click.option(
     "--force", is_flag=True, help="Rerun every input, even those whose output is up to date."
@@ -111,6 +134,9 @@ def batch(
     manifest: Path | None,
     workers: int | None,
     scheduler: str | None,
+    tls_ca_file: Path | None,
+    tls_cert: Path | None,
+    tls_key: Path | None,
     force: bool,
     check_content: bool,
     quiet: bool,
@@ -129,6 +155,7 @@ def batch(
     if not inputs and manifest is None:
         raise ConfigError("batch needs at least one INPUT or --manifest")
     ctx = click.get_current_context()
+    tls = tls_files(tls_ca_file, tls_cert, tls_key)
     entries = []
     if manifest is not None:
         entries += manifest_entries(ctx, read_manifest(manifest), options, force, check_content)
@@ -136,7 +163,10 @@ def batch(
         template = _template(options, force, check_content)
         entries.append(JobEntry(tuple(inputs), template))
     jobs = plan_entries(entries, outdir)
-    executor = make_executor(workers or os.cpu_count() or 1, scheduler)
+    executor = make_executor(workers or os.cpu_count() or 1, scheduler, tls)
+    warning = plain_tcp_warning(scheduler) if scheduler is not None else None
+    if warning is not None:
+        click.echo(f"Warning: {warning}", err=True)
     show_progress = not quiet and not as_json and sys.stderr.isatty()
     if as_json:
 

@@ -191,6 +191,7 @@ class InlineExecutor:
     """Runs the jobs in this process, one after the other (so a patched version applies)."""
 
     description = "inline"
+    shares_cwd = True
 
     def run_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[int, R]]:
         for i, job in enumerate(jobs):
