@@ -119,8 +119,8 @@ class DaskExecutor:
             )
             return Client(cluster), cluster
         extra = {"security": self.security} if self.security is not None else {}
-        try:
-            return Client(self.address, timeout="20s", **extra), None
+        try:  # timeout: Dask's distributed.comm.timeouts.connect (30 s by default)
+            return Client(self.address, **extra), None
         except (OSError, TimeoutError, ValueError) as err:  # ValueError: tornado's TLS start
             raise ConfigError(connect_error(self.address, err)) from err
 

@@ -150,8 +150,12 @@ def test_missing_dask_or_bad_scheduler_is_one_error_line(
     logs: dict[str, Path], tmp_path: Path
 ) -> None:
     pytest.importorskip("distributed")
-    result = CliRunner().invoke(
-        main, ["batch", str(logs["beta"]), "-o", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]
-    )
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        result = CliRunner().invoke(
+            main,
+            ["batch", str(logs["beta"]), "-o", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"],
+        )
     assert result.exit_code == 1
     assert result.output.strip().splitlines()[-1].startswith("Error: cannot reach Dask scheduler")

@@ -26,10 +26,9 @@ R = TypeVar("R")
 
 FAST = ["--max-features", "40"]
 
-EXECUTORS = [
-    pytest.param(["--workers", "2"], id="pool"),
-    pytest.param(["--scheduler", "local", "--workers", "2"], id="dask"),
-]
+#: The process pool; the Dask executor has one test of its own (each of its batches
+#: starts a LocalCluster, seconds each).
+POOL = [pytest.param(["--workers", "2"], id="pool")]
 
 #: Fields that differ between a run and a rerun of the same job by design.
 RUN_ONLY = ("duration_s", "status", "reason")
@@ -71,7 +70,7 @@ def without(job: dict[str, Any], *keys: str) -> dict[str, Any]:
     return {k: v for k, v in job.items() if k not in keys}
 
 
-@pytest.mark.parametrize("executor", EXECUTORS)
+@pytest.mark.parametrize("executor", POOL)
 def test_rerun_keeps_every_field_of_every_job(
     fleet: list[Path], tmp_path: Path, executor: list[str]
 ) -> None:
@@ -100,7 +99,7 @@ def test_rerun_keeps_every_field_of_every_job(
     assert table.exit_code == 0 and table.output.count("skipped (complete)") == 3
 
 
-@pytest.mark.parametrize("executor", EXECUTORS)
+@pytest.mark.parametrize("executor", POOL)
 def test_changed_manifest_option_reruns_exactly_that_job(
     fleet: list[Path], tmp_path: Path, executor: list[str]
 ) -> None:
@@ -145,7 +144,7 @@ def test_touched_or_rewritten_input_is_rerun(fleet: list[Path], tmp_path: Path) 
         logs.append(tmp_path / p.name)
         logs[-1].write_bytes(p.read_bytes())
     out = tmp_path / "out"
-    args = [*map(str, logs), "-o", str(out), "--workers", "2", *FAST]
+    args = [*map(str, logs), "-o", str(out), "--workers", "1", *FAST]
     batch_json(*args)
     st = logs[0].stat()
     os.utime(logs[0], ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
@@ -223,27 +222,20 @@ def _wait_for(condition: Callable[[], bool], timeout_s: float) -> None:
 
 
 def _finished(path: Path) -> int:
+    """Jobs done by the batch that is running (0 while summary.json is an earlier one's)."""
     try:
-        return int(json.loads(path.read_text())["counts"]["ok"])
+        report = json.loads(path.read_text())
+        return 0 if report["complete"] else int(report["counts"]["ok"])
     except (OSError, ValueError, KeyError):
         return 0
 
 
-@pytest.mark.parametrize("executor", EXECUTORS)
-def test_interrupted_batch_resumes_to_the_uninterrupted_summary(
-    fleet: list[Path], tmp_path: Path, executor: list[str]
-) -> None:
-    _skip_without_dask(executor)
-    executor = [*executor[:-1], "1"]  # one worker: the jobs finish one after the other
-    whole = tmp_path / "whole"
-    _, uninterrupted = batch_json(*map(str, fleet), "-o", str(whole), *executor, *FAST)
-
-    out = tmp_path / "out"
+def _interrupt_after_first_job(out: Path, args: list[str]) -> None:
+    """Start ``ratkf batch ARGS -o OUT`` in a process, SIGTERM it once a job is done."""
     root = Path(ratkf_cli.__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root)}
-    command = [sys.executable, "-m", "ratkf_cli", "batch", *map(str, fleet), "-o", str(out)]
     process = subprocess.Popen(
-        [*command, *executor, *FAST, "-q"],
+        [sys.executable, "-m", "ratkf_cli", "batch", *args, "-o", str(out), "-q"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -262,7 +254,9 @@ def test_interrupted_batch_resumes_to_the_uninterrupted_summary(
     assert partial["complete"] is False and partial["counts"]["pending"] >= 1
     assert not list(out.glob("*.partial"))
 
-    _, resumed = batch_json(*map(str, fleet), "-o", str(out), *executor, *FAST)
+
+def assert_same_results(resumed: dict[str, Any], uninterrupted: dict[str, Any]) -> None:
+    """Every field of every job equal but the duration, status and reason."""
     statuses = [j["status"] for j in resumed["jobs"]]
     assert "skipped" in statuses and "ok" in statuses
     a, b = jobs_by_name(resumed), jobs_by_name(uninterrupted)
@@ -270,6 +264,55 @@ def test_interrupted_batch_resumes_to_the_uninterrupted_summary(
     for name in a:
         assert without(a[name], *RUN_ONLY, "output") == without(b[name], *RUN_ONLY, "output")
     assert resumed["complete"] and resumed["counts"]["failed"] == 0
+
+
+def test_interrupted_batch_resumes_to_the_uninterrupted_summary(
+    fleet: list[Path], tmp_path: Path
+) -> None:
+    executor = ["--workers", "1"]  # one worker: the jobs finish one after the other
+    whole = tmp_path / "whole"
+    _, uninterrupted = batch_json(*map(str, fleet), "-o", str(whole), *executor, *FAST)
+    out = tmp_path / "out"
+    _interrupt_after_first_job(out, [*map(str, fleet), *executor, *FAST])
+    _, resumed = batch_json(*map(str, fleet), "-o", str(out), *executor, *FAST)
+    assert_same_results(resumed, uninterrupted)
+
+
+def test_the_dask_executor_resumes_and_reruns_like_the_pool(
+    fleet: list[Path], tmp_path: Path
+) -> None:
+    """Kept results, a changed manifest option, an interrupted batch: on ``--scheduler local``
+    (one test, as each batch that runs a job starts a LocalCluster)."""
+    pytest.importorskip("distributed", reason="Dask distributed is not installed")
+    manifest = tmp_path / "fleet.toml"
+
+    def write(west_depth: float) -> list[str]:
+        manifest.write_text(
+            "[defaults]\nmax-features = 40\n"
+            + "".join(
+                f'[[log]]\ninput = "{p}"\ninit-depth = {west_depth if p.stem == "west" else 3.0}\n'
+                for p in fleet
+            )
+        )
+        return ["--manifest", str(manifest), "--scheduler", "local", "--workers", "1"]
+
+    out = tmp_path / "out"
+    _, first = batch_json(*write(3.0), "-o", str(out))
+    assert first["counts"] == {"ok": 3, "skipped": 0, "failed": 0}
+    assert first["executor"] == "dask local cluster (1 workers)"
+    _, kept = batch_json(*write(3.0), "-o", str(out))
+    for name, job in jobs_by_name(kept).items():
+        assert job["status"] == "skipped" and job["reason"] == "complete"
+        before = jobs_by_name(first)[name]
+        assert without(job, "status", "reason") == without(before, "status", "reason")
+    _, changed = batch_json(*write(5.0), "-o", str(out))
+    assert [j["status"] for j in changed["jobs"]] == ["skipped", "skipped", "ok"]
+    assert changed["jobs"][2]["reason"].startswith("options changed: filter.init_depth_m 3.0")
+
+    # back to the first options, everything forced, stopped after one job, resumed
+    _interrupt_after_first_job(out, [*write(3.0), "--force"])
+    _, resumed = batch_json(*write(3.0), "-o", str(out))
+    assert_same_results(resumed, first)
 
 
 def test_interrupted_records_are_pending(fleet: list[Path], tmp_path: Path) -> None:
