@@ -191,7 +191,7 @@ def test_a_plain_tcp_scheduler_asked_for_tls_is_one_error_line(
     from distributed import LocalCluster
 
     with LocalCluster(
-        n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address=None
+        n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address=":0"
     ) as cluster:
         address = cluster.scheduler_address.replace("tcp://", "tls://")
         result = CliRunner().invoke(
