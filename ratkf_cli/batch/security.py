@@ -128,7 +128,7 @@ def scheduler_security(address: str, files: TlsFiles | None) -> Any:
             tls_client_key=str(files.key),
             require_encryption=True,
         )
-    security = Security(require_encryption=True)
+    security: Any = Security(require_encryption=True)  # fields set from __slots__
     if not security.tls_ca_file or not security.tls_client_cert:
         raise ConfigError(
             f"{address}: TLS needs certificates: --tls-ca-file, --tls-cert and --tls-key, or "
