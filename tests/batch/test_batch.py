@@ -104,13 +104,21 @@ def test_complete_outputs_are_skipped_unless_forced(logs: dict[str, Path], tmp_p
         "--max-features",
         "40",
     ]
-    first = json.loads(CliRunner().invoke(main, args).output)
+
+    def summary(*extra: str) -> dict[str, object]:
+        lines = CliRunner().invoke(main, [*args, *extra]).output.splitlines()
+        last: dict[str, object] = json.loads(lines[-1])  # --json: one line per job, then this
+        assert last["event"] == "summary"
+        return last
+
+    first = summary()
     assert first["counts"] == {"ok": 1, "skipped": 0, "failed": 0}
     assert is_complete_output(outdir / "beta.mcap")
-    second = json.loads(CliRunner().invoke(main, args).output)
+    second = summary()
     assert second["counts"] == {"ok": 0, "skipped": 1, "failed": 0}
-    third = json.loads(CliRunner().invoke(main, [*args, "--force"]).output)
+    third = summary("--force")
     assert third["counts"] == {"ok": 1, "skipped": 0, "failed": 0}
+    assert third["jobs"][0]["reason"] == "--force"
 
 
 def test_a_truncated_output_is_not_complete(logs: dict[str, Path], tmp_path: Path) -> None:
@@ -142,8 +150,12 @@ def test_missing_dask_or_bad_scheduler_is_one_error_line(
     logs: dict[str, Path], tmp_path: Path
 ) -> None:
     pytest.importorskip("distributed")
-    result = CliRunner().invoke(
-        main, ["batch", str(logs["beta"]), "-o", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"]
-    )
+    import dask
+
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        result = CliRunner().invoke(
+            main,
+            ["batch", str(logs["beta"]), "-o", str(tmp_path), "--scheduler", "tcp://127.0.0.1:9"],
+        )
     assert result.exit_code == 1
     assert result.output.strip().splitlines()[-1].startswith("Error: cannot reach Dask scheduler")
