@@ -1,6 +1,7 @@
 """Landmark estimation: batched Kalman filters, rational-corrected and others (numpy/scipy only).
 
-Methods (:data:`METHODS`): ``ekf``, ``rational``, ``ukf``, ``idp``, ``idp-rational``, ``pf``.
+Methods (:data:`METHODS`): ``ekf``, ``rational``, ``ukf``, ``idp``, ``idp-rational``, ``pf``,
+and ``batch`` (the offline reference: multi-view least squares, it uses the future).
 
 The rational correction is Féraud, Chapuis, Aufrère and Checchin, "Improving results of
 rational non-linear observation functions using a Kalman filter correction" (FUSION 2011).
@@ -9,7 +10,7 @@ rational non-linear observation functions using a Kalman filter correction" (FUS
 from __future__ import annotations
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank
-from ratkf_cli.estimation.methods import METHODS, make_filter
+from ratkf_cli.estimation.methods import FILTER_METHODS, METHODS, make_filter
 from ratkf_cli.estimation.params import DEFAULT_GATE_NIS, FilterParams
 from ratkf_cli.estimation.rational import rational_coefficients
 from ratkf_cli.estimation.records import (
@@ -17,6 +18,7 @@ from ratkf_cli.estimation.records import (
     FLAG_CORRECTED,
     FLAG_GATED,
     FLAG_NEGATIVE_DEPTH,
+    FLAG_NOT_CONVERGED,
     STATUS_DIVERGED,
     STATUS_LOST,
     STATUS_TRACKED,
@@ -28,9 +30,11 @@ from ratkf_cli.estimation.records import (
 __all__ = [
     "DEFAULT_GATE_NIS",
     "FLAG_CHEIRALITY_GUARD",
+    "FILTER_METHODS",
     "FLAG_CORRECTED",
     "FLAG_GATED",
     "FLAG_NEGATIVE_DEPTH",
+    "FLAG_NOT_CONVERGED",
     "METHODS",
     "STATUS_DIVERGED",
     "STATUS_LOST",

@@ -5,11 +5,12 @@ from __future__ import annotations
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.estimation.bank import LandmarkFilterBank
 from ratkf_cli.estimation.idp import IdpFilterBank
+from ratkf_cli.estimation.offline_bank import OfflineBank
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.pf import PfFilterBank
 from ratkf_cli.estimation.ukf import UkfFilterBank
 
-__all__ = ["METHODS", "make_filter"]
+__all__ = ["FILTER_METHODS", "METHODS", "make_filter"]
 
 _BANKS: dict[str, type[LandmarkFilterBank]] = {
     "ekf": LandmarkFilterBank,
@@ -18,13 +19,18 @@ _BANKS: dict[str, type[LandmarkFilterBank]] = {
     "idp": IdpFilterBank,
     "idp-rational": IdpFilterBank,
     "pf": PfFilterBank,
+    "batch": OfflineBank,
 }
 
 #: Estimation methods known to :func:`make_filter` (``--method`` choices):
 #: ``ekf`` (plain EKF, the baseline that diverges), ``rational`` (the paper, default),
 #: ``ukf`` (unscented), ``idp`` / ``idp-rational`` (anchored inverse depth, plain and
-#: corrected) and ``pf`` (a particle filter per landmark, slow, for comparison).
+#: corrected), ``pf`` (a particle filter per landmark, slow, for comparison) and ``batch``
+#: (the offline reference: each track's multi-view least-squares optimum over all its
+#: sightings, solved when the track ends; it uses the future, so it is not a filter).
 METHODS: tuple[str, ...] = tuple(_BANKS)
+#: The methods that are filters (every method but the offline reference ``batch``).
+FILTER_METHODS: tuple[str, ...] = tuple(m for m in _BANKS if m != "batch")
 
 
 def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:

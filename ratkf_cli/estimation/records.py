@@ -12,6 +12,7 @@ __all__ = [
     "FLAG_CORRECTED",
     "FLAG_GATED",
     "FLAG_NEGATIVE_DEPTH",
+    "FLAG_NOT_CONVERGED",
     "STATUS_DIVERGED",
     "STATUS_LOST",
     "STATUS_TRACKED",
@@ -28,6 +29,10 @@ FLAG_CORRECTED = 1 << 0  #: r < 1 was applied
 FLAG_CHEIRALITY_GUARD = 1 << 1  #: the guard shortened the step to stay in front of the camera
 FLAG_GATED = 1 << 2  #: the update was rejected by the NIS gate
 FLAG_NEGATIVE_DEPTH = 1 << 3  #: the point ended behind the current camera
+#: ``batch`` only: the multi-view solve did not converge (too few sightings, too short a
+#: baseline, no point in front of every camera, or out of iterations); the landmark keeps
+#: its undelayed initial state
+FLAG_NOT_CONVERGED = 1 << 4
 
 
 @dataclass(frozen=True, slots=True, eq=False)

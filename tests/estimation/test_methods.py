@@ -8,6 +8,7 @@ from estimation_helpers import make_pose, project
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.estimation import (
+    FILTER_METHODS,
     FLAG_CHEIRALITY_GUARD,
     METHODS,
     STATUS_DIVERGED,
@@ -22,7 +23,7 @@ K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 
 
 def test_methods_list_and_unknown_method() -> None:
-    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf")
+    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch")
     with pytest.raises(ConfigError, match="unknown method 'foo'.*idp-rational"):
         make_filter("foo", FilterParams())
 
@@ -53,7 +54,7 @@ def _scenario(method: str, init_depth: float, seed: int = 0, n: int = 60):
     return bank, truth
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", FILTER_METHODS)  # batch: tests/estimation/test_offline.py
 def test_every_method_gives_finite_cartesian_tables_and_converges(method: str) -> None:
     bank, truth = _scenario(method, init_depth=6.0)
     tab = bank.table()

@@ -1,0 +1,350 @@
+"""``--method batch``: the offline reference, not a filter (it uses the future).
+
+A bank with the interface of every filter bank (:func:`~ratkf_cli.estimation.make_filter`)
+that keeps every sighting of a live track and, when the track ends (:meth:`mark_lost`),
+solves its maximum-likelihood position from all of them at once
+(:func:`~ratkf_cli.estimation.offline.solve_landmarks`: DLT start, Levenberg–Marquardt,
+covariance = inverse information with the filters' noise model: pixel noise, tracker
+drift by age, pose covariance). The landmarks still tracked are solved whenever their
+state is asked for (:meth:`table`), so the final map after the last image holds the
+optimum of every track over all its sightings.
+
+What the output shows for ``batch`` (same records as the filters):
+
+- a new landmark: its undelayed initial state (the same ray point and flat ellipsoid as
+  the filters'), ``updates = 0``;
+- a solved landmark: the optimum, ``updates`` = the sightings used, ``nis`` = the fit's
+  ``χ²`` scaled to 2 degrees of freedom (``2 cost / (2 n − 3)``, about 2 when the noise
+  model is right), ``last_r = 1``;
+- a landmark whose solve did not converge keeps its initial state with ``updates = 0``,
+  and its diagnostics row has :data:`~ratkf_cli.estimation.records.FLAG_NOT_CONVERGED`;
+- one ``UpdateDiagnostics`` per landmark solved at the image of its track's end (the
+  residual of its last sighting, its depth and σ in the last camera that saw it); a
+  sighting by itself is no update.
+
+Memory: the sightings of the live tracks and the poses they refer to (ended tracks are
+dropped once solved).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.bank import LandmarkFilterBank, _as_ids, _as_px, _first_occurrences
+from ratkf_cli.estimation.noise import pixel_variance
+from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.offline import (
+    REASON_BEHIND_CAMERA,
+    Cameras,
+    Sightings,
+    Solution,
+    solve_landmarks,
+)
+from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.records import (
+    FLAG_NEGATIVE_DEPTH,
+    FLAG_NOT_CONVERGED,
+    STATUS_DIVERGED,
+    STATUS_LOST,
+    STATUS_TRACKED,
+    LandmarkTable,
+    UpdateBatch,
+)
+from ratkf_cli.geometry.pose import CameraPose
+
+__all__ = ["OfflineBank"]
+
+_MIN_COMPACT = 4096
+
+
+def _grown(old: NDArray[Any], capacity: int, n: int) -> NDArray[Any]:
+    new: NDArray[Any] = np.zeros((capacity, *old.shape[1:]), dtype=old.dtype)
+    new[:n] = old[:n]
+    return new
+
+
+class OfflineBank(LandmarkFilterBank):
+    """Multi-view least-squares landmarks, solved when their track ends (see module)."""
+
+    METHODS = ("batch",)
+
+    def __init__(self, method: str, params: FilterParams) -> None:
+        """Empty bank; prefer :func:`~ratkf_cli.estimation.make_filter`."""
+        super().__init__(method, params)
+        # sightings of live tracks (rows < _n_obs; _obs_live false once solved at the end)
+        self._n_obs = 0
+        self._obs_row = np.zeros(1024, dtype=np.intp)
+        self._obs_cam = np.zeros(1024, dtype=np.intp)
+        self._obs_z = np.zeros((1024, 2))
+        self._obs_var = np.zeros(1024)
+        self._obs_live = np.zeros(1024, dtype=bool)
+        # the camera of every image a live sighting refers to
+        self._n_cam = 0
+        self._cam_KR = np.zeros((64, 3, 3))
+        self._cam_t = np.zeros((64, 3))
+        self._cam_cov = np.zeros((64, 6, 6))
+        self._cam_pivot = np.zeros((64, 3))
+        self._any_cov = False
+        self._last_cam: tuple[CameraPose, bytes] | None = None
+        self._pending: list[UpdateBatch] = []
+
+    def _allocate(self, capacity: int) -> None:
+        n = self._n
+        old = getattr(self, "_x0", None)
+        super()._allocate(capacity)
+        if old is None:
+            self._x0 = np.zeros((capacity, 3))
+            self._P0 = np.zeros((capacity, 3, 3))
+            self._dirty = np.zeros(capacity, dtype=bool)
+        else:
+            self._x0 = _grown(self._x0, capacity, n)
+            self._P0 = _grown(self._P0, capacity, n)
+            self._dirty = _grown(self._dirty, capacity, n)
+
+    # -- storage of sightings ---------------------------------------------------------
+
+    def _camera(self, K: NDArray[np.float64], pose: CameraPose) -> int:
+        """Index of the camera (``K``, ``pose``) in the camera table (appended once)."""
+        key = K.tobytes()
+        last = self._last_cam
+        if last is not None and last[0] is pose and last[1] == key:
+            return self._n_cam - 1
+        R, t, cov, pivot = check_pose(pose)
+        if self._n_cam == self._cam_t.shape[0]:
+            cap = 2 * self._n_cam
+            self._cam_KR = _grown(self._cam_KR, cap, self._n_cam)
+            self._cam_t = _grown(self._cam_t, cap, self._n_cam)
+            self._cam_cov = _grown(self._cam_cov, cap, self._n_cam)
+            self._cam_pivot = _grown(self._cam_pivot, cap, self._n_cam)
+        c = self._n_cam
+        self._cam_KR[c] = K @ R.T
+        self._cam_t[c] = t
+        self._cam_pivot[c] = pivot
+        self._cam_cov[c] = 0.0 if cov is None else cov
+        self._any_cov |= cov is not None
+        self._n_cam += 1
+        self._last_cam = (pose, key)
+        return c
+
+    def _add_sightings(
+        self, rows: NDArray[np.intp], z: NDArray[np.float64], age: NDArray[Any], cam: int
+    ) -> None:
+        """Append the sightings ``z`` ``(k, 2)`` of ``rows`` (age: images since the first)."""
+        k = rows.shape[0]
+        need = self._n_obs + k
+        if need > self._obs_row.shape[0]:
+            cap = max(2 * self._obs_row.shape[0], need)
+            n = self._n_obs
+            self._obs_row = _grown(self._obs_row, cap, n)
+            self._obs_cam = _grown(self._obs_cam, cap, n)
+            self._obs_z = _grown(self._obs_z, cap, n)
+            self._obs_var = _grown(self._obs_var, cap, n)
+            self._obs_live = _grown(self._obs_live, cap, n)
+        new = slice(self._n_obs, need)
+        self._obs_row[new] = rows
+        self._obs_cam[new] = cam
+        self._obs_z[new] = z
+        var = pixel_variance(self.params, age.astype(np.float64))
+        self._obs_var[new] = float(self.params.pixel_sigma_px) ** 2 if var is None else var
+        self._obs_live[new] = True
+        self._n_obs = need
+        self._dirty[rows] = True
+
+    def _compact(self) -> None:
+        """Drop the sightings of solved tracks and the cameras nothing refers to any more."""
+        n = self._n_obs
+        live = np.flatnonzero(self._obs_live[:n])
+        if n - live.shape[0] < max(_MIN_COMPACT, live.shape[0]):
+            return
+        used, cam = np.unique(self._obs_cam[live], return_inverse=True)
+        keep_last = self._last_cam is not None and (
+            used.shape[0] == 0 or used[-1] != self._n_cam - 1
+        )
+        if keep_last:  # the current image's camera stays the last one
+            used = np.append(used, self._n_cam - 1)
+        k = live.shape[0]
+        self._obs_row[:k] = self._obs_row[live]
+        self._obs_z[:k] = self._obs_z[live]
+        self._obs_var[:k] = self._obs_var[live]
+        self._obs_cam[:k] = cam
+        self._obs_live[:k] = True
+        self._obs_live[k:n] = False
+        self._n_obs = k
+        c = used.shape[0]
+        self._cam_KR[:c] = self._cam_KR[used]
+        self._cam_t[:c] = self._cam_t[used]
+        self._cam_cov[:c] = self._cam_cov[used]
+        self._cam_pivot[:c] = self._cam_pivot[used]
+        self._n_cam = c
+
+    # -- solving ----------------------------------------------------------------------
+
+    def _solve(self, rows: NDArray[np.intp]) -> tuple[NDArray[np.intp], Solution]:
+        """Solve the landmarks ``rows`` from their live sightings and store the result.
+
+        Returns the rows (sorted) and the :class:`Solution` in that order.
+        """
+        rows = np.unique(rows)
+        n = self._n_obs
+        sel = np.flatnonzero(self._obs_live[:n] & np.isin(self._obs_row[:n], rows))
+        c = self._n_cam
+        sol = solve_landmarks(
+            rows.shape[0],
+            Sightings(
+                landmark=np.searchsorted(rows, self._obs_row[sel]),
+                camera=self._obs_cam[sel],
+                z_px=self._obs_z[sel],
+                pixel_var=self._obs_var[sel],
+            ),
+            Cameras(
+                KR=self._cam_KR[:c],
+                center_w=self._cam_t[:c],
+                pose_cov=self._cam_cov[:c] if self._any_cov else None,
+                pivot_w=self._cam_pivot[:c],
+            ),
+            self._x0[rows],
+            self._P0[rows],
+            min_depth_m=float(self.params.min_depth_m),
+        )
+        conv = sol.converged
+        self._x[rows] = sol.positions_xyz
+        self._set_P(rows, sol.covariances)
+        self._updates[rows] = np.where(conv, sol.sightings, 0).astype(np.uint32)
+        dof = np.maximum(2 * sol.sightings - 3, 1)
+        self._nis[rows] = np.where(conv, 2.0 * sol.cost / dof, 0.0)
+        self._last_r[rows] = 1.0
+        self._dirty[rows] = False
+        return rows, sol
+
+    def _solve_dirty(self, rows: NDArray[np.intp]) -> None:
+        """Solve the tracked ``rows`` that have new sightings (and at least two)."""
+        need = rows[
+            self._dirty.take(rows)
+            & (self._status.take(rows) == STATUS_TRACKED)
+            & (self._sightings.take(rows) >= 2)
+        ]
+        if need.shape[0]:
+            self._solve(need)
+
+    # -- the bank interface -----------------------------------------------------------
+
+    def _on_created(
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> None:
+        """Keep the undelayed initial state (the fallback) and the first sighting."""
+        self._x0[rows] = self._x[rows]
+        self._P0[rows] = self._get_P(rows)
+        self._add_sightings(rows, z, np.zeros(rows.shape[0]), self._camera(K, pose))
+
+    def update(
+        self,
+        ids: NDArray[np.uint64],
+        z_px: NDArray[np.float64],
+        K: NDArray[np.float64],
+        pose: CameraPose,
+    ) -> UpdateBatch:
+        """Record the sightings of the tracked landmarks; no estimate changes here.
+
+        Args and validation as :meth:`LandmarkFilterBank.update`; ``sightings`` grows as
+        for the filters.
+
+        Returns:
+            The diagnostics of the landmarks solved since the last call (the tracks that
+            ended at this image, :meth:`mark_lost`), one row each.
+        """
+        ids_a = _as_ids(ids)
+        z = _as_px("z_px", z_px, ids_a.shape[0])
+        Kc = check_intrinsics(K)
+        check_pose(pose)
+        keep, _ = _first_occurrences(ids_a)
+        known, rows = self._lookup(ids_a[keep])
+        keep, rows = keep[known], rows[known]
+        status = self._status.take(rows)
+        seen = status != STATUS_DIVERGED  # (never set by this bank)
+        self._sightings[rows[seen]] += 1
+        tracked = status == STATUS_TRACKED
+        keep, rows = keep[tracked], rows[tracked]
+        if rows.shape[0]:
+            age = self._sightings.take(rows).astype(np.int64) - 1
+            self._add_sightings(rows, z[keep], age, self._camera(Kc, pose))
+        pending, self._pending = self._pending, []
+        if not pending:
+            return _solved_batch(np.empty(0, dtype=np.uint64), None)
+        if len(pending) == 1:
+            return pending[0]
+        return UpdateBatch(
+            *(
+                np.concatenate([getattr(b, f) for b in pending])
+                for f in UpdateBatch.__dataclass_fields__
+            )
+        )
+
+    def mark_lost(self, ids: NDArray[np.uint64]) -> None:
+        """The tracks ended: ``TRACKED`` → ``LOST``, and each is solved from all its
+        sightings (the diagnostics come with the next :meth:`update`)."""
+        ids_a = _as_ids(ids)
+        if ids_a.shape[0] == 0:
+            return
+        known, rows = self._lookup(ids_a)
+        rows = rows[known]
+        rows = np.unique(rows[self._status.take(rows) == STATUS_TRACKED])
+        if rows.shape[0] == 0:
+            return
+        solved, sol = self._solve(rows)
+        self._status[solved] = STATUS_LOST
+        self._pending.append(_solved_batch(self._ids.take(solved), sol))
+        n = self._n_obs
+        self._obs_live[:n] &= ~np.isin(self._obs_row[:n], solved)
+        self._compact()
+
+    def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
+        """As :meth:`LandmarkFilterBank.table`; the tracked landmarks asked for are solved
+        first from their sightings so far (so the final map is the optimum of every track)."""
+        if ids is None:
+            rows = self._sorted_rows
+        else:
+            known, rows = self._lookup(_as_ids(ids))
+            rows = rows[known]
+        self._solve_dirty(rows)
+        return super().table(ids)
+
+
+def _solved_batch(ids: NDArray[np.uint64], sol: Solution | None) -> UpdateBatch:
+    """One diagnostics row per solved landmark (see the module)."""
+    if sol is None:
+        m = 0
+        return UpdateBatch(
+            landmark_ids=ids,
+            innovation=np.empty((0, 2)),
+            nis=np.empty(0),
+            r_dims=np.empty((0, 2)),
+            r=np.empty(0),
+            depth_before=np.empty(0),
+            depth_after=np.empty(0),
+            sigma_depth=np.empty(0),
+            flags=np.empty(m, dtype=np.uint8),
+        )
+    m = ids.shape[0]
+    conv = sol.converged
+    flags = np.where(conv, 0, FLAG_NOT_CONVERGED) | np.where(
+        sol.reason == REASON_BEHIND_CAMERA, FLAG_NEGATIVE_DEPTH, 0
+    )
+    dof = np.maximum(2 * sol.sightings - 3, 1)
+    return UpdateBatch(
+        landmark_ids=ids,
+        innovation=sol.last_residual_px,
+        nis=np.where(conv, 2.0 * sol.cost / dof, 0.0),
+        r_dims=np.ones((m, 2)),
+        r=np.ones(m),
+        depth_before=sol.depth_last,
+        depth_after=sol.depth_last,
+        sigma_depth=sol.sigma_depth_last,
+        flags=flags.astype(np.uint8),
+    )
