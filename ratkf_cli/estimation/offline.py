@@ -76,9 +76,11 @@ START_RELATIVE_DEPTH_SIGMA = 2.0
 MAX_ITERATIONS = 40
 #: Converged when the Gauss–Newton decrement ``gᵀ δ`` (the cost the next step would gain,
 #: χ² units; the step's length in σ units, squared) is below this.
-DECREMENT_TOLERANCE = 1e-16
+DECREMENT_TOLERANCE = 1e-10
 #: Passes of Levenberg–Marquardt with the pose noise re-evaluated at the previous result.
-REWEIGHT_PASSES = 3
+REWEIGHT_PASSES = 2
+#: Sightings per piece of the vectorised evaluation (cache blocking, see :func:`_chunks`).
+CHUNK_SIGHTINGS = 16384
 _LAMBDA0 = 1e-3
 _LAMBDA_MAX = 1e12
 
@@ -255,7 +257,7 @@ def _project(X: NDArray[np.float64], s: _Gathered) -> tuple[NDArray[np.float64],
     return Xs, s.z[0] - h0, s.z[1] - h1, H0, H1, D
 
 
-def _weights(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | None:
+def _weights_one(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | None:
     """``R⁻¹`` entries 00, 01, 11 ``(3, S)`` at ``X`` with the pose noise (``None``: none)."""
     if s.cov is None or s.pivot is None:
         return None
@@ -267,7 +269,7 @@ def _weights(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | None
         return np.stack((R11 / det, -R01 / det, R00 / det))
 
 
-def _evaluate(X: NDArray[np.float64], s: _Gathered) -> _Eval:
+def _evaluate_one(X: NDArray[np.float64], s: _Gathered) -> _Eval:
     """Cost, information ``A``, gradient ``g`` and closest depth of every landmark at ``X``
     (``(M, 3)``), with the weights of ``s``."""
     _, r0, r1, H0, H1, D = _project(X, s)
@@ -296,7 +298,7 @@ def _evaluate(X: NDArray[np.float64], s: _Gathered) -> _Eval:
     return _Eval(cost=cost, A=A, g=np.ascontiguousarray(sums[6:9].T), min_depth=min_depth)
 
 
-def _dlt(s: _Gathered) -> NDArray[np.float64]:
+def _dlt_one(s: _Gathered) -> NDArray[np.float64]:
     """Linear (inhomogeneous DLT) triangulation ``(M, 3)`` of every landmark.
 
     Rows ``u P₃ − P₁`` and ``v P₃ − P₂`` of ``P = [K Rᵀ | −K Rᵀ t]`` in coordinates
@@ -441,6 +443,64 @@ def _scatter(part: _Eval, rows: NDArray[np.intp], whole: _Eval) -> _Eval:
     cost, A, g, md = whole.cost.copy(), whole.A.copy(), whole.g.copy(), whole.min_depth.copy()
     cost[rows], A[rows], g[rows], md[rows] = part.cost, part.A, part.g, part.min_depth
     return _Eval(cost, A, g, md)
+
+
+def _chunks(s: _Gathered) -> list[tuple[slice, _Gathered]]:
+    """``s`` cut at landmark boundaries into pieces of about :data:`CHUNK_SIGHTINGS`
+    sightings (views, no copies): the temporaries of a piece stay in the CPU cache."""
+    n = s.landmark.shape[0]
+    if n <= CHUNK_SIGHTINGS:
+        return [(slice(0, s.starts.shape[0]), s)]
+    cuts = np.unique(np.searchsorted(s.starts, np.arange(0, n, CHUNK_SIGHTINGS)))
+    bounds = [*cuts.tolist(), s.starts.shape[0]]
+    out = []
+    for l0, l1 in zip(bounds[:-1], bounds[1:], strict=True):
+        a = int(s.starts[l0])
+        b = int(s.starts[l1]) if l1 < s.starts.shape[0] else n
+        cov = s.cov
+        out.append(
+            (
+                slice(l0, l1),
+                _Gathered(
+                    landmark=s.landmark[a:b] - l0,
+                    starts=s.starts[l0:l1] - a,
+                    kr=s.kr[:, a:b],
+                    c=s.c[:, a:b],
+                    z=s.z[:, a:b],
+                    var=s.var[a:b],
+                    cov=None if cov is None else (cov if cov.ndim == 2 else cov[:, :, a:b]),
+                    pivot=None if s.pivot is None else s.pivot[:, a:b],
+                    w=None if s.w is None else s.w[:, a:b],
+                ),
+            )
+        )
+    return out
+
+
+def _evaluate(X: NDArray[np.float64], s: _Gathered) -> _Eval:
+    """:func:`_evaluate_one`, piece by piece (:func:`_chunks`)."""
+    parts = [_evaluate_one(X[sl], sub) for sl, sub in _chunks(s)]
+    if len(parts) == 1:
+        return parts[0]
+    return _Eval(
+        cost=np.concatenate([p.cost for p in parts]),
+        A=np.concatenate([p.A for p in parts]),
+        g=np.concatenate([p.g for p in parts]),
+        min_depth=np.concatenate([p.min_depth for p in parts]),
+    )
+
+
+def _weights(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | None:
+    """:func:`_weights_one`, piece by piece (:func:`_chunks`)."""
+    if s.cov is None or s.pivot is None:
+        return None
+    parts = [_weights_one(X[sl], sub) for sl, sub in _chunks(s)]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)  # type: ignore[arg-type]
+
+
+def _dlt(s: _Gathered) -> NDArray[np.float64]:
+    """:func:`_dlt_one`, piece by piece (:func:`_chunks`)."""
+    return np.concatenate([_dlt_one(sub) for _, sub in _chunks(s)])
 
 
 def _determined(

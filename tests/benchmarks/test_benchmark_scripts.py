@@ -94,3 +94,10 @@ def test_ratios_are_medians_of_the_same_rounds() -> None:
     # timed apart (pf): no common rounds, the best rates' ratio
     apart = bench.Timing(rate=2e6, core=nan, per_update_s=[5e-7], apart=True)
     assert apart.times_faster_than(ref) == pytest.approx(200.0)
+
+
+def test_offline_script_prints_its_figures() -> None:
+    out = _run("benchmarks/offline.py", "--landmarks", "300", "--sightings", "6", "--repeats", "1")
+    for name in ("solve ", "solve+pose-cov ", "bank "):
+        assert f"\n{name}" in out
+    assert "converged 1.0000" in out
