@@ -20,6 +20,7 @@ from ratkf_cli.evaluation.evaluate import (
     report_json,
     truth_kind,
 )
+from ratkf_cli.evaluation.gap import GapToBatch, gap_to_batch, gaps_without_truth
 from ratkf_cli.evaluation.metrics import (
     GROSS_ERROR_THRESHOLD,
     INTEGRITY_PROBABILITY,
@@ -40,6 +41,7 @@ __all__ = [
     "EvalConfig",
     "EvalError",
     "EvalReport",
+    "GapToBatch",
     "LandmarkScores",
     "MethodMetrics",
     "RunOutput",
@@ -47,6 +49,8 @@ __all__ = [
     "TruthPoints",
     "TruthSourceError",
     "evaluate",
+    "gap_to_batch",
+    "gaps_without_truth",
     "nees",
     "nees_threshold",
     "read_run_output",

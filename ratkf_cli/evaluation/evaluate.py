@@ -12,6 +12,7 @@ import numpy as np
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.evaluation.errors import TruthSourceError
+from ratkf_cli.evaluation.gap import REFERENCE_METHOD, GapToBatch, gap_to_batch
 from ratkf_cli.evaluation.metrics import (
     GROSS_ERROR_THRESHOLD,
     INTEGRITY_PROBABILITY,
@@ -110,6 +111,8 @@ class EvalReport:
         scores: per method, the per-landmark scores of the final map.
         plots: PNG files written.
         notes: remarks on the truth (e.g. the camera pose that places it).
+        gaps: per method other than ``batch``, its gap to ``batch`` (empty when the run
+            has no ``batch``; :mod:`ratkf_cli.evaluation.gap`).
     """
 
     config: EvalConfig
@@ -118,6 +121,7 @@ class EvalReport:
     scores: dict[str, LandmarkScores] = field(default_factory=dict)
     plots: tuple[Path, ...] = ()
     notes: tuple[str, ...] = ()
+    gaps: dict[str, GapToBatch] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """The ``--json`` document (stable keys, documented in ``formats/README.md``)."""
@@ -136,10 +140,16 @@ class EvalReport:
             "gross_error_threshold": c.gross_error_threshold,
             "integrity_probability": c.integrity_probability,
             "nees_threshold": nees_threshold(c.integrity_probability),
-            "methods": [m.to_dict() for m in self.metrics],
+            "methods": [self._method_dict(m) for m in self.metrics],
             "plots": [str(p) for p in self.plots],
             "notes": list(self.notes),
         }
+
+    def _method_dict(self, m: MethodMetrics) -> dict[str, Any]:
+        out = m.to_dict()
+        gap = self.gaps.get(m.method)
+        out["gap_to_batch"] = None if gap is None else gap.to_dict()
+        return out
 
     def table_rows(self) -> tuple[tuple[str, ...], list[tuple[object, ...]]]:
         """Header and rows of the terminal table (errors in cm and %)."""
@@ -188,6 +198,27 @@ class EvalReport:
             )
             for m in self.metrics
         ]
+        if self.gaps:  # the gap to the offline optimum (issue 20)
+            header = (*header, "err/batch", "p90 err/b", "σ to batch")
+
+            def ratio(v: float | None) -> object:
+                return "-" if v is None else f"{v:.2f}"
+
+            rows = [
+                (
+                    *row,
+                    *(
+                        (
+                            ratio(g.median_error_ratio),
+                            ratio(g.p90_error_ratio),
+                            ratio(g.median_sigma_distance),
+                        )
+                        if (g := self.gaps.get(m.method)) is not None
+                        else ("ref" if m.method == REFERENCE_METHOD else "-", "-", "-")
+                    ),
+                )
+                for row, m in zip(rows, self.metrics, strict=True)
+            ]
         return header, rows
 
 
@@ -292,6 +323,23 @@ def evaluate(config: EvalConfig) -> EvalReport:
                 integrity_probability=config.integrity_probability,
             )
         )
+    gaps: dict[str, GapToBatch] = {}
+    ref = run.methods.get(REFERENCE_METHOD)
+    if ref is not None:
+        ref_scores = scores[REFERENCE_METHOD]
+        for name, m in run.methods.items():
+            if name == REFERENCE_METHOD:
+                continue
+            gaps[name] = gap_to_batch(
+                m.final_map,
+                ref.final_map,
+                method=name,
+                min_sightings=config.min_sightings,
+                error_m=scores[name].error_m,
+                batch_error_m=ref_scores.error_m,
+                scored=scores[name].scored,
+                batch_scored=ref_scores.scored,
+            )
     notes = [truth.detail]
     if truth.camera_pose == "run":
         notes.append(
@@ -303,7 +351,7 @@ def evaluate(config: EvalConfig) -> EvalReport:
         from ratkf_cli.evaluation.plots import write_plots
 
         plots = tuple(write_plots(config.plot_dir, run, truth, scores, config))
-    return EvalReport(config, truth, tuple(metrics), scores, plots, tuple(notes))
+    return EvalReport(config, truth, tuple(metrics), scores, plots, tuple(notes), gaps)
 
 
 def report_json(report: EvalReport) -> str:

@@ -176,7 +176,9 @@ def test_eval_json_has_stable_documented_keys(eval_json: dict[str, Any]) -> None
         "corrected",
         "correction_rate",
         "mean_r",
+        "gap_to_batch",
     }
+    assert eval_json["methods"][0]["gap_to_batch"] is None  # no batch in this run
     readme = (Path(__file__).resolve().parents[2] / "formats" / "README.md").read_text()
     for key in eval_json["methods"][0]:
         assert f"`{key}`" in readme, key

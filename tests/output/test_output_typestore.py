@@ -67,7 +67,8 @@ def test_landmark_definition_matches_the_contract() -> None:
     for name in constants:
         assert getattr(landmark, name) == getattr(records, name)
     update = output_typestore().types["ratkf_msgs/msg/UpdateDiagnostics"]
-    for name in ("FLAG_CORRECTED", "FLAG_CHEIRALITY_GUARD", "FLAG_GATED", "FLAG_NEGATIVE_DEPTH"):
+    flags = ("FLAG_CORRECTED", "FLAG_CHEIRALITY_GUARD", "FLAG_GATED", "FLAG_NEGATIVE_DEPTH")
+    for name in (*flags, "FLAG_NOT_CONVERGED"):
         assert getattr(update, name) == getattr(records, name)
 
 

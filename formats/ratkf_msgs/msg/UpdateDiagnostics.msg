@@ -10,6 +10,8 @@ uint8 FLAG_CHEIRALITY_GUARD=2
 uint8 FLAG_GATED=4
 # The point ended behind the current camera.
 uint8 FLAG_NEGATIVE_DEPTH=8
+# batch only: the multi-view solve did not converge; the landmark keeps its initial state.
+uint8 FLAG_NOT_CONVERGED=16
 
 # Track id of the landmark.
 uint64 landmark_id
