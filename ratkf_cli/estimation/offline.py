@@ -112,13 +112,17 @@ class Sightings:
             (in this order) is its reference (first camera).
         camera: ``(S,)`` camera index into :class:`Cameras`.
         z_px: ``(S, 2)`` undistorted pixels (ideal pinhole of ``K``).
-        pixel_var: ``(S,)`` pixel variance per coordinate, px².
+        pixel_var: ``(S,)`` white pixel variance per coordinate, px² (with the drift
+            model of :func:`solve_landmarks` the age term is not in it).
+        age: ``(S,)`` images since the landmark's first sighting (0 at the first), for the
+            tracker-drift model; ``None``: no drift term.
     """
 
     landmark: NDArray[np.intp]
     camera: NDArray[np.intp]
     z_px: NDArray[np.float64]
     pixel_var: NDArray[np.float64]
+    age: NDArray[np.float64] | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -185,7 +189,8 @@ class _Gathered:
     ``var`` ``(S,)``, ``cov`` ``(6, 6, S)`` or one ``(6, 6)`` for every sighting or
     ``None``, ``pivot`` ``(3, S)``; ``starts`` ``(M,)`` first row of each landmark;
     ``w`` ``(3, S)`` the entries 00, 01, 11 of ``R⁻¹`` (pixel and pose noise, frozen at a
-    point by :func:`_weights`), or ``None``: ``1 / var`` (no pose covariance).
+    point by :func:`_weights`), or ``None``: ``1 / var`` (no pose covariance); ``age``
+    ``(S,)`` or ``None`` (no drift velocity) and ``drift_prec`` ``1 / δ²`` its prior.
     """
 
     landmark: NDArray[np.intp]
@@ -197,11 +202,14 @@ class _Gathered:
     cov: NDArray[np.float64] | None
     pivot: NDArray[np.float64] | None
     w: NDArray[np.float64] | None = None
+    age: NDArray[np.float64] | None = None
+    drift_prec: float = 1.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class _Eval:
-    """Normal equations of every landmark at one point (``(M,)`` cost, ``(M, 3, 3)`` A…)."""
+    """Normal equations of every landmark at one point ``θ = (X, v)``: ``(M,)`` cost,
+    ``(M, 5, 5)`` information ``A``, ``(M, 5)`` gradient ``g``, ``(M,)`` closest depth."""
 
     cost: NDArray[np.float64]
     A: NDArray[np.float64]
@@ -238,10 +246,12 @@ def _pose_noise(
     return (U0 * J0).sum(axis=0), (U0 * J1).sum(axis=0), (U1 * J1).sum(axis=0)
 
 
-def _project(X: NDArray[np.float64], s: _Gathered) -> tuple[NDArray[np.float64], ...]:
-    """Per sighting at ``X`` ``(M, 3)``: ``Xs`` ``(3, S)``, residual rows ``r0``, ``r1``,
-    Jacobian rows ``H0``, ``H1`` ``(3, S)`` and the denominator ``D`` ``(S,)``."""
-    Xs = np.ascontiguousarray(X.T).take(s.landmark, axis=1)  # (3, S)
+def _project(theta: NDArray[np.float64], s: _Gathered) -> tuple[NDArray[np.float64], ...]:
+    """Per sighting at ``θ`` ``(M, 5)`` (point, drift velocity): ``Xs`` ``(3, S)``, residual
+    rows ``r0``, ``r1`` (``z − h(X) − age v``), Jacobian rows ``H0``, ``H1`` ``(3, S)`` and
+    the denominator ``D`` ``(S,)``."""
+    T = np.ascontiguousarray(theta.T).take(s.landmark, axis=1)  # (5, S)
+    Xs = T[:3]
     d = Xs - s.c
     k = s.kr
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -254,7 +264,11 @@ def _project(X: NDArray[np.float64], s: _Gathered) -> tuple[NDArray[np.float64],
         # H = (1/D) [K1 − u K3; K2 − v K3] Rᵀ
         H0 = (k[0:3] - h0 * k[6:9]) * inv_D
         H1 = (k[3:6] - h1 * k[6:9]) * inv_D
-    return Xs, s.z[0] - h0, s.z[1] - h1, H0, H1, D
+    r0, r1 = s.z[0] - h0, s.z[1] - h1
+    if s.age is not None:  # the track's drift, age × v
+        r0 -= s.age * T[3]
+        r1 -= s.age * T[4]
+    return Xs, r0, r1, H0, H1, D
 
 
 def _weights_one(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | None:
@@ -269,33 +283,88 @@ def _weights_one(X: NDArray[np.float64], s: _Gathered) -> NDArray[np.float64] | 
         return np.stack((R11 / det, -R01 / det, R00 / det))
 
 
-def _evaluate_one(X: NDArray[np.float64], s: _Gathered) -> _Eval:
-    """Cost, information ``A``, gradient ``g`` and closest depth of every landmark at ``X``
-    (``(M, 3)``), with the weights of ``s``."""
-    _, r0, r1, H0, H1, D = _project(X, s)
+def _evaluate_one(theta: NDArray[np.float64], s: _Gathered) -> _Eval:
+    """Cost, information ``A``, gradient ``g`` and closest depth of every landmark at
+    ``θ`` ``(M, 5)``, with the weights of ``s``.
+
+    The residual Jacobian is ``[H, age I₂]`` (point, drift velocity); the velocity has the
+    prior ``N(0, I / drift_prec)`` (without a drift model it stays 0: ``A_vv = I``).
+    """
+    _, r0, r1, H0, H1, D = _project(theta, s)
+    drift = s.age is not None
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         if s.w is not None:
             w00, w01, w11 = s.w
-            WH0 = w00 * H0 + w01 * H1  # rows of R⁻¹ H
-            WH1 = w01 * H0 + w11 * H1
-            wr2 = w00 * r0 * r0 + 2.0 * w01 * r0 * r1 + w11 * r1 * r1
         else:
-            w = 1.0 / s.var
-            WH0, WH1 = w * H0, w * H1
-            wr2 = w * (r0 * r0 + r1 * r1)
-        comps = np.empty((10, H0.shape[1]))
+            w00 = w11 = 1.0 / s.var
+            w01 = np.zeros_like(s.var)
+        WH0 = w00 * H0 + w01 * H1  # rows of R⁻¹ H
+        WH1 = w01 * H0 + w11 * H1
+        Wr0 = w00 * r0 + w01 * r1  # R⁻¹ r
+        Wr1 = w01 * r0 + w11 * r1
+        comps = np.empty((21 if drift else 10, H0.shape[1]))
         for n, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-            comps[n] = H0[i] * WH0[j] + H1[i] * WH1[j]  # A = Hᵀ R⁻¹ H
-        comps[6:9] = WH0 * r0 + WH1 * r1  # g = Hᵀ R⁻¹ r
-        comps[9] = wr2  # rᵀ R⁻¹ r
+            comps[n] = H0[i] * WH0[j] + H1[i] * WH1[j]  # A_XX = Hᵀ R⁻¹ H
+        comps[6:9] = H0 * Wr0 + H1 * Wr1  # g_X = Hᵀ R⁻¹ r
+        comps[9] = r0 * Wr0 + r1 * Wr1  # rᵀ R⁻¹ r
+        if s.age is not None:
+            a = s.age
+            comps[10:13] = a * WH0  # A_Xv[:, 0] = age (R⁻¹ H)ᵀ row 0
+            comps[13:16] = a * WH1
+            a2 = a * a
+            comps[16], comps[17], comps[18] = a2 * w00, a2 * w01, a2 * w11  # A_vv
+            comps[19], comps[20] = a * Wr0, a * Wr1  # g_v
     sums = np.add.reduceat(comps, s.starts, axis=1)
-    A = np.empty((sums.shape[1], 3, 3))
-    A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = sums[0], sums[1], sums[2]
-    A[:, 1, 0], A[:, 1, 1], A[:, 1, 2] = sums[1], sums[3], sums[4]
-    A[:, 2, 0], A[:, 2, 1], A[:, 2, 2] = sums[2], sums[4], sums[5]
+    m = sums.shape[1]
+    A = np.zeros((m, 5, 5))
+    for n, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        A[:, i, j] = A[:, j, i] = sums[n]
+    g = np.zeros((m, 5))
+    g[:, :3] = sums[6:9].T
+    cost = sums[9].copy()
+    if drift:
+        V = theta[:, 3:5]
+        A[:, 0:3, 3] = A[:, 3, 0:3] = sums[10:13].T
+        A[:, 0:3, 4] = A[:, 4, 0:3] = sums[13:16].T
+        A[:, 3, 3] = sums[16] + s.drift_prec
+        A[:, 3, 4] = A[:, 4, 3] = sums[17]
+        A[:, 4, 4] = sums[18] + s.drift_prec
+        g[:, 3] = sums[19] - s.drift_prec * V[:, 0]  # the prior pulls v to 0
+        g[:, 4] = sums[20] - s.drift_prec * V[:, 1]
+        cost += s.drift_prec * (V * V).sum(axis=1)
+    else:
+        A[:, 3, 3] = A[:, 4, 4] = 1.0
     min_depth = np.minimum.reduceat(np.where(np.isfinite(D), D, -np.inf), s.starts)
-    cost = np.where(np.isfinite(sums[9]), sums[9], np.inf)
-    return _Eval(cost=cost, A=A, g=np.ascontiguousarray(sums[6:9].T), min_depth=min_depth)
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    return _Eval(cost=cost, A=A, g=g, min_depth=min_depth)
+
+
+def _solve5(
+    A: NDArray[np.float64], g: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``A⁻¹ g`` ``(M, 5)`` and the point block of ``A⁻¹`` ``(M, 3, 3)`` (the marginal
+    covariance of the point) by the Schur complement of the velocity block."""
+    Axx, Axv, Avv = A[:, :3, :3], A[:, :3, 3:], A[:, 3:, 3:]
+    det = Avv[:, 0, 0] * Avv[:, 1, 1] - Avv[:, 0, 1] * Avv[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        Avv_inv = (
+            np.stack(
+                (
+                    np.stack((Avv[:, 1, 1], -Avv[:, 0, 1]), -1),
+                    np.stack((-Avv[:, 1, 0], Avv[:, 0, 0]), -1),
+                ),
+                axis=1,
+            )
+            / det[:, None, None]
+        )
+        B = Axv @ Avv_inv  # (M, 3, 2)
+        S = Axx - B @ Axv.transpose(0, 2, 1)
+        S = 0.5 * (S + S.transpose(0, 2, 1))
+        C, _ = _inv3(S)
+        gx = g[:, :3] - np.einsum("mij,mj->mi", B, g[:, 3:])
+        dx = np.einsum("mij,mj->mi", C, gx)
+        dv = np.einsum("mij,mj->mi", Avv_inv, g[:, 3:] - np.einsum("mji,mj->mi", Axv, dx))
+    return np.concatenate((dx, dv), axis=1), C
 
 
 def _dlt_one(s: _Gathered) -> NDArray[np.float64]:
@@ -384,6 +453,8 @@ def _subset(s: _Gathered, rows: NDArray[np.intp]) -> tuple[_Gathered, NDArray[np
         cov=None if cov is None else (cov if cov.ndim == 2 else cov[:, :, idx]),
         pivot=None if s.pivot is None else s.pivot[:, idx],
         w=None if s.w is None else s.w[:, idx],
+        age=None if s.age is None else s.age[idx],
+        drift_prec=s.drift_prec,
     )
     return sub, idx
 
@@ -406,7 +477,7 @@ def _levenberg_marquardt(
     rows = np.arange(X.shape[0])  # rows of the full problem in the working one
     sub, Xw, evw, dw, lw = s, X, ev, done, lam
     it = 0
-    diag = np.arange(3)
+    diag = np.arange(5)
     while it < max_iterations and not dw.all():
         if 2 * int(np.count_nonzero(~dw)) < dw.shape[0]:  # shrink the working problem
             X[rows], done[rows] = Xw, dw
@@ -419,9 +490,8 @@ def _levenberg_marquardt(
         it += 1
         Areg = evw.A.copy()
         Areg[:, diag, diag] *= 1.0 + lw[:, None]  # (A + λ diag A) δ = g
-        Ainv, _ = _inv3(Areg)
+        step, _ = _solve5(Areg, evw.g)
         with np.errstate(invalid="ignore", over="ignore"):
-            step = np.einsum("mij,mj->mi", Ainv, evw.g)
             decrement = np.einsum("mi,mi->m", step, evw.g)  # ≈ cost decrease, χ² units
         finite = np.isfinite(step).all(axis=1)
         step[dw | ~finite] = 0.0
@@ -471,6 +541,8 @@ def _chunks(s: _Gathered) -> list[tuple[slice, _Gathered]]:
                     cov=None if cov is None else (cov if cov.ndim == 2 else cov[:, :, a:b]),
                     pivot=None if s.pivot is None else s.pivot[:, a:b],
                     w=None if s.w is None else s.w[:, a:b],
+                    age=None if s.age is None else s.age[a:b],
+                    drift_prec=s.drift_prec,
                 ),
             )
         )
@@ -529,6 +601,7 @@ def solve_landmarks(
     min_depth_m: float = 1e-3,
     max_relative_depth_sigma: float = MAX_RELATIVE_DEPTH_SIGMA,
     max_iterations: int = MAX_ITERATIONS,
+    drift_px: float = 0.0,
 ) -> Solution:
     """Maximum-likelihood position and covariance of every landmark (see the module).
 
@@ -543,6 +616,10 @@ def solve_landmarks(
             camera that saw it, m.
         max_relative_depth_sigma: short-baseline threshold on σ_depth / depth.
         max_iterations: Levenberg–Marquardt iterations at most.
+        drift_px: tracker drift ``δ``, px per image; with ``sightings.age``, each track has
+            a drift velocity ``v`` (px per image, prior ``N(0, δ² I)``) and its sighting
+            at age ``k`` sees ``h(X) + k v`` plus white noise ``pixel_var``; the point's
+            covariance is marginal over ``v``. 0 (or no ages): white noise only.
 
     Returns:
         A :class:`Solution`.
@@ -552,6 +629,10 @@ def solve_landmarks(
     fcov_all = np.asarray(fallback_cov, dtype=np.float64)
     out_X, out_C = fb_all.copy(), fcov_all.copy()
     s, present, counts = _gather(sightings, cameras, m)
+    if drift_px > 0.0 and sightings.age is not None:
+        order = np.argsort(np.asarray(sightings.landmark, dtype=np.intp), kind="stable")
+        age = np.asarray(sightings.age, dtype=np.float64)[order]
+        s = replace(s, age=age, drift_prec=1.0 / float(drift_px) ** 2)
     k = present.shape[0]
     out_reason = np.full(m, REASON_FEW_SIGHTINGS, dtype=np.int8)
     out_cost, out_depth, out_sig = np.zeros(m), np.zeros(m), np.zeros(m)
@@ -565,7 +646,9 @@ def solve_landmarks(
     reason[counts[present] < 2] = REASON_FEW_SIGHTINGS
 
     # 1. DLT start, or the fallback where it is at infinity or behind a camera
-    X = _dlt(s)
+    X = np.zeros((k, 5))  # θ = (point, drift velocity)
+    X[:, :3] = _dlt(s)
+    fb = np.concatenate((fb, np.zeros((k, 2))), axis=1)
     bad = ~np.isfinite(X).all(axis=1)
     X[bad] = fb[bad]
     s = replace(s, w=_weights(X, s))
@@ -577,7 +660,7 @@ def solve_landmarks(
     start_bad = ~(ev.min_depth > min_depth_m) | ~np.isfinite(ev.cost)
     reason[start_bad & (reason == REASON_CONVERGED)] = REASON_BEHIND_CAMERA
     # hopeless baselines are not iterated (LM would walk along the ray towards infinity)
-    vague = ~_determined(X, _inv3(ev.A)[0], s, START_RELATIVE_DEPTH_SIGMA)
+    vague = ~_determined(X[:, :3], _solve5(ev.A, ev.g)[1], s, START_RELATIVE_DEPTH_SIGMA)
     reason[vague & (reason == REASON_CONVERGED)] = REASON_SHORT_BASELINE
 
     # 2. Levenberg–Marquardt with the noise frozen at the current point, then the noise
@@ -594,8 +677,10 @@ def solve_landmarks(
         s = replace(s, w=_weights(X, s))
         ev = _evaluate(X, s)
     # 3. covariance = inverse information, and the verdict
-    C = _inv3(ev.A)[0]
+    C = _solve5(ev.A, ev.g)[1]  # the point's covariance, marginal over the drift
     C = 0.5 * (C + C.transpose(0, 2, 1))
+    X = X[:, :3]
+    fb = fb[:, :3]
     determined = _determined(X, C, s, max_relative_depth_sigma)
     reason[~determined & (reason == REASON_CONVERGED)] = REASON_SHORT_BASELINE
     reason[~done & (reason == REASON_CONVERGED)] = REASON_NO_CONVERGENCE

@@ -5,7 +5,8 @@ that keeps every sighting of a live track and, when the track ends (:meth:`mark_
 solves its maximum-likelihood position from all of them at once
 (:func:`~ratkf_cli.estimation.offline.solve_landmarks`: DLT start, Levenberg–Marquardt,
 covariance = inverse information with the filters' noise model: pixel noise, tracker
-drift by age, pose covariance). The landmarks still tracked are solved whenever their
+drift by age ``σpx² + (δ k)²``, pose covariance). The landmarks still tracked are solved
+whenever their
 state is asked for (:meth:`table`), so the final map after the last image holds the
 optimum of every track over all its sightings.
 
@@ -79,7 +80,7 @@ class OfflineBank(LandmarkFilterBank):
         self._obs_row = np.zeros(1024, dtype=np.intp)
         self._obs_cam = np.zeros(1024, dtype=np.intp)
         self._obs_z = np.zeros((1024, 2))
-        self._obs_var = np.zeros(1024)
+        self._obs_age = np.zeros(1024)
         self._obs_live = np.zeros(1024, dtype=bool)
         # the camera of every image a live sighting refers to
         self._n_cam = 0
@@ -141,14 +142,13 @@ class OfflineBank(LandmarkFilterBank):
             self._obs_row = _grown(self._obs_row, cap, n)
             self._obs_cam = _grown(self._obs_cam, cap, n)
             self._obs_z = _grown(self._obs_z, cap, n)
-            self._obs_var = _grown(self._obs_var, cap, n)
+            self._obs_age = _grown(self._obs_age, cap, n)
             self._obs_live = _grown(self._obs_live, cap, n)
         new = slice(self._n_obs, need)
         self._obs_row[new] = rows
         self._obs_cam[new] = cam
         self._obs_z[new] = z
-        var = pixel_variance(self.params, age.astype(np.float64))
-        self._obs_var[new] = float(self.params.pixel_sigma_px) ** 2 if var is None else var
+        self._obs_age[new] = age
         self._obs_live[new] = True
         self._n_obs = need
         self._dirty[rows] = True
@@ -168,7 +168,7 @@ class OfflineBank(LandmarkFilterBank):
         k = live.shape[0]
         self._obs_row[:k] = self._obs_row[live]
         self._obs_z[:k] = self._obs_z[live]
-        self._obs_var[:k] = self._obs_var[live]
+        self._obs_age[:k] = self._obs_age[live]
         self._obs_cam[:k] = cam
         self._obs_live[:k] = True
         self._obs_live[k:n] = False
@@ -181,6 +181,11 @@ class OfflineBank(LandmarkFilterBank):
         self._n_cam = c
 
     # -- solving ----------------------------------------------------------------------
+
+    def _pixel_var(self, age: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The filters' pixel variance ``σpx² + (δ k)²`` of sightings of age ``k``."""
+        var = pixel_variance(self.params, age)
+        return np.full(age.shape[0], float(self.params.pixel_sigma_px) ** 2) if var is None else var
 
     def _solve(self, rows: NDArray[np.intp]) -> tuple[NDArray[np.intp], Solution]:
         """Solve the landmarks ``rows`` from their live sightings and store the result.
@@ -197,7 +202,7 @@ class OfflineBank(LandmarkFilterBank):
                 landmark=np.searchsorted(rows, self._obs_row[sel]),
                 camera=self._obs_cam[sel],
                 z_px=self._obs_z[sel],
-                pixel_var=self._obs_var[sel],
+                pixel_var=self._pixel_var(self._obs_age[sel]),
             ),
             Cameras(
                 KR=self._cam_KR[:c],

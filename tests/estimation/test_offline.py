@@ -94,7 +94,8 @@ def test_levenberg_marquardt_reaches_1e9_from_the_fallback_point() -> None:
     X = _points(200, rng)
     cams = _cameras(8, 1.5, rng, POSE_COV)
     prob = _problem(X, cams, 8, rng, shuffle=False)
-    fb = X + rng.normal(scale=0.3, size=X.shape)  # a start 30 cm off, in front
+    fb = np.zeros((200, 5))  # θ = (point, drift velocity 0)
+    fb[:, :3] = X + rng.normal(scale=0.3, size=X.shape)  # a start 30 cm off, in front
     s, _, _ = offline._gather(prob, cams, 200)
     ev = offline._evaluate(fb, offline.replace(s, w=offline._weights(fb, s)))
     Xs, _, done, it = offline._levenberg_marquardt(
@@ -102,7 +103,7 @@ def test_levenberg_marquardt_reaches_1e9_from_the_fallback_point() -> None:
     )
     assert done.all() and it < 60
     # frozen weights of the start: the same minimum (noise-free: every weight fits)
-    assert np.abs(Xs - X).max() < 1e-9
+    assert np.abs(Xs[:, :3] - X).max() < 1e-9 and (Xs[:, 3:] == 0).all()
 
 
 def _monte_carlo(with_pose: bool, trials: int = 2000):
@@ -354,3 +355,48 @@ def test_bank_compacts_the_sightings_of_ended_tracks() -> None:
     d = tab.positions_xyz[ok] - truth[ok]
     nees = np.einsum("ni,nij,nj->n", d, np.linalg.inv(tab.covariances[ok]), d)
     assert 1.5 < np.median(nees) < 3.5  # χ²₃ median: 2.37
+
+
+def test_drift_velocity_model_covariance_matches_the_monte_carlo_spread() -> None:
+    """Sightings off by ``age × v`` (``v ~ N(0, δ² I)`` per track) plus white noise: with
+    ``drift_px`` the point's covariance (marginal over ``v``) matches the spread; the
+    white model with the same marginal variance per sighting is overconfident."""
+    rng = np.random.default_rng(21)
+    trials, n_views, delta, sigma = 2000, 12, 0.3, 0.5
+    cams1 = _cameras(n_views, 1.0, rng)
+    cams = Cameras(
+        np.tile(cams1.KR, (trials, 1, 1)),
+        np.tile(cams1.center_w, (trials, 1)),
+        None,
+        np.tile(cams1.pivot_w, (trials, 1)),
+    )
+    Xtrue = np.array([0.3, 0.1, 5.0])
+    lm = np.repeat(np.arange(trials), n_views)
+    cam = np.arange(trials * n_views)
+    age = np.tile(np.arange(n_views, dtype=np.float64), trials)
+    v = rng.normal(scale=delta, size=(trials, 2))
+    z = _project(np.tile(Xtrue, (trials, 1)), cams, lm, cam) + age[:, None] * v[lm]
+    z += sigma * rng.standard_normal(z.shape)
+    fb, fc = _fallback(trials)
+    drift = solve_landmarks(
+        trials,
+        Sightings(lm, cam, z, np.full(lm.shape[0], sigma**2), age),
+        cams,
+        fb,
+        fc,
+        drift_px=delta,
+        max_relative_depth_sigma=10.0,
+    )
+    white = solve_landmarks(
+        trials,
+        Sightings(lm, cam, z, sigma**2 + (delta * age) ** 2),
+        cams,
+        fb,
+        fc,
+        max_relative_depth_sigma=10.0,
+    )
+    for sol, lo, hi in ((drift, 0.9, 1.1), (white, 1.3, np.inf)):
+        assert (sol.reason == REASON_CONVERGED).all()
+        err = sol.positions_xyz - Xtrue
+        nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(sol.covariances), err)
+        assert lo < nees.mean() / 3.0 < hi, nees.mean() / 3.0
