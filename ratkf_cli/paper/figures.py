@@ -186,14 +186,14 @@ def _fig_monte_carlo(plt: Any, mc: MonteCarloResult, path: Path) -> None:
         axes[1].bar(off, [100 * s.integrity for s in sc], width, label=setting)
         axes[2].bar(off, [min(s.anees, 1e3) for s in sc], width, label=setting)
     axes[1].axhline(99.7, color="k", lw=0.8, ls="--")
-    axes[2].axhline(1.0, color="k", lw=0.8, ls="--")
+    axes[2].axhline(3.0, color="k", lw=0.8, ls="--")
     axes[2].set_yscale("log")
     for ax, title in zip(
         axes,
         (
             "divergence (%)",
             "integrity (%): truth in 99.7 % ellipsoid",
-            "ANEES (1 = consistent; clipped at 1000)",
+            "ANEES = mean NEES (3 = consistent; clipped at 1000)",
         ),
         strict=True,
     ):

@@ -11,9 +11,11 @@ near, with the default ``σ = d₀ / 2`` along the ray. Scores, per method and s
 - median relative error ``‖X − X*‖ / d*``;
 - integrity: the true point inside the 99.7 % ellipsoid (``NEES ≤ χ²₃(0.997)``), over
   every landmark (a diverged landmark fails);
-- ANEES ``mean(NEES) / 3`` over the landmarks that did not diverge (1 is consistent);
+- ANEES: the mean NEES over the landmarks that did not diverge, 3 for a consistent 3-D
+  estimate (the one definition of ``ratkf eval``, :mod:`ratkf_cli.evaluation.metrics`);
 - time per update, measured separately on one large batch (10,000 landmarks; 1,000
-  for ``pf``).
+  for ``pf``; for ``batch``, the offline reference, the sighting plus its share of the
+  multi-view solve of the track's end, per landmark).
 """
 
 from __future__ import annotations
@@ -183,7 +185,7 @@ def _score(
         diverged=int(diverged.sum()),
         median_rel_error=float(np.median(np.where(np.isfinite(rel), rel, np.inf))),
         integrity=float(np.mean(good & (nees <= NEES_997))),
-        anees=float(np.mean(nees[good]) / 3.0) if good.any() else math.inf,
+        anees=float(np.mean(nees[good])) if good.any() else math.inf,
     )
 
 
@@ -248,6 +250,8 @@ def _time_once(method: str, params: FilterParams, g: _Group) -> float:
     bank.initialize(ids, g.z[0], g.z[0], K_SIM, g.poses[0])
     t0 = time.perf_counter()
     bank.update(ids, g.z[1], K_SIM, g.poses[1])
+    if method == "batch":  # the offline reference: its work is the solve at the track's end
+        bank.mark_lost(ids)
     return time.perf_counter() - t0
 
 

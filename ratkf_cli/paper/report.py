@@ -88,7 +88,8 @@ def markdown_report(res: PaperResult) -> str:
         f"σ = {cfg.pixel_sigma_px} px; undelayed initialisation at the first noisy pixel with "
         "the depth 3 times too far (`far`) or 3 times too near (`near`), σ = d₀/2 along the "
         f"ray. Integrity: NEES ≤ χ²₃(0.997) = {NEES_997:.2f} (diverged landmarks fail); "
-        "ANEES = mean NEES / 3 over the landmarks that did not diverge (1 = consistent). "
+        "ANEES = mean NEES over the landmarks that did not diverge (3 = consistent, the "
+        "definition of `ratkf eval`). "
         f"Time per update: one batch of {cfg.timing_landmarks} landmarks "
         f"({min(cfg.timing_landmarks, 1000)} for pf, {cfg.pf_particles} particles each).",
         "",
@@ -98,12 +99,13 @@ def markdown_report(res: PaperResult) -> str:
     ]
     for s in mc.scores:
         anees = f"{s.anees:.3g}" if math.isfinite(s.anees) else "inf"
-        flag = "" if 0.7 <= s.anees <= 1.5 and s.integrity >= 0.95 else " (inconsistent)"
+        flag = "" if 2.1 <= s.anees <= 4.5 and s.integrity >= 0.95 else " (inconsistent)"
         lines.append(
             f"| {s.setting} | {s.method} | {_pct(s.divergence_rate)} | "
             f"{_pct(s.median_rel_error)} | {_pct(s.integrity)} | {anees}{flag} | "
             f"{s.us_per_update:.2f} |"
         )
+    lines += _against_batch(mc)
     lines += [
         "",
         "Notes:",
@@ -122,12 +124,42 @@ def markdown_report(res: PaperResult) -> str:
         "depth.)",
         "- `pf` is a regularised particle filter per landmark: its cost is hundreds of "
         "times a Kalman update, and with a static state the particle cloud impoverishes "
-        "(ANEES above 1).",
+        "(ANEES above 3).",
         "",
         f"Run time: {res.elapsed_s:.1f} s.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _against_batch(mc: MonteCarloResult) -> list[str]:
+    """The table of every method against the offline optimum ``batch`` (issue 20)."""
+    if "batch" not in mc.config.methods:
+        return []
+    lines = [
+        "",
+        "### Every method against the optimum",
+        "",
+        "`batch` is the offline reference, not a filter: each landmark's multi-view "
+        "least-squares position from all its sightings (DLT start, Levenberg-Marquardt, "
+        "covariance = inverse information, same noise model), which uses the future. It "
+        "does not depend on the initial depth. `× batch`: the method's median relative "
+        "error over batch's, same landmarks and setting.",
+        "",
+        "| setting | method | median rel. error % | × batch | integrity % | ANEES | µs / update |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for setting in mc.config.settings:
+        ref = mc.score("batch", setting)
+        for m in mc.config.methods:
+            sc = mc.score(m, setting)
+            ratio = sc.median_rel_error / ref.median_rel_error if ref.median_rel_error else math.inf
+            anees = f"{sc.anees:.3g}" if math.isfinite(sc.anees) else "inf"
+            lines.append(
+                f"| {setting} | {m} | {_pct(sc.median_rel_error)} | {ratio:.2f} | "
+                f"{_pct(sc.integrity)} | {anees} | {sc.us_per_update:.2f} |"
+            )
+    return lines
 
 
 def _json(res: PaperResult) -> dict[str, object]:

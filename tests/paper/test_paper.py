@@ -51,11 +51,23 @@ def test_small_monte_carlo_shows_the_effect() -> None:
     res = run_monte_carlo(cfg)
     ekf, rat = res.score("ekf", "far"), res.score("rational", "far")
     assert ekf.divergence_rate > 0.2 and rat.divergence_rate <= 0.1 * ekf.divergence_rate
-    assert rat.integrity >= 0.95 and 0.7 <= rat.anees <= 1.5
+    assert rat.integrity >= 0.95 and 2.1 <= rat.anees <= 4.5  # ANEES = mean NEES
     for setting in ("far", "near"):
         idp = res.score("idp-rational", setting)
-        assert idp.integrity >= 0.95 and 0.7 <= idp.anees <= 1.5, setting
+        assert idp.integrity >= 0.95 and 2.1 <= idp.anees <= 4.5, setting
     assert res.score("rational", "near").integrity < 0.5  # the XYZ weakness, shown
+
+
+def test_batch_is_the_optimum_of_the_monte_carlo_study() -> None:
+    """The offline reference: consistent, and the same whatever the initial depth."""
+    cfg = MonteCarloConfig(landmarks=300, timing_landmarks=500, methods=("rational", "batch"))
+    res = run_monte_carlo(cfg)
+    far, near = res.score("batch", "far"), res.score("batch", "near")
+    for sc in (far, near):
+        assert sc.integrity >= 0.95 and 2.1 <= sc.anees <= 4.5 and sc.divergence_rate == 0
+    assert far.median_rel_error == pytest.approx(near.median_rel_error, rel=0.05)
+    assert far.median_rel_error <= res.score("rational", "far").median_rel_error * 1.05
+    assert far.us_per_update > 0
 
 
 def test_ratkf_paper_quick_writes_figures_and_table(tmp_path: Path) -> None:
@@ -76,11 +88,13 @@ def test_ratkf_paper_quick_writes_figures_and_table(tmp_path: Path) -> None:
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "results.md").read_text(encoding="utf-8")
-    for method in ("ekf", "rational", "ukf", "idp", "idp-rational", "pf"):
+    for method in ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch"):
         assert f"| far | {method} |" in md and f"| near | {method} |" in md
+    assert "### Every method against the optimum" in md
+    assert "| far | batch | " in md.split("### Every method against the optimum")[1]
     data = json.loads((out / "results.json").read_text(encoding="utf-8"))
     assert data["example_2d"]["r"] == pytest.approx(0.4, abs=1e-6)
-    assert len(data["monte_carlo"]["scores"]) == 12
+    assert len(data["monte_carlo"]["scores"]) == 14
     assert "near" in result.output and "idp-rational" in result.output
 
 
