@@ -12,7 +12,7 @@ Builds ``N`` landmarks seen ``S`` times each by a camera moving 2 m sideways (de
   ``update`` calls, ``mark_lost`` of every track at the end, which solves them all).
 
 It prints the seconds, the solver's iterations, and a check that the answers are right
-(median error, ANEES / 3: 1 for a consistent estimate; converged fraction). With the pose
+(median error, ANEES = mean NEES: 3 for a consistent estimate; converged fraction). With the pose
 covariance the pose errors are one draw per camera, shared by every landmark, so that
 ANEES is one sample of the pose noise, not an average over it.
 """
@@ -79,7 +79,7 @@ def time_solve(sc: dict[str, np.ndarray], with_cov: bool) -> tuple[float, str]:
     nees = np.einsum("ni,nij,nj->n", d[ok], np.linalg.inv(sol.covariances[ok]), d[ok])
     check = (
         f"iterations {sol.iterations}, converged {ok.mean():.4f}, median error "
-        f"{100 * np.median(np.linalg.norm(d[ok], axis=1)):.2f} cm, ANEES/3 {nees.mean() / 3:.3f}"
+        f"{100 * np.median(np.linalg.norm(d[ok], axis=1)):.2f} cm, ANEES {nees.mean():.2f}"
     )
     return dt, check
 

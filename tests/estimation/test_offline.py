@@ -88,7 +88,9 @@ def test_noise_free_sightings_give_the_point_to_1e9(with_pose_cov: bool, n_views
 
 def test_levenberg_marquardt_reaches_1e9_from_the_fallback_point() -> None:
     """With the DLT start unusable (all rows the same pixel), LM from the fallback point."""
-    from ratkf_cli.estimation import offline
+    from dataclasses import replace
+
+    from ratkf_cli.estimation import offline, offline_kernels
 
     rng = np.random.default_rng(5)
     X = _points(200, rng)
@@ -96,11 +98,10 @@ def test_levenberg_marquardt_reaches_1e9_from_the_fallback_point() -> None:
     prob = _problem(X, cams, 8, rng, shuffle=False)
     fb = np.zeros((200, 5))  # θ = (point, drift velocity 0)
     fb[:, :3] = X + rng.normal(scale=0.3, size=X.shape)  # a start 30 cm off, in front
-    s, _, _ = offline._gather(prob, cams, 200)
-    ev = offline._evaluate(fb, offline.replace(s, w=offline._weights(fb, s)))
-    Xs, _, done, it = offline._levenberg_marquardt(
-        fb, ev, offline.replace(s, w=offline._weights(fb, s)), np.zeros(200, bool), 1e-3, 60
-    )
+    s, _, _ = offline_kernels.gather(prob, cams, 200)
+    s = replace(s, w=offline_kernels.weights(fb, s))
+    ev = offline_kernels.evaluate(fb, s)
+    Xs, _, done, it = offline._levenberg_marquardt(fb, ev, s, np.zeros(200, bool), 1e-3, 60)
     assert done.all() and it < 60
     # frozen weights of the start: the same minimum (noise-free: every weight fits)
     assert np.abs(Xs[:, :3] - X).max() < 1e-9 and (Xs[:, 3:] == 0).all()
