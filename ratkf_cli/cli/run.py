@@ -43,7 +43,9 @@ Examples:
     "methods",
     multiple=True,
     type=click.Choice(METHODS),
-    help="Filter method; repeat to run several side by side. [default: rational]",
+    help="Filter method; repeat to run several side by side. batch is the offline "
+    "reference (each track's multi-view least-squares optimum; it uses the future). "
+    "[default: rational]",
 )
 @click.option(
     "--init-depth",
