@@ -38,8 +38,8 @@ from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio import adapters
 from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
-from ratkf_cli.logio.records import RawMessage
-from ratkf_cli.logio.topics import TopicSelection, select_topics
+from ratkf_cli.logio.records import RawMessage, StaticTransform
+from ratkf_cli.logio.topics import TopicSelection, dynamic_tf_topics, select_topics
 from ratkf_cli.output.writer import (
     METADATA_NAME,
     FrameOutput,
@@ -50,6 +50,7 @@ from ratkf_cli.output.writer import (
 )
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_chain import TfChainPoses
+from ratkf_cli.sync.tf_output import OutputTfPlanner
 from ratkf_cli.sync.tf_tree import StaticTfTree
 from ratkf_cli.tracking.klt import FeatureTracker, TrackFrame
 
@@ -164,6 +165,8 @@ class _Run:
         self.extrinsic: RigidTransform | None = config.extrinsic_transform
         self.extrinsic_problem = "no /tf_static chain to the camera frame yet"
         self.world_frame = ""
+        self.body_frame = ""  # the pose's frame when the pose source names no child frame
+        self.tf_out = OutputTfPlanner(self.tf, config.copy_input)
         self.pending: deque[_PendingImage] = deque()
         self.last_image_ns: int | None = None
         self.banks: list[LandmarkFilterBank] = [
@@ -214,6 +217,8 @@ class _Run:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
         for stamp, link in links:
+            if self.config.copy_input:
+                self.tf_out.add_dynamic(link.parent, link.child)
             reason = self.poses.add(stamp, link)
             if reason is not None:
                 self.summary.skip(
@@ -222,6 +227,17 @@ class _Run:
         if not self.world_frame:
             self.world_frame = self.poses.parent
         self.drain(final=False)
+
+    def on_tf_copied(self, raw: RawMessage) -> None:
+        """A copied dynamic tf message that is not the pose source: its links join the
+        output's tf tree (see :mod:`ratkf_cli.sync.tf_output`)."""
+        if raw.serialization not in ("cdr", "ros1"):
+            return  # not copied (see copy)
+        try:
+            for link in adapters.transforms_from_tf(self._decode(raw)):
+                self.tf_out.add_dynamic(link.parent, link.child)
+        except adapters.MessageError as err:
+            self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
 
     def on_pose(self, raw: RawMessage) -> None:
         try:
@@ -270,6 +286,7 @@ class _Run:
         camera_frame = self.camera.frame_id.lstrip("/")
         if not child_frame:
             root = self.tf.root_of(camera_frame)
+            self.body_frame = root
             if root != camera_frame:
                 self.extrinsic = self.tf.lookup(root, camera_frame)
                 self.summary.warnings.append(
@@ -324,6 +341,9 @@ class _Run:
         self.poses.trim_before(stamp)
         base = lookup.transform
         cam = base @ self.extrinsic
+        camera_frame = self.camera.frame_id.lstrip("/") or "camera"
+        body_frame = self.poses.child_frame_id or self.body_frame
+        tf = self.tf_out.plan(self.world_frame, camera_frame, body_frame, base, cam)
         pose = CameraPose(
             stamp_ns=stamp,
             rotation_wc=cam.matrix,
@@ -334,7 +354,7 @@ class _Run:
         )
         gray = self.decoding.submit(_decode_gray, self.camera, msg)
         tracks = self.tracking.submit(_track, self.tracker, gray)
-        self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks))
+        self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks, tf))
         while len(self.in_flight) > TRACK_AHEAD:
             self.estimate(self.in_flight.popleft())
 
@@ -391,6 +411,7 @@ class _Run:
             ),
             methods=frames,
             skipped=dict(self.summary.skipped),
+            tf=image.tf,
         )
         self._hold(frame)
 
@@ -416,6 +437,9 @@ class _Run:
             ]
             self.writer.write_frame(dataclasses.replace(self.held, methods=methods))
             self.held = None
+        self.summary.warnings.extend(self.tf_out.conflicts)
+        if self.tf_out.problem is not None:
+            self.summary.warnings.append(f"output /tf: {self.tf_out.problem}")
         for bank in self.banks:
             totals = self.summary.methods[bank.method]
             totals.landmarks = len(bank)
@@ -502,6 +526,7 @@ class _InFlight:
     pose: CameraPose
     camera: CameraModel
     tracks: Future[TrackFrame]
+    tf: list[StaticTransform]
 
 
 @dataclass(frozen=True, slots=True)
@@ -564,6 +589,9 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
                 }
                 if topics.camera_info_topic is not None:
                     handlers[topics.camera_info_topic] = state.on_camera_info
+                if config.copy_input:  # their links are part of the output's tf tree
+                    for t in dynamic_tf_topics(log.topics()):
+                        handlers.setdefault(t.topic, state.on_tf_copied)
                 start, total = log.start_ns, max(1, log.end_ns - log.start_ns)
                 wanted = None if config.copy_input else topics.all_topics
                 if config.copy_input:

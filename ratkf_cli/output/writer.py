@@ -34,7 +34,8 @@ from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
-from ratkf_cli.output import cdr, messages
+from ratkf_cli.logio.records import StaticTransform
+from ratkf_cli.output import cdr, messages, tf_message
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
@@ -163,6 +164,10 @@ class FrameOutput:
         methods: one entry per method, names unique.
         skipped: input messages skipped so far, per reason (the ``ratkf/input`` status of
             ``/diagnostics``).
+        tf: the ``/tf`` links to publish at the image (chosen by
+            :class:`~ratkf_cli.sync.tf_output.OutputTfPlanner`; empty: no ``/tf`` message),
+            or ``None`` for ``world_frame → camera_frame`` at ``pose`` (a writer used on
+            its own, with no input tf tree in the output).
     """
 
     stamp_ns: int
@@ -173,6 +178,7 @@ class FrameOutput:
     tracks: TrackOverlay
     methods: Sequence[MethodFrame]
     skipped: Mapping[str, int] = field(default_factory=dict)
+    tf: Sequence[StaticTransform] | None = None
 
 
 class OutputWriter:
@@ -585,8 +591,14 @@ class OutputWriter:
             self._count(TF_TOPIC, 1)
         else:
             pose, tf = poses
-            pending.append((TF_TOPIC, _TF, tf))
+            if frame.tf is None:
+                pending.append((TF_TOPIC, _TF, tf))
             pending.append((CAMERA_POSE_TOPIC, _POSE, pose))
+        if frame.tf:
+            kept = tf_message.finite_links(frame.tf)
+            self._count(TF_TOPIC, len(frame.tf) - len(kept))
+            if kept:
+                pending.append((TF_TOPIC, _TF, tf_message.tf_links_cdr(stamp, kept)))
 
         tracks = frame.tracks
         annotations, dropped = cdr.track_annotations_cdr(
