@@ -66,11 +66,8 @@ _ZEROS = tuple(b"\0" * i for i in range(8))
 _POSE_F64 = struct.Struct("<7d")  # Point/Vector3 x y z, then Quaternion x y z w
 _COUNTS = struct.Struct("<6I")  # FrameDiagnostics tracked … diverged_total
 _MEANS = struct.Struct("<2d")  # FrameDiagnostics mean_nis, mean_r
-#: The words after a LINE_STRIP's points: outline_color, an empty outline_colors (count 0
-#: and 4 pad bytes: the bits of +0.0), fill_color (transparent), thickness.
-_STRIP_TRAILER = np.array(
-    [*messages._TAIL_RGBA, 0.0, 0.0, 0.0, 0.0, 0.0, messages._TAIL_THICKNESS_PX]
-)
+_COLOUR = struct.Struct("<4d")  # foxglove_msgs/Color r g b a
+_COLOUR_AND_F64 = struct.Struct("<5d")  # fill_color, then thickness
 
 _BASE_DTYPES: dict[str, str] = {
     "bool": "u1",
@@ -645,15 +642,9 @@ def track_annotations_cdr(
 ) -> tuple[bytes, int]:
     """CDR bytes of :func:`ratkf_cli.output.messages.track_annotations` (same arguments).
 
-    ``ImageAnnotations`` holds ``PointsAnnotation`` elements of different lengths (one
-    ``POINTS`` of every track, then one ``LINE_STRIP`` per tail), so this one is laid out
-    by hand in 8-byte words: every element starts 8-aligned and is
-    ``12 + 2·points + 4·colours`` words (``sec nanosec | type pad count | points |
-    outline_color | count pad | colours | fill_color | thickness``).
-
-    The strips are first written as one ``(M, 2K + 14)`` word table, one row per track
-    with every tail entry and the current pixel in place; one boolean mask then keeps,
-    row after row, the drawn tracks' head words, finite points and trailing words.
+    Three ``PointsAnnotation`` elements (old tracks, new tracks, one ``LINE_LIST`` of the
+    thinned tails), each written piece by piece; the tails are thinned for all tracks at
+    once by :func:`_tail_segments`.
 
     Args:
         typestore: the output type store.
@@ -675,73 +666,57 @@ def track_annotations_cdr(
     raw = np.asarray(raw_px, dtype=np.float64).reshape(m, 2)
     tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
     new = np.asarray(is_new, dtype=bool).reshape(m)
-    finite_now = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
-    if not finite_now.all():  # tracks without a finite current pixel are left out
-        idx = np.flatnonzero(finite_now)
-        raw, tails, new = raw[idx], tails[idx], new[idx]
-    c, k = tails.shape[0], tails.shape[1]
-    stamp_word = sec | nanosec << 32
+    keep = np.isfinite(raw[:, 0]) & np.isfinite(raw[:, 1])
     offset = messages._PIXEL_CORNER_OFFSET
+    current = raw[keep] + offset
+    segments = _tail_segments(current, tails[keep] + offset)
+    new = new[keep]
+    out = _Stream()
+    out.put(_U32.pack(0), 4)  # circles
+    out.put(_U32.pack(3), 4)  # points: three annotations
+    clear = (0.0, 0.0, 0.0, 0.0)
+    for type_, xy, rgba, fill, px in (
+        (cls.POINTS, current[~new], messages._TRACK_OLD_RGBA, None, messages._TRACK_POINT_PX),
+        (cls.POINTS, current[new], messages._TRACK_NEW_RGBA, None, messages._TRACK_POINT_PX),
+        (cls.LINE_LIST, segments, messages._TAIL_RGBA, clear, messages._TAIL_THICKNESS_PX),
+    ):
+        flat = np.ascontiguousarray(xy, dtype="<f8").reshape(-1)
+        out.put(_TIME.pack(sec, nanosec), 4)
+        out.put(bytes((type_,)), 1)
+        out.put(_U32.pack(flat.size // 2), 4)
+        out.put(flat.tobytes(), 8)
+        out.put(_COLOUR.pack(*rgba), 8)
+        out.put(_U32.pack(0), 4)  # outline_colors: none
+        out.put(_COLOUR_AND_F64.pack(*(rgba if fill is None else fill), px), 8)
+    out.put(_U32.pack(0), 4)  # texts
+    return out.getvalue(), m - int(keep.sum())
 
-    # the POINTS annotation: every current pixel, one colour each
-    head = np.empty(12 + 6 * c, dtype="<f8")
-    head_words = head.view("<u8")
-    head_words[0] = stamp_word
-    head_words[1] = cls.POINTS | c << 32
-    current = head[2 : 2 + 2 * c].reshape(c, 2)
-    np.add(raw, offset, out=current)
-    head[2 + 2 * c : 6 + 2 * c] = messages._TRACK_OLD_RGBA
-    head_words[6 + 2 * c] = c  # outline_colors count, then 4 zero pad bytes
-    colours = head[7 + 2 * c : 7 + 6 * c].reshape(c, 4)
-    colours[:] = messages._TRACK_OLD_RGBA
-    colours[new] = messages._TRACK_NEW_RGBA
-    head[7 + 6 * c : 11 + 6 * c] = messages._TRACK_OLD_RGBA
-    head[11 + 6 * c] = messages._TRACK_POINT_PX
 
-    # one LINE_STRIP row per track: head words, K tail points, the current pixel, trailer
-    table = np.empty((c, 2 * k + 14), dtype="<f8")
-    words = table.view("<u8")
-    tail_xy = table[:, 2 : 2 + 2 * k]
-    np.add(tails.reshape(c, 2 * k), offset, out=tail_xy)
-    table[:, 2 + 2 * k : 4 + 2 * k] = current
-    table[:, 4 + 2 * k :] = _STRIP_TRAILER
-    finite = np.isfinite(tail_xy[:, 0::2]) & np.isfinite(tail_xy[:, 1::2])  # (c, K)
-    n_tail = np.add.reduce(finite, axis=1, dtype=np.intp)  # np.count_nonzero, fewer calls
+def _tail_segments(current: NDArray[np.float64], tails: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(S, 2, 2)`` segments of :func:`ratkf_cli.output.messages.tail_polylines`, for
+    every track at once (``current`` ``(C, 2)``, ``tails`` ``(C, K, 2)``, both as drawn)."""
+    c, k = tails.shape[0], tails.shape[1]
+    finite = np.isfinite(tails).all(axis=2)
+    order = np.argsort(~finite, axis=1, kind="stable")  # finite entries first, in order
+    packed = np.take_along_axis(tails, order[:, :, None], axis=1)
+    n = finite.sum(axis=1)
+    rows = np.arange(c)
     if k:
-        # the last finite tail entry (column K-1 where there is none, then unused)
-        last = (k - 1) - np.argmax(finite[:, ::-1], axis=1)
-        rows = np.arange(c)
-        same = (table[rows, 2 + 2 * last] == current[:, 0]) & (
-            table[rows, 3 + 2 * last] == current[:, 1]
-        )
-        append = (n_tail == 0) | ~same
+        last = packed[rows, np.maximum(n - 1, 0)]
+        same = (n > 0) & (last == current).all(axis=1)
     else:
-        append = np.ones(c, dtype=bool)
-    counts = n_tail + append
-    drawn = counts >= 2
-    words[:, 0] = stamp_word
-    words[:, 1] = np.uint64(cls.LINE_STRIP) | counts.astype(np.uint64) << np.uint64(32)
-    keep = np.empty(table.shape, dtype=bool)
-    keep[:, :2] = drawn[:, None]
-    keep[:, 2 : 2 + 2 * k] = np.repeat(finite & drawn[:, None], 2, axis=1)  # both of u, v
-    keep[:, 2 + 2 * k : 4 + 2 * k] = (append & drawn)[:, None]
-    keep[:, 4 + 2 * k :] = drawn[:, None]
-    strips = words[keep]
+        same = np.zeros(c, dtype=bool)
+    length = n + ~same  # points of the full tail, the current pixel last
+    ext = np.concatenate([packed, current[:, None]], axis=1)
 
-    n_annotations = 1 + int(np.count_nonzero(drawn))
-    return b"".join(
-        (
-            _CDR_LE_HEADER,
-            _U32.pack(0),  # circles
-            _U32.pack(n_annotations),
-            head.tobytes(),
-            strips.tobytes(),
-            _U32.pack(0),  # texts
-        )
-    ), m - c
+    def point(j: NDArray[np.int64]) -> NDArray[np.float64]:
+        return ext[rows, np.where(j < length - 1, j, k)]
+
+    p0, p1, p2 = point(np.zeros(c, dtype=np.int64)), point((length - 1) // 2), current
+    segs = np.stack([np.stack([p0, p1], axis=1), np.stack([p1, p2], axis=1)], axis=1)
+    return segs[np.stack([length >= 3, length >= 2], axis=1)]
 
 
-@functools.cache
 def _status_lut() -> NDArray[np.float64]:
     """``(256, 4)`` marker colour of every ``uint8`` status (read-only, built once)."""
     lut = np.tile(np.array(messages._UNKNOWN_STATUS_RGBA), (256, 1))

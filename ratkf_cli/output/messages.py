@@ -62,6 +62,7 @@ __all__ = [
     "marker_ids",
     "rotation_quat_xyzw",
     "split_stamp_ns",
+    "tail_polylines",
     "tf_message",
     "track_annotations",
     "validate_method_name",
@@ -721,6 +722,43 @@ def ellipsoid_markers(
     return types["visualization_msgs/msg/MarkerArray"](markers=markers)
 
 
+def tail_polylines(
+    raw_px: NDArray[np.float64], tails_px: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Each track's tail, thinned to at most three points, as line segments.
+
+    A track's tail is its finite tail pixels (oldest → newest) then its current pixel
+    (unless equal to the last of them); of its ``L`` points, the first, the middle
+    (``(L − 1) // 2``) and the last are kept, so a tail of ``L ≥ 3`` points becomes two
+    segments, of 2 points one, of fewer none.
+
+    Args:
+        raw_px: ``(M, 2)`` current pixels (finite), as drawn.
+        tails_px: ``(M, K, 2)`` tail pixels, as drawn, NaN or inf where absent.
+
+    Returns:
+        ``(segments, per_track)``: ``(S, 2, 2)`` segment end points (``S`` = total) and
+        ``(M,)`` segment count of each track, tracks in order.
+    """
+    m = raw_px.shape[0]
+    segments: list[list[list[float]]] = []
+    per_track = np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        end = raw_px[i].tolist()
+        finite = np.isfinite(tails_px[i]).all(axis=1)
+        strip = tails_px[i][finite].tolist()
+        if not strip or strip[-1] != end:
+            strip.append(end)
+        n = len(strip)
+        if n < 2:
+            continue
+        picks = [strip[0], strip[(n - 1) // 2], strip[-1]] if n >= 3 else strip
+        for a, b in zip(picks, picks[1:], strict=False):
+            segments.append([a, b])
+        per_track[i] = len(picks) - 1
+    return np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2), per_track
+
+
 def track_annotations(
     typestore: Typestore,
     stamp_ns: int,
@@ -731,9 +769,11 @@ def track_annotations(
 ) -> tuple[Any, int]:
     """Build the ``foxglove_msgs/msg/ImageAnnotations`` of the tracked features.
 
-    One ``POINTS`` annotation with every track's current pixel (new tracks yellow, older
-    ones green), then one ``LINE_STRIP`` per track through its finite tail pixels ending at
-    its current pixel (tracks with fewer than two distinct points get no strip). Every
+    Three ``PointsAnnotation`` elements, compact (no per-point colours; about 50 bytes a
+    track): a ``POINTS`` of the current pixels of the tracks seen before (green), a
+    ``POINTS`` of the tracks born at this image (yellow), and one ``LINE_LIST`` of every
+    tail (light blue), thinned to its first, middle and last points (:func:`tail_polylines`:
+    the direction and bend of the recent motion at a fraction of the bytes). Every
     annotation's ``timestamp`` is the image stamp, which is how Foxglove pairs it with the
     image. Coordinates are shifted by +0.5 px (OpenCV centre → Foxglove corner origin).
 
@@ -758,46 +798,31 @@ def track_annotations(
     tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
     new = np.asarray(is_new, dtype=bool).reshape(m)
     stamp = _time(typestore, stamp_ns)
-    old_colour = color_cls(*_TRACK_OLD_RGBA)
-    new_colour = color_cls(*_TRACK_NEW_RGBA)
-    tail_colour = color_cls(*_TAIL_RGBA)
     clear = color_cls(r=0.0, g=0.0, b=0.0, a=0.0)
 
     keep = np.isfinite(raw).all(axis=1)
-    idx = np.flatnonzero(keep)
-    current = raw[idx] + _PIXEL_CORNER_OFFSET
-    tails_finite = np.all(np.isfinite(tails), axis=2, keepdims=False).reshape(tails.shape[:2])
-    tails = tails + _PIXEL_CORNER_OFFSET
-    annotations = [
-        points_cls(
+    current = raw[keep] + _PIXEL_CORNER_OFFSET
+    segments, _ = tail_polylines(current, tails[keep] + _PIXEL_CORNER_OFFSET)
+
+    def annotation(type_: int, xy: NDArray[np.float64], rgba: tuple[float, ...], px: float) -> Any:
+        colour = color_cls(*rgba)
+        return points_cls(
             timestamp=stamp,
-            type=points_cls.POINTS,
-            points=[point2_cls(x=x, y=y) for x, y in current.tolist()],
-            outline_color=old_colour,
-            outline_colors=[new_colour if flag else old_colour for flag in new[idx].tolist()],
-            fill_color=old_colour,
-            thickness=_TRACK_POINT_PX,
+            type=type_,
+            points=[point2_cls(x=x, y=y) for x, y in xy.reshape(-1, 2).tolist()],
+            outline_color=colour,
+            outline_colors=[],
+            fill_color=colour if type_ == points_cls.POINTS else clear,
+            thickness=px,
         )
+
+    annotations = [
+        annotation(points_cls.POINTS, current[~new[keep]], _TRACK_OLD_RGBA, _TRACK_POINT_PX),
+        annotation(points_cls.POINTS, current[new[keep]], _TRACK_NEW_RGBA, _TRACK_POINT_PX),
+        annotation(points_cls.LINE_LIST, segments, _TAIL_RGBA, _TAIL_THICKNESS_PX),
     ]
-    for i, end in zip(idx.tolist(), current.tolist(), strict=True):
-        strip = tails[i][tails_finite[i]].tolist()
-        if not strip or strip[-1] != end:
-            strip.append(end)
-        if len(strip) < 2:
-            continue
-        annotations.append(
-            points_cls(
-                timestamp=stamp,
-                type=points_cls.LINE_STRIP,
-                points=[point2_cls(x=x, y=y) for x, y in strip],
-                outline_color=tail_colour,
-                outline_colors=[],
-                fill_color=clear,
-                thickness=_TAIL_THICKNESS_PX,
-            )
-        )
     msg = types["foxglove_msgs/msg/ImageAnnotations"](circles=[], points=annotations, texts=[])
-    return msg, m - int(idx.size)
+    return msg, m - int(keep.sum())
 
 
 def _pose_parts(pose: CameraPose) -> tuple[list[float], list[float]] | None:

@@ -157,7 +157,7 @@ def test_track_annotations_compare_after_the_pixel_offset() -> None:
     raw = np.array([[2.0**53, 7.0], [3.0, 4.0], [1e300, -1e300]])
     tails = np.full((3, 4, 2), np.nan)
     tails[0, -1] = (2.0**53 - 1.0, 7.0)
-    tails[1, 1] = (3.0, 4.0)  # equal to the current pixel: one point, no strip
+    tails[1, 1] = (3.0, 4.0)  # equal to the current pixel: one point, no tail
     tails[2, 0] = (1e300, 1e300)
     tails[2, 2] = (-np.inf, 1.0)
     ids = np.arange(3, dtype=np.uint64)
@@ -166,7 +166,8 @@ def test_track_annotations_compare_after_the_pixel_offset() -> None:
     data, fast_dropped = cdr.track_annotations_cdr(TS, STAMP_NS, ids, raw, tails, is_new)
     assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
     assert fast_dropped == dropped == 0
-    assert [len(a.points) for a in expected.points] == [3, 2]
+    # old tracks 0 and 2, new track 1, one tail segment (track 2)
+    assert [len(a.points) for a in expected.points] == [2, 1, 2]
 
 
 @settings(max_examples=80, deadline=None)

@@ -247,22 +247,29 @@ def test_tracks_pose_tf_and_diagnostics(written: tuple[Path, list[FrameOutput]])
 
     annotations = topics["/ratkf/tracks"][0][3]
     assert annotations.circles == [] and annotations.texts == []
-    points, *strips = annotations.points
-    assert points.type == 1  # POINTS
-    assert to_ns(points.timestamp) == frame.stamp_ns
-    uv = np.array([[p.x, p.y] for p in points.points]) - 0.5
-    np.testing.assert_allclose(uv, frame.tracks.raw_px, rtol=0, atol=1e-4)
-    assert len(points.outline_colors) == len(points.points)
-    tails = frame.tracks.tails_px
-    with_tail = [i for i in range(len(tails)) if np.isfinite(tails[i]).all(axis=1).any()]
-    assert len(strips) == len(with_tail)
-    for strip, i in zip(strips, with_tail, strict=True):
-        assert strip.type == 3  # LINE_STRIP
-        assert to_ns(strip.timestamp) == frame.stamp_ns
-        xy = np.array([[p.x, p.y] for p in strip.points]) - 0.5
-        finite = tails[i][np.isfinite(tails[i]).all(axis=1)]
-        np.testing.assert_allclose(xy[:-1], finite, atol=1e-4)
-        np.testing.assert_allclose(xy[-1], frame.tracks.raw_px[i], atol=1e-4)
+    old, born, tails_ann = annotations.points
+    assert (old.type, born.type, tails_ann.type) == (1, 1, 4)  # POINTS, POINTS, LINE_LIST
+    for ann in (old, born, tails_ann):
+        assert to_ns(ann.timestamp) == frame.stamp_ns
+        assert ann.outline_colors == []  # compact: one colour per annotation
+    is_new = frame.tracks.is_new
+    for ann, rows, rgb in ((old, ~is_new, (0.0, 1.0, 0.0)), (born, is_new, (1.0, 0.85, 0.0))):
+        uv = np.array([[p.x, p.y] for p in ann.points]).reshape(-1, 2) - 0.5
+        np.testing.assert_allclose(uv, frame.tracks.raw_px[rows], rtol=0, atol=1e-4)
+        c = ann.outline_color
+        assert (c.r, c.g, c.b) == pytest.approx(rgb)
+    # each tail: first finite tail pixel -> middle -> current pixel (two segments)
+    xy = np.array([[p.x, p.y] for p in tails_ann.points]).reshape(-1, 2, 2) - 0.5
+    tails, raw = frame.tracks.tails_px, frame.tracks.raw_px
+    expected = []
+    for i in range(len(tails)):
+        strip = [*tails[i][np.isfinite(tails[i]).all(axis=1)], raw[i]]
+        if len(strip) >= 3:
+            mid = strip[(len(strip) - 1) // 2]
+            expected += [[strip[0], mid], [mid, raw[i]]]
+        elif len(strip) == 2:
+            expected.append([strip[0], raw[i]])
+    np.testing.assert_allclose(xy, np.array(expected).reshape(-1, 2, 2), atol=1e-4)
 
     quat = Rotation.from_matrix(frame.pose.rotation_wc)
     pose = topics["/ratkf/camera_pose"][0][3]
@@ -521,7 +528,6 @@ def test_empty_frame_and_empty_tables(tmp_path: Path, rng: np.random.Generator) 
     cloud = topics["/ratkf/ekf/cloud"][0][3]
     assert (cloud.width, cloud.row_step, bytes(cloud.data)) == (0, 0, b"")
     assert len(topics["/ratkf/ekf/ellipsoids"][0][3].markers) == 1
-    (points,) = topics["/ratkf/tracks"][0][3].points
-    assert points.points == []
+    assert [a.points for a in topics["/ratkf/tracks"][0][3].points] == [[], [], []]
     diag = topics["/ratkf/ekf/diagnostics"][0][3]
     assert diag.updates == []
