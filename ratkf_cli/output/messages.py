@@ -17,6 +17,7 @@ Conventions (see ``formats/README.md``):
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CLOUD_DTYPE",
+    "CONVERGED_SIGMA_FRACTION",
     "StampRangeError",
     "DIVERGED_ERROR_FRACTION",
     "DIVERGED_WARN_FRACTION",
@@ -49,6 +51,8 @@ __all__ = [
     "MAX_STAMP_NS",
     "camera_pose_stamped",
     "cloud",
+    "cloud_rgba",
+    "converged_mask",
     "diagnostic_status_level",
     "diagnostic_statuses",
     "diagnostics_array",
@@ -80,26 +84,36 @@ ELLIPSOID_SIGMAS = 3.0
 DIVERGED_WARN_FRACTION = 0.05
 DIVERGED_ERROR_FRACTION = 0.20
 
-#: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 24 bytes, 3 zero pad bytes).
-#: ``sigma`` is the square root of the largest covariance eigenvalue (m); ``id`` is the
-#: landmark id modulo 2³².
+#: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 28 bytes, 3 zero pad bytes
+#: after ``status``). ``sigma`` is the square root of the largest covariance eigenvalue
+#: (m); ``id`` is the landmark id modulo 2³²; ``rgba`` the display colour packed
+#: ``0xAARRGGBB`` (Foxglove's and RViz's packed-colour convention, :func:`cloud_rgba`).
 CLOUD_DTYPE = np.dtype(
     {
-        "names": ["x", "y", "z", "id", "sigma", "status"],
-        "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1"],
-        "offsets": [0, 4, 8, 12, 16, 20],
-        "itemsize": 24,
+        "names": ["x", "y", "z", "id", "sigma", "status", "rgba"],
+        "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1", "<u4"],
+        "offsets": [0, 4, 8, 12, 16, 20, 24],
+        "itemsize": 28,
     }
 )
 
+#: A landmark has converged, and is drawn as its 3σ ellipsoid, when its largest standard
+#: deviation (``sigma``, in practice along the viewing ray) is at most this fraction of its
+#: distance to the camera at the map's image. A fresh landmark (σ half its initial depth)
+#: is far above it; the ellipsoid of a converged one is at most 30 % of its depth long.
+CONVERGED_SIGMA_FRACTION = 0.05
+
 _METHOD_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
 
-# RGBA colours in [0, 1].
+# RGBA colours in [0, 1]: the status colours of the plots (evaluation/plots.py).
 _STATUS_RGBA: dict[int, tuple[float, float, float, float]] = {
-    STATUS_TRACKED: (0.10, 0.80, 0.10, 0.45),  # green
-    STATUS_LOST: (0.60, 0.60, 0.60, 0.30),  # grey
-    STATUS_DIVERGED: (0.90, 0.10, 0.10, 0.60),  # red
+    STATUS_TRACKED: (0x1A / 255, 0x9E / 255, 0x1A / 255, 0.45),  # green #1a9e1a
+    STATUS_LOST: (0x7F / 255, 0x7F / 255, 0x7F / 255, 0.30),  # grey #7f7f7f
+    STATUS_DIVERGED: (0xD6 / 255, 0x20 / 255, 0x20 / 255, 0.60),  # red #d62020
 }
+#: Cloud point opacity of a converged landmark and of one not converged yet (faded).
+_CLOUD_ALPHA_CONVERGED = 1.0
+_CLOUD_ALPHA_NOT_CONVERGED = 0.35
 _UNKNOWN_STATUS_RGBA = (1.00, 0.00, 1.00, 0.60)  # magenta: a status value outside STATUS_*
 _TRACK_OLD_RGBA = (0.00, 1.00, 0.00, 1.00)  # green: a track seen before
 _TRACK_NEW_RGBA = (1.00, 0.85, 0.00, 1.00)  # yellow: a track born at this image
@@ -552,6 +566,7 @@ def cloud(
     table: LandmarkTable,
     keep: NDArray[np.bool_],
     sigma_max: NDArray[np.float64],
+    converged: NDArray[np.bool_] | None = None,
 ) -> tuple[Any, int]:
     """Build the ``sensor_msgs/msg/PointCloud2`` of a map (layout :data:`CLOUD_DTYPE`).
 
@@ -563,6 +578,8 @@ def cloud(
         keep: ``(N,)`` rows to consider (finite, from :func:`finite_landmark_mask`).
         sigma_max: ``(N,)`` square root of the largest covariance eigenvalue, m (only the
             ``keep`` rows are read).
+        converged: ``(N,)`` rows drawn opaque (:func:`converged_mask`); the others are
+            faded. ``None``: all opaque.
 
     Returns:
         ``(message, dropped)``: an unorganised cloud (height 1) of the kept rows whose
@@ -582,6 +599,9 @@ def cloud(
     points["id"] = np.asarray(table.ids, dtype=np.uint64)[idx].astype(np.uint32)
     points["sigma"] = sigma32[idx]
     points["status"] = table.status[idx]
+    points["rgba"] = cloud_rgba(
+        table.status[idx], np.ones(idx.size, dtype=bool) if converged is None else converged[idx]
+    )
     fields = [
         field_cls(name=name, offset=offset, datatype=datatype, count=1)
         for name, offset, datatype in (
@@ -591,6 +611,7 @@ def cloud(
             ("id", 12, field_cls.UINT32),
             ("sigma", 16, field_cls.FLOAT32),
             ("status", 20, field_cls.UINT8),
+            ("rgba", 24, field_cls.UINT32),
         )
     ]
     msg = types["sensor_msgs/msg/PointCloud2"](
@@ -607,6 +628,53 @@ def cloud(
     return msg, int(keep.sum()) - int(idx.size)
 
 
+def converged_mask(
+    positions_xyz: NDArray[np.float64],
+    sigma_max: NDArray[np.float64],
+    camera_center_w: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Landmarks that have converged (:data:`CONVERGED_SIGMA_FRACTION`).
+
+    Args:
+        positions_xyz: ``(N, 3)`` landmark positions, world frame, m.
+        sigma_max: ``(N,)`` square root of the largest covariance eigenvalue, m.
+        camera_center_w: ``(3,)`` camera centre at the map's image, world frame, m.
+
+    Returns:
+        ``(N,)`` true where ``sigma_max ≤ fraction · |position − camera centre|`` (false for
+        a non-finite row).
+    """
+    positions = np.asarray(positions_xyz, dtype=np.float64).reshape(-1, 3)
+    centre = np.asarray(camera_center_w, dtype=np.float64).reshape(3)
+    sigma = np.asarray(sigma_max, dtype=np.float64).reshape(-1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        depth = np.sqrt(((positions - centre) ** 2).sum(axis=1))
+        return np.asarray(sigma <= CONVERGED_SIGMA_FRACTION * depth, dtype=bool)
+
+
+@functools.cache
+def _status_rgb_lut() -> NDArray[np.uint32]:
+    """``(256,)`` packed ``0x00RRGGBB`` status colour of every ``uint8`` value."""
+    lut = np.zeros(256, dtype=np.uint32)
+    for value in range(256):
+        r, g, b, _ = _STATUS_RGBA.get(value, _UNKNOWN_STATUS_RGBA)
+        lut[value] = (round(r * 255) << 16) | (round(g * 255) << 8) | round(b * 255)
+    return lut
+
+
+def cloud_rgba(status: NDArray[np.uint8], converged: NDArray[np.bool_]) -> NDArray[np.uint32]:
+    """Packed ``0xAARRGGBB`` cloud colours: the status colour of the plots (tracked green,
+    lost grey, diverged red, any other value magenta), opaque when ``converged``, faded
+    otherwise (``(N,)`` in, ``(N,)`` out)."""
+    lut = _status_rgb_lut()
+    alpha = np.where(
+        np.asarray(converged, dtype=bool),
+        np.uint32(round(_CLOUD_ALPHA_CONVERGED * 255)),
+        np.uint32(round(_CLOUD_ALPHA_NOT_CONVERGED * 255)),
+    )
+    return lut[np.asarray(status, dtype=np.uint8)] | (alpha.astype(np.uint32) << np.uint32(24))
+
+
 def ellipsoid_markers(
     typestore: Typestore,
     stamp_ns: int,
@@ -620,7 +688,8 @@ def ellipsoid_markers(
     """Build the ``visualization_msgs/msg/MarkerArray`` of 3σ covariance ellipsoids.
 
     The first marker is a ``DELETEALL`` (namespace ``method``) so ellipsoids of earlier
-    maps vanish; then one ``SPHERE`` per kept landmark: namespace ``method``, id
+    maps vanish; then one ``SPHERE`` per kept landmark (the writer keeps the converged ones,
+    :func:`converged_mask`; the others are faded points of the cloud): namespace ``method``, id
     :func:`marker_ids`, centre = position, orientation = eigenvector rotation, scale =
     diameters ``2·3·√λ`` (m) along the rotated x, y, z axes, colour by status (tracked
     green, lost grey, diverged red, any other value magenta), lifetime 0 (forever).

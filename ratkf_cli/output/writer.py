@@ -627,7 +627,9 @@ class OutputWriter:
             pending.append((topic["diagnostics"], _FRAME_DIAGNOSTICS, msg))
 
             if result.map is not None:
-                pending.extend(self._build_map(stamp, world, method, result.map, topic))
+                pending.extend(
+                    self._build_map(stamp, world, method, result.map, topic, frame.pose.center_w)
+                )
 
             # Landmarks so far: the running sum of `initialized`, raised to the size of the
             # latest map and to `diverged_total` so the diverged fraction stays in [0, 1].
@@ -649,9 +651,16 @@ class OutputWriter:
         return pending
 
     def _build_map(
-        self, stamp: int, world: str, method: str, table: LandmarkTable, topic: dict[str, str]
+        self,
+        stamp: int,
+        world: str,
+        method: str,
+        table: LandmarkTable,
+        topic: dict[str, str],
+        camera_center_w: NDArray[np.float64],
     ) -> list[tuple[str, str, Any]]:
-        """Build the map, cloud and ellipsoid messages of one method's map."""
+        """Build the map, cloud and ellipsoid messages of one method's map (ellipsoids of
+        the converged landmarks only; the cloud fades the others)."""
         ts = self._typestore
         keep = messages.finite_landmark_mask(table)
         map_msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, table, keep)
@@ -663,10 +672,13 @@ class OutputWriter:
         if cache is None:
             cache = self._ellipsoids[topic["map"]] = EllipsoidCache()
         eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
-        cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
+        converged = keep & messages.converged_mask(table.positions_xyz, sigma_max, camera_center_w)
+        cloud_msg, cloud_dropped = messages.cloud(
+            ts, stamp, world, table, keep, sigma_max, converged
+        )
         self._count(topic["cloud"], dropped + cloud_dropped)
         markers = cdr.ellipsoid_markers_cdr(
-            ts, stamp, world, method, table, keep, eigenvalues, quat_xyzw
+            ts, stamp, world, method, table, converged, eigenvalues, quat_xyzw
         )
         self._count(topic["ellipsoids"], dropped)
         return [

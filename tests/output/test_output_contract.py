@@ -29,6 +29,7 @@ from ratkf_cli.output import (
     MethodFrame,
     OutputWriter,
     TrackOverlay,
+    messages,
     output_typestore,
     schema_text,
 )
@@ -184,8 +185,8 @@ def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) 
     msg = topics["/ratkf/rational/cloud"][1][3]
     n = len(table)
     assert (msg.height, msg.width) == (1, n)
-    assert msg.point_step == CLOUD_DTYPE.itemsize == 24
-    assert msg.row_step == 24 * n
+    assert msg.point_step == CLOUD_DTYPE.itemsize == 28
+    assert msg.row_step == 28 * n
     assert msg.is_dense is True
     assert msg.is_bigendian is False
     fields = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
@@ -196,6 +197,7 @@ def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) 
         ("id", 12, 6, 1),
         ("sigma", 16, 7, 1),
         ("status", 20, 2, 1),
+        ("rgba", 24, 6, 1),
     ]
     points = np.frombuffer(bytes(msg.data), dtype=CLOUD_DTYPE)
     xyz = np.stack([points["x"], points["y"], points["z"]], axis=1)
@@ -204,6 +206,13 @@ def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) 
     np.testing.assert_array_equal(points["status"], table.status)
     sigma = np.sqrt(np.linalg.eigvalsh(table.covariances)[:, 2])
     np.testing.assert_allclose(points["sigma"], sigma, rtol=1e-6)
+    # packed 0xAARRGGBB: the plots' status colour, opaque once converged, faded before
+    converged = messages.converged_mask(table.positions_xyz, sigma, frames[2].pose.center_w)
+    assert 0 < converged.sum() < n
+    plot_rgb = {STATUS_TRACKED: 0x1A9E1A, STATUS_LOST: 0x7F7F7F, STATUS_DIVERGED: 0xD62020}
+    rgb = [plot_rgb[int(v)] for v in table.status]
+    np.testing.assert_array_equal(points["rgba"] & 0xFFFFFF, rgb)
+    np.testing.assert_array_equal(points["rgba"] >> 24, np.where(converged, 255, 89))
 
 
 def test_ellipsoids_recover_the_covariance(written: tuple[Path, list[FrameOutput]]) -> None:
@@ -215,11 +224,21 @@ def test_ellipsoids_recover_the_covariance(written: tuple[Path, list[FrameOutput
     first, *spheres = msg.markers
     assert first.action == 3  # DELETEALL
     assert first.ns == "idp-rational"
-    assert len(spheres) == len(table)
-    colours = {STATUS_TRACKED: (0.1, 0.8, 0.1), STATUS_LOST: (0.6, 0.6, 0.6)}
-    colours[STATUS_DIVERGED] = (0.9, 0.1, 0.1)
+    # only the converged landmarks (largest sigma <= 5 % of the distance to the camera)
+    sigma = np.sqrt(np.linalg.eigvalsh(table.covariances)[:, 2])
+    depth = np.linalg.norm(table.positions_xyz - frames[0].pose.center_w, axis=1)
+    drawn = sigma <= 0.05 * depth
+    assert 0 < drawn.sum() < len(table)
+    assert len(spheres) == drawn.sum()
+    colours = {STATUS_TRACKED: (0x1A, 0x9E, 0x1A), STATUS_LOST: (0x7F, 0x7F, 0x7F)}
+    colours[STATUS_DIVERGED] = (0xD6, 0x20, 0x20)  # the plots' colours
     for marker, lid, pos, cov, status in zip(
-        spheres, table.ids, table.positions_xyz, table.covariances, table.status, strict=True
+        spheres,
+        table.ids[drawn],
+        table.positions_xyz[drawn],
+        table.covariances[drawn],
+        table.status[drawn],
+        strict=True,
     ):
         assert marker.type == 2  # SPHERE
         assert marker.action == 0  # ADD
@@ -236,7 +255,7 @@ def test_ellipsoids_recover_the_covariance(written: tuple[Path, list[FrameOutput
         recovered = rotation @ np.diag(half_axes**2) @ rotation.T
         np.testing.assert_allclose(recovered, cov, rtol=1e-9, atol=1e-12)
         rgb = (marker.color.r, marker.color.g, marker.color.b)
-        np.testing.assert_allclose(rgb, colours[int(status)], atol=1e-6)
+        np.testing.assert_allclose(rgb, np.array(colours[int(status)]) / 255, atol=1e-6)
         assert (marker.lifetime.sec, marker.lifetime.nanosec) == (0, 0)
 
 
@@ -388,6 +407,7 @@ def test_output_namespace_cannot_be_copied(tmp_path: Path) -> None:
 
 def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.Generator) -> None:
     table = random_table(rng, 8)
+    table.covariances[:] *= 1e-6  # converged: every finite row is drawn as an ellipsoid
     table.positions_xyz[1, 2] = np.nan
     table.covariances[2, 0, 1] = np.inf
     table.nis[3] = np.nan
@@ -471,6 +491,7 @@ def test_diagnostic_level_follows_the_diverged_fraction(
 
 def test_marker_ids_wrap_to_int32(tmp_path: Path, rng: np.random.Generator) -> None:
     table = random_table(rng, 4)
+    table.covariances[:] *= 1e-6  # converged: every row is drawn as an ellipsoid
     ids = np.array([5, 2**31, 2**32 + 5, 2**64 - 1], dtype=np.uint64)
     table = LandmarkTable(ids, *(getattr(table, f) for f in LandmarkTable.__slots__[1:]))
     frame = make_frame(rng, methods=("ekf",), n_map=4, n_updated=0)

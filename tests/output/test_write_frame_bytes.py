@@ -12,7 +12,9 @@ import numpy as np
 from mcap.reader import make_reader
 from output_helpers import STAMP_NS, make_frame, reference_ellipsoid_geometry
 
+from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import FrameOutput, OutputWriter, messages, output_typestore
+from ratkf_cli.output.tf_message import tf_links_message
 
 TS = output_typestore()
 
@@ -40,8 +42,14 @@ class ReferenceWriter:
             self._count("/ratkf/camera_pose", 1)
             self._count("/tf", 1)
         else:
-            out.append(("/tf", cdr(tf, "tf2_msgs/msg/TFMessage")))
+            if frame.tf is None:
+                out.append(("/tf", cdr(tf, "tf2_msgs/msg/TFMessage")))
             out.append(("/ratkf/camera_pose", cdr(pose, "geometry_msgs/msg/PoseStamped")))
+        if frame.tf:
+            links = tf_links_message(TS, stamp, frame.tf)
+            self._count("/tf", len(frame.tf) - len(links.transforms))
+            if links.transforms:
+                out.append(("/tf", cdr(links, "tf2_msgs/msg/TFMessage")))
         t = frame.tracks
         msg, n = messages.track_annotations(TS, stamp, t.ids, t.raw_px, t.tails_px, t.is_new)
         self._count("/ratkf/tracks", n)
@@ -73,11 +81,16 @@ class ReferenceWriter:
                 eigenvalues[idx], quat[idx], sigma_max[idx] = reference_ellipsoid_geometry(
                     table.covariances[idx]
                 )
-                cloud, cloud_dropped = messages.cloud(TS, stamp, world, table, keep, sigma_max)
+                converged = keep & messages.converged_mask(
+                    table.positions_xyz, sigma_max, frame.pose.center_w
+                )
+                cloud, cloud_dropped = messages.cloud(
+                    TS, stamp, world, table, keep, sigma_max, converged
+                )
                 self._count(topics["cloud"], n + cloud_dropped)
                 out.append((topics["cloud"], cdr(cloud, "sensor_msgs/msg/PointCloud2")))
                 markers = messages.ellipsoid_markers(
-                    TS, stamp, world, m, table, keep, eigenvalues, quat
+                    TS, stamp, world, m, table, converged, eigenvalues, quat
                 )
                 self._count(topics["ellipsoids"], n)
                 out.append(
@@ -111,6 +124,10 @@ def _frames(rng: np.random.Generator) -> list[FrameOutput]:
         world_frame="map_é",  # UTF-8, another string length
         camera_frame="cam",
         skipped={"pose_gap": 2, "bad_image": 1},
+        tf=[  # the planner's links (sync/tf_output.py): a pose and a non-finite mount
+            StaticTransform("map_é", "base", rng.normal(size=3), np.array([0.0, 0.0, 0.6, 0.8])),
+            StaticTransform("base", "cam", np.array([np.nan, 0, 0]), np.array([0, 0, 0, 1.0])),
+        ],
     )
     third.methods[1].map.covariances[5] = np.diag([0.01, 0.01, 4.0])  # repeated eigenvalues
     third.methods[1].map.covariances[6] = np.eye(3)
