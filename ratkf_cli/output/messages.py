@@ -100,8 +100,8 @@ CLOUD_DTYPE = np.dtype(
 #: A landmark has converged, and is drawn as its 3σ ellipsoid, when its largest standard
 #: deviation (``sigma``, in practice along the viewing ray) is at most this fraction of its
 #: distance to the camera at the map's image. A fresh landmark (σ half its initial depth)
-#: is far above it; the ellipsoid of a converged one is at most 30 % of its depth long.
-CONVERGED_SIGMA_FRACTION = 0.05
+#: is far above it; the ellipsoid of a converged one is at most 12 % of its depth long.
+CONVERGED_SIGMA_FRACTION = 0.02
 
 _METHOD_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
 

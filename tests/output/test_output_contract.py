@@ -107,6 +107,10 @@ def written(tmp_path: Path, rng: np.random.Generator) -> tuple[Path, list[FrameO
         make_frame(rng, STAMP_NS + i * 50_000_000, methods=METHODS, with_map=i != 1)
         for i in range(3)
     ]
+    for frame in frames:  # every other landmark converged (sigma well below 2 % of depth)
+        for result in frame.methods:
+            if result.map is not None:
+                result.map.covariances[::2] *= 1e-6
     with OutputWriter(path, metadata={"input": "in.bag", "version": "0.1.0"}) as writer:
         for frame in frames:
             writer.write_frame(frame)
@@ -224,10 +228,10 @@ def test_ellipsoids_recover_the_covariance(written: tuple[Path, list[FrameOutput
     first, *spheres = msg.markers
     assert first.action == 3  # DELETEALL
     assert first.ns == "idp-rational"
-    # only the converged landmarks (largest sigma <= 5 % of the distance to the camera)
+    # only the converged landmarks (largest sigma <= 2 % of the distance to the camera)
     sigma = np.sqrt(np.linalg.eigvalsh(table.covariances)[:, 2])
     depth = np.linalg.norm(table.positions_xyz - frames[0].pose.center_w, axis=1)
-    drawn = sigma <= 0.05 * depth
+    drawn = sigma <= 0.02 * depth
     assert 0 < drawn.sum() < len(table)
     assert len(spheres) == drawn.sum()
     colours = {STATUS_TRACKED: (0x1A, 0x9E, 0x1A), STATUS_LOST: (0x7F, 0x7F, 0x7F)}
