@@ -44,6 +44,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("ratkf_cli.cli.convert", "convert"),
     "eval": ("ratkf_cli.cli.eval", "eval_command"),
     "info": ("ratkf_cli.cli.info", "info"),
+    "layout": ("ratkf_cli.cli.layout", "layout"),
     "paper": ("ratkf_cli.cli.paper", "paper"),
     "run": ("ratkf_cli.cli.run", "run"),
     "simulate": ("ratkf_cli.cli.simulate", "simulate"),

@@ -12,6 +12,7 @@ import click
 from ratkf_cli.cli.options import POSITIVE, load_config_file, on_corrupt_option
 from ratkf_cli.cli.table import format_table
 from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
+from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
@@ -27,6 +28,7 @@ Examples:
   ratkf run bag_dir -o out.mcap --method ekf --method rational --init-depth 10
   ratkf run log.mcap -o out.mcap --camera-topic /cam0/image_raw --pose-topic /odom \\
       --extrinsics "0.1 0 0.2 -0.5 0.5 -0.5 0.5" --json
+  ratkf run sample_logs/corridor.mcap -o out.mcap --layout out.layout.json
 """
 )
 @click.argument("log", type=click.Path(path_type=Path))
@@ -146,6 +148,14 @@ Examples:
     "(also with --quiet; under the key eval with --json).",
 )
 @click.option(
+    "--layout",
+    "layout_path",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="Also write a Foxglove layout JSON for the output (as `ratkf layout OUT -o FILE`); "
+    "import it in Foxglove after opening OUT.",
+)
+@click.option(
     "--config",
     type=click.Path(dir_okay=False),
     is_eager=True,
@@ -160,6 +170,7 @@ def run(
     quiet: bool,
     as_json: bool,
     eval_truth: Path | None,
+    layout_path: Path | None = None,
     **options: Any,
 ) -> None:
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
@@ -168,6 +179,8 @@ def run(
     ROS 1 .bag with camera images, CameraInfo and a pose source.
     """
     config = build_run_config(log, output, force=force, **options)
+    if layout_path is not None and layout_path.exists() and not force:
+        raise LogWriteError(f"{layout_path}: layout file exists (pass --force to overwrite)")
     eval_config = None
     if eval_truth is not None:
         from ratkf_cli.evaluation import EvalConfig, truth_kind
@@ -188,6 +201,10 @@ def run(
             summary = run_pipeline(config, progress)
     else:
         summary = run_pipeline(config)
+    if layout_path is not None:
+        from ratkf_cli.layout import layout_for_output
+
+        layout_for_output(output, layout_path)
     report = None
     if eval_config is not None:
         from ratkf_cli.evaluation import evaluate
@@ -195,12 +212,16 @@ def run(
         report = evaluate(eval_config)
     if as_json:
         doc = summary.to_dict()
+        if layout_path is not None:
+            doc["layout"] = str(layout_path)
         if report is not None:
             doc["eval"] = report.to_dict()
         click.echo(json.dumps(doc, indent=2))
         return
     if not quiet:
         click.echo(summary_text(summary))
+        if layout_path is not None:
+            click.echo(f"Foxglove layout: {layout_path}")
     if report is not None:
         from ratkf_cli.cli.eval import report_text
 

@@ -1,0 +1,212 @@
+"""A Foxglove Studio layout for a ratkf output (the JSON of "Import/Export layout").
+
+The panels (Foxglove 1.48 panel types and config keys):
+
+- ``3D``: the world frame, following the camera's position (``followTf`` = camera optical
+  frame, ``follow-position``), every method's per-method 3-D topics styled by
+  :data:`METHOD_3D_TOPICS` (the first method shown, the others listed but hidden: their
+  maps lie on top of each other), the camera frustum from CameraInfo, the camera pose;
+- ``ImageViewPanel``: the camera topic with ``/ratkf/tracks``;
+- three ``Plot`` panels, one per :data:`PLOTTED_FIELDS` entry (mean NIS, corrected and
+  rejected updates per image), one line per method;
+- ``DiagnosticSummary`` of ``/diagnostics`` and ``RawMessages`` of the first method's
+  ``FrameDiagnostics``.
+
+Only channels present in the output are referred to (:mod:`ratkf_cli.layout.channels`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+from typing import Any
+
+from ratkf_cli.errors import LogWriteError
+from ratkf_cli.layout.channels import OutputChannels
+
+__all__ = ["METHOD_3D_TOPICS", "PLOTTED_FIELDS", "build_layout", "write_layout"]
+
+#: 3-D panel settings of each ``/ratkf/<m>/<leaf>`` topic, by leaf; ``visible`` is set per
+#: method. A new per-method topic to draw needs one entry here (other PointCloud2 and
+#: MarkerArray leaves get :data:`_DEFAULT_3D` settings anyway).
+METHOD_3D_TOPICS: dict[str, dict[str, Any]] = {
+    # colours packed in the cloud (status colour, faded until converged)
+    "cloud": {"pointSize": 6, "pointShape": "circle", "colorMode": "rgba", "colorField": "rgba"},
+    "ellipsoids": {},
+}
+
+_DEFAULT_3D: dict[str, dict[str, Any]] = {
+    "sensor_msgs/msg/PointCloud2": {"pointSize": 4, "pointShape": "circle"},
+    "visualization_msgs/msg/MarkerArray": {},
+}
+
+#: ``(FrameDiagnostics field, plot title)`` of the Plot panels.
+PLOTTED_FIELDS: tuple[tuple[str, str], ...] = (
+    ("mean_nis", "Mean NIS per image"),
+    ("corrected", "Corrected updates per image"),
+    ("rejected", "Rejected updates per image"),
+)
+
+_GRID = {
+    "visible": True,
+    "frameLocked": True,
+    "label": "Grid",
+    "instanceId": "ratkf-grid",
+    "layerId": "foxglove.Grid",
+    "size": 40,
+    "divisions": 40,
+    "lineWidth": 1,
+    "color": "#248eff40",
+    "position": [0, 0, 0],
+    "rotation": [0, 0, 0],
+    "order": 1,
+}
+
+
+def _three_d(ch: OutputChannels) -> dict[str, Any]:
+    topics: dict[str, dict[str, Any]] = {}
+    for i, method in enumerate(ch.methods):
+        for leaf, (topic, msgtype) in sorted(ch.method_topics[method].items()):
+            style = METHOD_3D_TOPICS.get(leaf, _DEFAULT_3D.get(msgtype))
+            if style is not None:
+                topics[topic] = {"visible": i == 0, **style}
+    if "/ratkf/camera_pose" in ch.topics:
+        topics["/ratkf/camera_pose"] = {
+            "visible": True,
+            "type": "arrow",
+            "arrowScale": [0.5, 0.08, 0.08],
+            "color": "#ffa500ff",
+        }
+    if ch.camera_info_topic is not None:
+        topics[ch.camera_info_topic] = {"visible": True, "distance": 0.5, "color": "#ffa500ff"}
+    return {
+        "cameraState": {
+            "distance": 25,
+            "perspective": True,
+            "phi": 35,
+            "thetaOffset": 45,
+            "targetOffset": [0, 0, 0],
+            "target": [0, 0, 0],
+            "targetOrientation": [0, 0, 0, 1],
+            "fovy": 45,
+            "near": 0.01,
+            "far": 5000,
+        },
+        "followMode": "follow-position",
+        "followTf": ch.camera_frame,
+        "scene": {"enableStats": False, "transforms": {"showLabel": False, "axisScale": 0.5}},
+        "transforms": {},
+        "topics": topics,
+        "layers": {"ratkf-grid": _GRID},
+        "publish": {
+            "type": "point",
+            "poseTopic": "/move_base_simple/goal",
+            "pointTopic": "/clicked_point",
+            "poseEstimateTopic": "/initialpose",
+            "poseEstimateXDeviation": 0.5,
+            "poseEstimateYDeviation": 0.5,
+            "poseEstimateThetaDeviation": 0.26179939,
+        },
+        "imageMode": {},
+    }
+
+
+def _image(ch: OutputChannels) -> dict[str, Any]:
+    markers = ["/ratkf/tracks"] if "/ratkf/tracks" in ch.topics else []
+    return {
+        "cameraTopic": ch.image_topic or "",
+        "enabledMarkerTopics": markers,
+        "mode": "fit",
+        "pan": {"x": 0, "y": 0},
+        "rotation": 0,
+        "synchronize": False,
+        "transformMarkers": False,
+        "zoom": 1,
+    }
+
+
+def _plot(ch: OutputChannels, field: str, title: str) -> dict[str, Any]:
+    paths = []
+    for method in ch.methods:
+        diag = ch.method_topics[method].get("diagnostics")
+        if diag is not None:
+            paths.append(
+                {
+                    "value": f"{diag[0]}.{field}",
+                    "enabled": True,
+                    "timestampMethod": "receiveTime",
+                    "label": method,
+                }
+            )
+    return {
+        "title": title,
+        "paths": paths,
+        "showXAxisLabels": True,
+        "showYAxisLabels": True,
+        "showLegend": True,
+        "legendDisplay": "floating",
+        "showPlotValuesInLegend": False,
+        "isSynced": True,
+        "xAxisVal": "timestamp",
+    }
+
+
+def _split(first: Any, second: Any, direction: str, percent: float) -> dict[str, Any]:
+    return {"first": first, "second": second, "direction": direction, "splitPercentage": percent}
+
+
+def build_layout(ch: OutputChannels) -> dict[str, Any]:
+    """The layout of the output described by ``ch`` (a JSON-ready dict: ``configById``,
+    ``layout``, ``globalVariables``, ``userNodes``, ``playbackConfig``)."""
+    config: dict[str, Any] = {"3D!ratkf-3d": _three_d(ch)}
+    right: list[str] = []
+    if ch.image_topic is not None:
+        config["ImageViewPanel!ratkf-image"] = _image(ch)
+        right.append("ImageViewPanel!ratkf-image")
+    plots = []
+    for i, (field, title) in enumerate(PLOTTED_FIELDS):
+        plots.append(f"Plot!ratkf-plot-{i}")
+        config[plots[-1]] = _plot(ch, field, title)
+    config["DiagnosticSummary!ratkf-diag"] = {
+        "minLevel": 0,
+        "pinnedIds": [],
+        "hardwareIdFilter": "",
+        "topicToRender": "/diagnostics",
+        "sortByLevel": True,
+    }
+    first_diag = ch.method_topics[ch.methods[0]].get("diagnostics") if ch.methods else None
+    config["RawMessages!ratkf-raw"] = {
+        "topicPath": first_diag[0] if first_diag else "/diagnostics",
+        "diffEnabled": False,
+        "diffMethod": "custom",
+        "diffTopicPath": "",
+        "showFullMessageForDiff": False,
+    }
+    plot_row = _split(plots[0], _split(plots[1], plots[2], "row", 50), "row", 33.3)
+    diag_row = _split("DiagnosticSummary!ratkf-diag", "RawMessages!ratkf-raw", "row", 45)
+    bottom = _split(plot_row, diag_row, "column", 55)
+    side = _split(right[0], bottom, "column", 42) if right else bottom
+    return {
+        "configById": config,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1},
+        "layout": _split("3D!ratkf-3d", side, "row", 50),
+    }
+
+
+def write_layout(layout: dict[str, Any], path: Path) -> None:
+    """Write ``layout`` as indented JSON to ``path`` (via ``path.partial``, then renamed).
+
+    Raises:
+        LogWriteError: the file cannot be written.
+    """
+    partial = path.with_name(path.name + ".partial")
+    try:
+        partial.write_text(json.dumps(layout, indent=2) + "\n", encoding="utf-8")
+        partial.replace(path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+        raise LogWriteError(f"{path}: cannot write the layout ({err.strerror or err})") from err
