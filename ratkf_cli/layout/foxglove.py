@@ -32,7 +32,7 @@ __all__ = ["METHOD_3D_TOPICS", "PLOTTED_FIELDS", "build_layout", "write_layout"]
 #: MarkerArray leaves get :data:`_DEFAULT_3D` settings anyway).
 METHOD_3D_TOPICS: dict[str, dict[str, Any]] = {
     # colours packed in the cloud (status colour, faded until converged)
-    "cloud": {"pointSize": 6, "pointShape": "circle", "colorMode": "rgba", "colorField": "rgba"},
+    "cloud": {"pointSize": 4, "pointShape": "circle", "colorMode": "rgba", "colorField": "rgba"},
     "ellipsoids": {},
 }
 
@@ -75,16 +75,21 @@ def _three_d(ch: OutputChannels) -> dict[str, Any]:
         topics["/ratkf/camera_pose"] = {
             "visible": True,
             "type": "arrow",
-            "arrowScale": [0.5, 0.08, 0.08],
-            "color": "#ffa500ff",
+            "arrowScale": [1.0, 0.15, 0.15],
+            "color": "#ff6a00ff",
         }
     if ch.camera_info_topic is not None:
-        topics[ch.camera_info_topic] = {"visible": True, "distance": 0.5, "color": "#ffa500ff"}
+        topics[ch.camera_info_topic] = {
+            "visible": True,
+            "distance": 1.5,
+            "width": 0.04,
+            "color": "#ff6a00ff",
+        }
     return {
         "cameraState": {
-            "distance": 25,
+            "distance": 15,
             "perspective": True,
-            "phi": 35,
+            "phi": 25,
             "thetaOffset": 45,
             "targetOffset": [0, 0, 0],
             "target": [0, 0, 0],
