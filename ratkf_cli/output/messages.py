@@ -17,6 +17,7 @@ Conventions (see ``formats/README.md``):
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CLOUD_DTYPE",
+    "CONVERGED_SIGMA_FRACTION",
     "StampRangeError",
     "DIVERGED_ERROR_FRACTION",
     "DIVERGED_WARN_FRACTION",
@@ -49,6 +51,8 @@ __all__ = [
     "MAX_STAMP_NS",
     "camera_pose_stamped",
     "cloud",
+    "cloud_rgba",
+    "converged_mask",
     "diagnostic_status_level",
     "diagnostic_statuses",
     "diagnostics_array",
@@ -62,6 +66,7 @@ __all__ = [
     "marker_ids",
     "rotation_quat_xyzw",
     "split_stamp_ns",
+    "tail_polylines",
     "tf_message",
     "track_annotations",
     "validate_method_name",
@@ -79,26 +84,36 @@ ELLIPSOID_SIGMAS = 3.0
 DIVERGED_WARN_FRACTION = 0.05
 DIVERGED_ERROR_FRACTION = 0.20
 
-#: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 24 bytes, 3 zero pad bytes).
-#: ``sigma`` is the square root of the largest covariance eigenvalue (m); ``id`` is the
-#: landmark id modulo 2³².
+#: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 28 bytes, 3 zero pad bytes
+#: after ``status``). ``sigma`` is the square root of the largest covariance eigenvalue
+#: (m); ``id`` is the landmark id modulo 2³²; ``rgba`` the display colour packed
+#: ``0xAARRGGBB`` (Foxglove's and RViz's packed-colour convention, :func:`cloud_rgba`).
 CLOUD_DTYPE = np.dtype(
     {
-        "names": ["x", "y", "z", "id", "sigma", "status"],
-        "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1"],
-        "offsets": [0, 4, 8, 12, 16, 20],
-        "itemsize": 24,
+        "names": ["x", "y", "z", "id", "sigma", "status", "rgba"],
+        "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1", "<u4"],
+        "offsets": [0, 4, 8, 12, 16, 20, 24],
+        "itemsize": 28,
     }
 )
 
+#: A landmark has converged, and is drawn as its 3σ ellipsoid, when its largest standard
+#: deviation (``sigma``, in practice along the viewing ray) is at most this fraction of its
+#: distance to the camera at the map's image. A fresh landmark (σ half its initial depth)
+#: is far above it; the ellipsoid of a converged one is at most 12 % of its depth long.
+CONVERGED_SIGMA_FRACTION = 0.02
+
 _METHOD_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
 
-# RGBA colours in [0, 1].
+# RGBA colours in [0, 1]: the status colours of the plots (evaluation/plots.py).
 _STATUS_RGBA: dict[int, tuple[float, float, float, float]] = {
-    STATUS_TRACKED: (0.10, 0.80, 0.10, 0.45),  # green
-    STATUS_LOST: (0.60, 0.60, 0.60, 0.30),  # grey
-    STATUS_DIVERGED: (0.90, 0.10, 0.10, 0.60),  # red
+    STATUS_TRACKED: (0x1A / 255, 0x9E / 255, 0x1A / 255, 0.45),  # green #1a9e1a
+    STATUS_LOST: (0x7F / 255, 0x7F / 255, 0x7F / 255, 0.30),  # grey #7f7f7f
+    STATUS_DIVERGED: (0xD6 / 255, 0x20 / 255, 0x20 / 255, 0.60),  # red #d62020
 }
+#: Cloud point opacity of a converged landmark and of one not converged yet (faded).
+_CLOUD_ALPHA_CONVERGED = 1.0
+_CLOUD_ALPHA_NOT_CONVERGED = 0.35
 _UNKNOWN_STATUS_RGBA = (1.00, 0.00, 1.00, 0.60)  # magenta: a status value outside STATUS_*
 _TRACK_OLD_RGBA = (0.00, 1.00, 0.00, 1.00)  # green: a track seen before
 _TRACK_NEW_RGBA = (1.00, 0.85, 0.00, 1.00)  # yellow: a track born at this image
@@ -551,6 +566,7 @@ def cloud(
     table: LandmarkTable,
     keep: NDArray[np.bool_],
     sigma_max: NDArray[np.float64],
+    converged: NDArray[np.bool_] | None = None,
 ) -> tuple[Any, int]:
     """Build the ``sensor_msgs/msg/PointCloud2`` of a map (layout :data:`CLOUD_DTYPE`).
 
@@ -562,6 +578,8 @@ def cloud(
         keep: ``(N,)`` rows to consider (finite, from :func:`finite_landmark_mask`).
         sigma_max: ``(N,)`` square root of the largest covariance eigenvalue, m (only the
             ``keep`` rows are read).
+        converged: ``(N,)`` rows drawn opaque (:func:`converged_mask`); the others are
+            faded. ``None``: all opaque.
 
     Returns:
         ``(message, dropped)``: an unorganised cloud (height 1) of the kept rows whose
@@ -581,6 +599,9 @@ def cloud(
     points["id"] = np.asarray(table.ids, dtype=np.uint64)[idx].astype(np.uint32)
     points["sigma"] = sigma32[idx]
     points["status"] = table.status[idx]
+    points["rgba"] = cloud_rgba(
+        table.status[idx], np.ones(idx.size, dtype=bool) if converged is None else converged[idx]
+    )
     fields = [
         field_cls(name=name, offset=offset, datatype=datatype, count=1)
         for name, offset, datatype in (
@@ -590,6 +611,7 @@ def cloud(
             ("id", 12, field_cls.UINT32),
             ("sigma", 16, field_cls.FLOAT32),
             ("status", 20, field_cls.UINT8),
+            ("rgba", 24, field_cls.UINT32),
         )
     ]
     msg = types["sensor_msgs/msg/PointCloud2"](
@@ -606,6 +628,53 @@ def cloud(
     return msg, int(keep.sum()) - int(idx.size)
 
 
+def converged_mask(
+    positions_xyz: NDArray[np.float64],
+    sigma_max: NDArray[np.float64],
+    camera_center_w: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Landmarks that have converged (:data:`CONVERGED_SIGMA_FRACTION`).
+
+    Args:
+        positions_xyz: ``(N, 3)`` landmark positions, world frame, m.
+        sigma_max: ``(N,)`` square root of the largest covariance eigenvalue, m.
+        camera_center_w: ``(3,)`` camera centre at the map's image, world frame, m.
+
+    Returns:
+        ``(N,)`` true where ``sigma_max ≤ fraction · |position − camera centre|`` (false for
+        a non-finite row).
+    """
+    positions = np.asarray(positions_xyz, dtype=np.float64).reshape(-1, 3)
+    centre = np.asarray(camera_center_w, dtype=np.float64).reshape(3)
+    sigma = np.asarray(sigma_max, dtype=np.float64).reshape(-1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        depth = np.sqrt(((positions - centre) ** 2).sum(axis=1))
+        return np.asarray(sigma <= CONVERGED_SIGMA_FRACTION * depth, dtype=bool)
+
+
+@functools.cache
+def _status_rgb_lut() -> NDArray[np.uint32]:
+    """``(256,)`` packed ``0x00RRGGBB`` status colour of every ``uint8`` value."""
+    lut = np.zeros(256, dtype=np.uint32)
+    for value in range(256):
+        r, g, b, _ = _STATUS_RGBA.get(value, _UNKNOWN_STATUS_RGBA)
+        lut[value] = (round(r * 255) << 16) | (round(g * 255) << 8) | round(b * 255)
+    return lut
+
+
+def cloud_rgba(status: NDArray[np.uint8], converged: NDArray[np.bool_]) -> NDArray[np.uint32]:
+    """Packed ``0xAARRGGBB`` cloud colours: the status colour of the plots (tracked green,
+    lost grey, diverged red, any other value magenta), opaque when ``converged``, faded
+    otherwise (``(N,)`` in, ``(N,)`` out)."""
+    lut = _status_rgb_lut()
+    alpha = np.where(
+        np.asarray(converged, dtype=bool),
+        np.uint32(round(_CLOUD_ALPHA_CONVERGED * 255)),
+        np.uint32(round(_CLOUD_ALPHA_NOT_CONVERGED * 255)),
+    )
+    return lut[np.asarray(status, dtype=np.uint8)] | (alpha.astype(np.uint32) << np.uint32(24))
+
+
 def ellipsoid_markers(
     typestore: Typestore,
     stamp_ns: int,
@@ -619,7 +688,8 @@ def ellipsoid_markers(
     """Build the ``visualization_msgs/msg/MarkerArray`` of 3σ covariance ellipsoids.
 
     The first marker is a ``DELETEALL`` (namespace ``method``) so ellipsoids of earlier
-    maps vanish; then one ``SPHERE`` per kept landmark: namespace ``method``, id
+    maps vanish; then one ``SPHERE`` per kept landmark (the writer keeps the converged ones,
+    :func:`converged_mask`; the others are faded points of the cloud): namespace ``method``, id
     :func:`marker_ids`, centre = position, orientation = eigenvector rotation, scale =
     diameters ``2·3·√λ`` (m) along the rotated x, y, z axes, colour by status (tracked
     green, lost grey, diverged red, any other value magenta), lifetime 0 (forever).
@@ -721,6 +791,43 @@ def ellipsoid_markers(
     return types["visualization_msgs/msg/MarkerArray"](markers=markers)
 
 
+def tail_polylines(
+    raw_px: NDArray[np.float64], tails_px: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Each track's tail, thinned to at most three points, as line segments.
+
+    A track's tail is its finite tail pixels (oldest → newest) then its current pixel
+    (unless equal to the last of them); of its ``L`` points, the first, the middle
+    (``(L − 1) // 2``) and the last are kept, so a tail of ``L ≥ 3`` points becomes two
+    segments, of 2 points one, of fewer none.
+
+    Args:
+        raw_px: ``(M, 2)`` current pixels (finite), as drawn.
+        tails_px: ``(M, K, 2)`` tail pixels, as drawn, NaN or inf where absent.
+
+    Returns:
+        ``(segments, per_track)``: ``(S, 2, 2)`` segment end points (``S`` = total) and
+        ``(M,)`` segment count of each track, tracks in order.
+    """
+    m = raw_px.shape[0]
+    segments: list[list[list[float]]] = []
+    per_track = np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        end = raw_px[i].tolist()
+        finite = np.isfinite(tails_px[i]).all(axis=1)
+        strip = tails_px[i][finite].tolist()
+        if not strip or strip[-1] != end:
+            strip.append(end)
+        n = len(strip)
+        if n < 2:
+            continue
+        picks = [strip[0], strip[(n - 1) // 2], strip[-1]] if n >= 3 else strip
+        for a, b in zip(picks, picks[1:], strict=False):
+            segments.append([a, b])
+        per_track[i] = len(picks) - 1
+    return np.asarray(segments, dtype=np.float64).reshape(-1, 2, 2), per_track
+
+
 def track_annotations(
     typestore: Typestore,
     stamp_ns: int,
@@ -731,9 +838,11 @@ def track_annotations(
 ) -> tuple[Any, int]:
     """Build the ``foxglove_msgs/msg/ImageAnnotations`` of the tracked features.
 
-    One ``POINTS`` annotation with every track's current pixel (new tracks yellow, older
-    ones green), then one ``LINE_STRIP`` per track through its finite tail pixels ending at
-    its current pixel (tracks with fewer than two distinct points get no strip). Every
+    Three ``PointsAnnotation`` elements, compact (no per-point colours; about 50 bytes a
+    track): a ``POINTS`` of the current pixels of the tracks seen before (green), a
+    ``POINTS`` of the tracks born at this image (yellow), and one ``LINE_LIST`` of every
+    tail (light blue), thinned to its first, middle and last points (:func:`tail_polylines`:
+    the direction and bend of the recent motion at a fraction of the bytes). Every
     annotation's ``timestamp`` is the image stamp, which is how Foxglove pairs it with the
     image. Coordinates are shifted by +0.5 px (OpenCV centre → Foxglove corner origin).
 
@@ -758,46 +867,31 @@ def track_annotations(
     tails = np.asarray(tails_px, dtype=np.float64).reshape(m, -1, 2) if m else np.zeros((0, 0, 2))
     new = np.asarray(is_new, dtype=bool).reshape(m)
     stamp = _time(typestore, stamp_ns)
-    old_colour = color_cls(*_TRACK_OLD_RGBA)
-    new_colour = color_cls(*_TRACK_NEW_RGBA)
-    tail_colour = color_cls(*_TAIL_RGBA)
     clear = color_cls(r=0.0, g=0.0, b=0.0, a=0.0)
 
     keep = np.isfinite(raw).all(axis=1)
-    idx = np.flatnonzero(keep)
-    current = raw[idx] + _PIXEL_CORNER_OFFSET
-    tails_finite = np.all(np.isfinite(tails), axis=2, keepdims=False).reshape(tails.shape[:2])
-    tails = tails + _PIXEL_CORNER_OFFSET
-    annotations = [
-        points_cls(
+    current = raw[keep] + _PIXEL_CORNER_OFFSET
+    segments, _ = tail_polylines(current, tails[keep] + _PIXEL_CORNER_OFFSET)
+
+    def annotation(type_: int, xy: NDArray[np.float64], rgba: tuple[float, ...], px: float) -> Any:
+        colour = color_cls(*rgba)
+        return points_cls(
             timestamp=stamp,
-            type=points_cls.POINTS,
-            points=[point2_cls(x=x, y=y) for x, y in current.tolist()],
-            outline_color=old_colour,
-            outline_colors=[new_colour if flag else old_colour for flag in new[idx].tolist()],
-            fill_color=old_colour,
-            thickness=_TRACK_POINT_PX,
+            type=type_,
+            points=[point2_cls(x=x, y=y) for x, y in xy.reshape(-1, 2).tolist()],
+            outline_color=colour,
+            outline_colors=[],
+            fill_color=colour if type_ == points_cls.POINTS else clear,
+            thickness=px,
         )
+
+    annotations = [
+        annotation(points_cls.POINTS, current[~new[keep]], _TRACK_OLD_RGBA, _TRACK_POINT_PX),
+        annotation(points_cls.POINTS, current[new[keep]], _TRACK_NEW_RGBA, _TRACK_POINT_PX),
+        annotation(points_cls.LINE_LIST, segments, _TAIL_RGBA, _TAIL_THICKNESS_PX),
     ]
-    for i, end in zip(idx.tolist(), current.tolist(), strict=True):
-        strip = tails[i][tails_finite[i]].tolist()
-        if not strip or strip[-1] != end:
-            strip.append(end)
-        if len(strip) < 2:
-            continue
-        annotations.append(
-            points_cls(
-                timestamp=stamp,
-                type=points_cls.LINE_STRIP,
-                points=[point2_cls(x=x, y=y) for x, y in strip],
-                outline_color=tail_colour,
-                outline_colors=[],
-                fill_color=clear,
-                thickness=_TAIL_THICKNESS_PX,
-            )
-        )
     msg = types["foxglove_msgs/msg/ImageAnnotations"](circles=[], points=annotations, texts=[])
-    return msg, m - int(idx.size)
+    return msg, m - int(keep.sum())
 
 
 def _pose_parts(pose: CameraPose) -> tuple[list[float], list[float]] | None:

@@ -34,7 +34,8 @@ from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
-from ratkf_cli.output import cdr, messages
+from ratkf_cli.logio.records import StaticTransform
+from ratkf_cli.output import cdr, messages, tf_message
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
@@ -163,6 +164,10 @@ class FrameOutput:
         methods: one entry per method, names unique.
         skipped: input messages skipped so far, per reason (the ``ratkf/input`` status of
             ``/diagnostics``).
+        tf: the ``/tf`` links to publish at the image (chosen by
+            :class:`~ratkf_cli.sync.tf_output.OutputTfPlanner`; empty: no ``/tf`` message),
+            or ``None`` for ``world_frame → camera_frame`` at ``pose`` (a writer used on
+            its own, with no input tf tree in the output).
     """
 
     stamp_ns: int
@@ -173,6 +178,7 @@ class FrameOutput:
     tracks: TrackOverlay
     methods: Sequence[MethodFrame]
     skipped: Mapping[str, int] = field(default_factory=dict)
+    tf: Sequence[StaticTransform] | None = None
 
 
 class OutputWriter:
@@ -585,8 +591,14 @@ class OutputWriter:
             self._count(TF_TOPIC, 1)
         else:
             pose, tf = poses
-            pending.append((TF_TOPIC, _TF, tf))
+            if frame.tf is None:
+                pending.append((TF_TOPIC, _TF, tf))
             pending.append((CAMERA_POSE_TOPIC, _POSE, pose))
+        if frame.tf:
+            kept = tf_message.finite_links(frame.tf)
+            self._count(TF_TOPIC, len(frame.tf) - len(kept))
+            if kept:
+                pending.append((TF_TOPIC, _TF, tf_message.tf_links_cdr(stamp, kept)))
 
         tracks = frame.tracks
         annotations, dropped = cdr.track_annotations_cdr(
@@ -615,7 +627,9 @@ class OutputWriter:
             pending.append((topic["diagnostics"], _FRAME_DIAGNOSTICS, msg))
 
             if result.map is not None:
-                pending.extend(self._build_map(stamp, world, method, result.map, topic))
+                pending.extend(
+                    self._build_map(stamp, world, method, result.map, topic, frame.pose.center_w)
+                )
 
             # Landmarks so far: the running sum of `initialized`, raised to the size of the
             # latest map and to `diverged_total` so the diverged fraction stays in [0, 1].
@@ -637,9 +651,16 @@ class OutputWriter:
         return pending
 
     def _build_map(
-        self, stamp: int, world: str, method: str, table: LandmarkTable, topic: dict[str, str]
+        self,
+        stamp: int,
+        world: str,
+        method: str,
+        table: LandmarkTable,
+        topic: dict[str, str],
+        camera_center_w: NDArray[np.float64],
     ) -> list[tuple[str, str, Any]]:
-        """Build the map, cloud and ellipsoid messages of one method's map."""
+        """Build the map, cloud and ellipsoid messages of one method's map (ellipsoids of
+        the converged landmarks only; the cloud fades the others)."""
         ts = self._typestore
         keep = messages.finite_landmark_mask(table)
         map_msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, table, keep)
@@ -651,10 +672,13 @@ class OutputWriter:
         if cache is None:
             cache = self._ellipsoids[topic["map"]] = EllipsoidCache()
         eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
-        cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
+        converged = keep & messages.converged_mask(table.positions_xyz, sigma_max, camera_center_w)
+        cloud_msg, cloud_dropped = messages.cloud(
+            ts, stamp, world, table, keep, sigma_max, converged
+        )
         self._count(topic["cloud"], dropped + cloud_dropped)
         markers = cdr.ellipsoid_markers_cdr(
-            ts, stamp, world, method, table, keep, eigenvalues, quat_xyzw
+            ts, stamp, world, method, table, converged, eigenvalues, quat_xyzw
         )
         self._count(topic["ellipsoids"], dropped)
         return [
