@@ -15,7 +15,31 @@ from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.tracking.klt import TrackerParams
 
-__all__ = ["RunConfig", "parse_extrinsics", "parse_pose_sigma", "parse_pose_tf"]
+__all__ = [
+    "DEFAULT_POSE_SIGMA",
+    "RunConfig",
+    "parse_extrinsics",
+    "parse_pose_sigma",
+    "parse_pose_tf",
+    "pose_sigma_covariance",
+]
+
+#: Pose noise ``(position m, rotation deg)`` (1σ per axis) assumed for a pose source that
+#: carries no covariance (PoseStamped, TransformStamped, a /tf frame pair, PoseInFrame, an
+#: Odometry whose covariance is all zeros). Taken as perfect, such poses make the NIS gate
+#: reject good observations. 1 cm and 0.2° is what such sources deliver between the images
+#: a feature is tracked over (a few seconds): visual-inertial odometry drifts about 1 % of
+#: the distance and a few tenths of a degree; motion capture is better than 1 mm and
+#: 0.1°, but its few milliseconds of camera synchronisation error at 1 rad/s add 0.1-0.3°;
+#: wheel odometry is worse on rotation (pass ``--pose-sigma "0.03 1"`` there). README,
+#: "Pose noise of sources without covariance".
+DEFAULT_POSE_SIGMA: tuple[float, float] = (0.01, 0.2)
+
+
+def pose_sigma_covariance(sigma: tuple[float, float]) -> NDArray[np.float64]:
+    """``(position m, rotation deg)`` std devs as a ``(6, 6)`` diagonal covariance (m², rad²)."""
+    pos, rot = sigma[0], math.radians(sigma[1])
+    return np.diag([pos * pos] * 3 + [rot * rot] * 3)
 
 
 def parse_pose_sigma(text: str) -> tuple[float, float]:
@@ -155,5 +179,4 @@ class RunConfig:
         """``--pose-sigma`` as a ``(6, 6)`` diagonal covariance (m², rad²), or ``None``."""
         if self.pose_sigma is None:
             return None
-        pos, rot = self.pose_sigma[0], math.radians(self.pose_sigma[1])
-        return np.diag([pos * pos] * 3 + [rot * rot] * 3)
+        return pose_sigma_covariance(self.pose_sigma)

@@ -28,13 +28,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli import __version__
-from ratkf_cli.config import RunConfig
+from ratkf_cli.config import DEFAULT_POSE_SIGMA, RunConfig, pose_sigma_covariance
 from ratkf_cli.errors import LogReadError, MissingInputError, RatkfError, SyncError
 from ratkf_cli.estimation import LandmarkFilterBank, make_filter
 from ratkf_cli.estimation.records import FLAG_CORRECTED
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.health import Health, MethodStats, RunFacts, TrackStats, judge
 from ratkf_cli.logio import adapters
 from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
@@ -64,6 +65,22 @@ MAX_PENDING_IMAGES = 256
 #: Images decoded and tracked ahead of the one being estimated and written.
 TRACK_AHEAD = 1
 
+#: Skip reasons that cost an image (reported by the ``images_skipped`` health finding).
+IMAGE_SKIP_REASONS = frozenset(
+    {
+        "bad_image",
+        "before_camera_info",
+        "after_pose_range",
+        "before_pose_range",
+        "pose_gap",
+        "no_extrinsic",
+        "image_duplicate",
+        "image_out_of_order",
+        "image_size_mismatch",
+        "bad_image_encoding",
+    }
+)
+
 
 @dataclass(slots=True)
 class MethodSummary:
@@ -76,6 +93,7 @@ class MethodSummary:
     rejected: int = 0
     diverged: int = 0
     r_sum: float = 0.0
+    health: Health = field(default_factory=Health)
 
     @property
     def mean_r(self) -> float:
@@ -92,6 +110,7 @@ class MethodSummary:
             "rejected": self.rejected,
             "diverged": self.diverged,
             "mean_r": self.mean_r,
+            "health": self.health.to_dict(),
         }
 
 
@@ -160,6 +179,8 @@ class _Run:
             else PoseBuffer(max_gap_ns)
         )
         self.pose_cov = config.pose_sigma_covariance
+        self.default_pose_cov = pose_sigma_covariance(DEFAULT_POSE_SIGMA)
+        self.default_pose_noise_used = False
         self.intrinsics: CameraModel | None = None
         self.extrinsic: RigidTransform | None = config.extrinsic_transform
         self.extrinsic_problem = "no /tf_static chain to the camera frame yet"
@@ -177,6 +198,8 @@ class _Run:
         self.in_flight: deque[_InFlight] = deque()
         for m in config.methods:
             summary.methods[m] = MethodSummary(m)
+        self.health_stats = {m: MethodStats() for m in config.methods}
+        self.track_stats = TrackStats()
 
     # -- input messages -------------------------------------------------------------------
     def _decode(self, raw: RawMessage) -> Any:
@@ -231,6 +254,9 @@ class _Run:
             return
         if self.pose_cov is not None:  # --pose-sigma replaces the source's covariance
             pose = dataclasses.replace(pose, covariance=self.pose_cov)
+        elif pose.covariance is None:  # never perfect: the documented default pose noise
+            self._default_pose_noise(raw.topic, raw.msgtype)
+            pose = dataclasses.replace(pose, covariance=self.default_pose_cov)
         assert isinstance(self.poses, PoseBuffer)  # handler only registered then
         reason = self.poses.add(pose)
         if reason is not None:
@@ -324,12 +350,16 @@ class _Run:
         self.poses.trim_before(stamp)
         base = lookup.transform
         cam = base @ self.extrinsic
+        covariance = self.pose_cov if self.pose_cov is not None else lookup.covariance
+        if covariance is None:  # a /tf frame pair carries no covariance
+            assert isinstance(self.poses, TfChainPoses)  # a pose topic's have the default
+            self._default_pose_noise(self.config.pose_topic or "/tf", "tf2_msgs/msg/TFMessage")
+            covariance = self.default_pose_cov
         pose = CameraPose(
             stamp_ns=stamp,
             rotation_wc=cam.matrix,
             center_w=cam.translation.copy(),
-            # --pose-sigma also covers sources without covariance (a /tf frame pair)
-            covariance=self.pose_cov if self.pose_cov is not None else lookup.covariance,
+            covariance=covariance,
             pivot_w=base.translation.copy(),
         )
         gray = self.decoding.submit(_decode_gray, self.camera, msg)
@@ -337,6 +367,19 @@ class _Run:
         self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks))
         while len(self.in_flight) > TRACK_AHEAD:
             self.estimate(self.in_flight.popleft())
+
+    def _default_pose_noise(self, topic: str, msgtype: str) -> None:
+        """Warn once that the pose source has no covariance and the default is used."""
+        if self.default_pose_noise_used:
+            return
+        self.default_pose_noise_used = True
+        pos, rot = DEFAULT_POSE_SIGMA
+        what = "an all-zero covariance" if msgtype.endswith("Odometry") else "no covariance"
+        source = f"{topic} {':'.join(self.config.pose_tf)}" if self.config.pose_tf else topic
+        self.summary.warnings.append(
+            f"pose source {source} ({msgtype}) has {what}: assumed pose noise {pos:g} m and "
+            f'{rot:g} deg (1 sigma per axis); set it with --pose-sigma "POS_M ROT_DEG"'
+        )
 
     # -- estimation -----------------------------------------------------------------------
     def estimate(self, image: _InFlight) -> None:
@@ -356,9 +399,12 @@ class _Run:
         new = tracks.is_new
         new_ids, new_px, new_raw = tracks.ids[new], tracks.undistorted_px[new], tracks.raw_px[new]
         frames = []
+        self.track_stats.add(tracks.ids)
+        focal_px = 0.5 * float(K[0, 0] + K[1, 1])
         for bank in self.banks:
             bank.mark_lost(tracks.lost_ids)
             batch = bank.update(old_ids, old_px, K, pose)
+            self.health_stats[bank.method].add(batch, pose, focal_px)
             n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)
             applied = batch.r > 0.0  # gated or too close to the camera: not applied
             changed = np.concatenate([batch.landmark_ids[applied], new_ids])
@@ -409,17 +455,34 @@ class _Run:
         self.drain(final=True)
         while self.in_flight:
             self.estimate(self.in_flight.popleft())
+        for bank in self.banks:
+            totals = self.summary.methods[bank.method]
+            totals.landmarks = len(bank)
+            totals.diverged = bank.diverged_total
+        self.judge_health()
         if self.held is not None:
             methods = [
                 dataclasses.replace(mf, map=bank.table())
                 for mf, bank in zip(self.held.methods, self.banks, strict=True)
             ]
-            self.writer.write_frame(dataclasses.replace(self.held, methods=methods))
+            health = {m: s.health for m, s in self.summary.methods.items()}
+            self.writer.write_frame(dataclasses.replace(self.held, methods=methods, health=health))
             self.held = None
-        for bank in self.banks:
-            totals = self.summary.methods[bank.method]
-            totals.landmarks = len(bank)
-            totals.diverged = bank.diverged_total
+
+    def judge_health(self) -> None:
+        """Give every method its health verdict (the run's figures, no truth)."""
+        summary = self.summary
+        image_skips = {r: n for r, n in summary.skipped.items() if r in IMAGE_SKIP_REASONS}
+        facts = RunFacts(
+            images_total=summary.images_total,
+            images_processed=summary.images_processed,
+            image_skips=image_skips,
+            track_length_median=self.track_stats.median_length(),
+            pixel_sigma_px=self.config.filter.pixel_sigma_px,
+        )
+        for method, totals in summary.methods.items():
+            stats = self.health_stats[method]
+            totals.health = judge(stats.facts(totals.landmarks, totals.diverged), facts)
 
     # -- copying --------------------------------------------------------------------------
     def copy_records(self) -> None:

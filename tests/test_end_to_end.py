@@ -188,6 +188,7 @@ def test_summary_table_lists_both_methods(sample_log: Path, tmp_path: Path) -> N
         "diverged",
         "mean",
         "r",
+        "health",
     ]
     assert any(line.startswith("ekf ") for line in lines)
     assert any(line.startswith("rational ") for line in lines)

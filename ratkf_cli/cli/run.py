@@ -13,11 +13,39 @@ from ratkf_cli.cli.options import POSITIVE, load_config_file, on_corrupt_option
 from ratkf_cli.cli.table import format_table
 from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
 from ratkf_cli.estimation import METHODS, FilterParams
+from ratkf_cli.health.verdict import LEVELS
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
 from ratkf_cli.tracking.klt import TrackerParams
 
-__all__ = ["JOB_OPTION_NAMES", "build_run_config", "run", "summary_text"]
+__all__ = [
+    "FAIL_ON_EXIT_CODE",
+    "JOB_OPTION_NAMES",
+    "build_run_config",
+    "fail_on_option",
+    "health_reached",
+    "run",
+    "summary_text",
+]
+
+#: Exit status of ``run`` and ``batch`` when a method's health reaches ``--fail-on``.
+FAIL_ON_EXIT_CODE = 3
+
+#: ``--fail-on warn|bad``, shared with ``ratkf batch``.
+fail_on_option = click.option(
+    "--fail-on",
+    type=click.Choice(["warn", "bad"]),
+    default=None,
+    help="Exit with status 3 when a method's health verdict is this level or worse "
+    "(for CI); the output is written all the same.",
+)
+
+
+def health_reached(verdicts: list[str], fail_on: str | None) -> bool:
+    """Whether any of ``verdicts`` (``ok``/``warn``/``bad``) is at ``fail_on`` or worse."""
+    if fail_on is None:
+        return False
+    return any(LEVELS.index(v) >= LEVELS.index(fail_on) for v in verdicts)
 
 
 @click.command(
@@ -92,7 +120,8 @@ Examples:
     default=None,
     metavar='"POS_M ROT_DEG"',
     help="Pose std devs (m, degrees) replacing the pose covariance (diagonal); for sources "
-    "without one (PoseStamped, PoseInFrame, /tf) or with a wrong one.",
+    "without one (PoseStamped, PoseInFrame, /tf), which otherwise get 0.01 m and 0.2 deg "
+    "with a warning, or with a wrong one.",
 )
 @click.option(
     "--intrinsics",
@@ -138,6 +167,7 @@ Examples:
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run summary as JSON.")
+@fail_on_option
 @click.option(
     "--eval-truth",
     type=click.Path(path_type=Path),
@@ -160,12 +190,17 @@ def run(
     quiet: bool,
     as_json: bool,
     eval_truth: Path | None,
+    fail_on: str | None,
     **options: Any,
 ) -> None:
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
 
     LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
     ROS 1 .bag with camera images, CameraInfo and a pose source.
+
+    The summary gives each method a health verdict (ok, warn, bad) computed from the run
+    itself, with one line per finding naming the likely cause and the flag to change
+    (README, "Can I trust this run?").
     """
     config = build_run_config(log, output, force=force, **options)
     eval_config = None
@@ -198,13 +233,17 @@ def run(
         if report is not None:
             doc["eval"] = report.to_dict()
         click.echo(json.dumps(doc, indent=2))
-        return
-    if not quiet:
-        click.echo(summary_text(summary))
-    if report is not None:
-        from ratkf_cli.cli.eval import report_text
+    else:
+        if not quiet:
+            click.echo(summary_text(summary))
+        if report is not None:
+            from ratkf_cli.cli.eval import report_text
 
-        click.echo(("\n" if not quiet else "") + report_text(report))
+            click.echo(("\n" if not quiet else "") + report_text(report))
+    verdicts = [m.health.verdict for m in summary.methods.values()]
+    if health_reached(verdicts, fail_on):
+        click.echo(f"Error: health reached --fail-on {fail_on}: {', '.join(verdicts)}", err=True)
+        click.get_current_context().exit(FAIL_ON_EXIT_CODE)
 
 
 #: Options of ``run`` that describe the job (shared with ``ratkf batch``), not the terminal.
@@ -277,7 +316,8 @@ def build_run_config(
 
 
 def summary_text(summary: RunSummary) -> str:
-    """The end-of-run report: inputs, the per-method table, skipped messages."""
+    """The end-of-run report: inputs, warnings, the per-method table with each method's
+    health verdict and findings, skipped messages."""
     lines = [f"{summary.input_path} -> {summary.output_path}"]
     if summary.topics is not None:
         t = summary.topics
@@ -292,21 +332,30 @@ def summary_text(summary: RunSummary) -> str:
         f"input records copied: {summary.metadata_copied} metadata, "
         f"{summary.attachments_copied} attachments"
     )
+    for w in summary.warnings:  # before the table, where they are read
+        lines.append(f"warning: {w}")
     rows = [
-        (m.method, m.landmarks, m.updates, m.corrected, m.rejected, m.diverged, m.mean_r)
+        (
+            m.method,
+            m.landmarks,
+            m.updates,
+            m.corrected,
+            m.rejected,
+            m.diverged,
+            m.mean_r,
+            m.health.verdict,
+        )
         for m in summary.methods.values()
     ]
     lines.append("")
-    lines.append(
-        format_table(
-            ("method", "landmarks", "updates", "corrected", "rejected", "diverged", "mean r"), rows
-        )
-    )
+    header = ("method", "landmarks", "updates", "corrected", "rejected", "diverged", "mean r")
+    lines.append(format_table((*header, "health"), rows))
+    for m in summary.methods.values():
+        for f in m.health.findings:
+            lines.append(f"  {m.method} {f.level} {f.code}: {f.message}")
     if summary.skipped:
         lines.append("")
         lines.append("skipped:")
         for reason, count in sorted(summary.skipped.items()):
             lines.append(f"  {reason}: {count} (first: {summary.first_skip.get(reason, '')})")
-    for w in summary.warnings:
-        lines.append(f"warning: {w}")
     return "\n".join(lines)

@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
     from ratkf_cli.geometry.pose import CameraPose
+    from ratkf_cli.health.verdict import Health
 
 __all__ = [
     "diagnostics_array_cdr",
@@ -414,6 +415,7 @@ def diagnostics_array_cdr(
     image_topic: str,
     entries: Sequence[tuple[str, FrameCounts, int, int]],
     skipped: Mapping[str, int] | None = None,
+    health: Mapping[str, Health] | None = None,
 ) -> bytes:
     """CDR bytes of :func:`ratkf_cli.output.messages.diagnostics_array` (same arguments
     but the type store).
@@ -425,7 +427,7 @@ def diagnostics_array_cdr(
         StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
     """
     sec, nanosec = messages.split_stamp_ns(stamp_ns)
-    statuses = messages.diagnostic_statuses(image_topic, entries, skipped)
+    statuses = messages.diagnostic_statuses(image_topic, entries, skipped, health)
     out = _Stream()
     out.header(sec, nanosec, "")
     out.put(_U32.pack(len(statuses)), 4)

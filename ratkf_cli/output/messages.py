@@ -17,6 +17,7 @@ Conventions (see ``formats/README.md``):
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -34,6 +35,7 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
+from ratkf_cli.health.verdict import LEVELS, Health
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -895,6 +897,7 @@ def diagnostics_array(
     image_topic: str,
     entries: Sequence[tuple[str, FrameCounts, int, int]],
     skipped: Mapping[str, int] | None = None,
+    health: Mapping[str, Health] | None = None,
 ) -> Any:
     """Build the ``diagnostic_msgs/msg/DiagnosticArray`` of one image.
 
@@ -906,6 +909,8 @@ def diagnostics_array(
             ``landmarks_total`` = landmarks created so far, ``nonfinite_dropped`` = rows
             left out of the method's messages so far for a non-finite value.
         skipped: input messages skipped so far, per reason; ``None`` writes no input status.
+        health: the health verdict per method (the last image of a run carries it), or
+            ``None``: see :func:`diagnostic_statuses`.
 
     Returns:
         The message: header frame_id empty, one status per method named ``ratkf/<method>``,
@@ -925,7 +930,7 @@ def diagnostics_array(
             values=[kv_cls(key=k, value=v) for k, v in values],
         )
         for level, name, message, hardware_id, values in diagnostic_statuses(
-            image_topic, entries, skipped
+            image_topic, entries, skipped, health
         )
     ]
     return types["diagnostic_msgs/msg/DiagnosticArray"](
@@ -937,8 +942,14 @@ def diagnostic_statuses(
     image_topic: str,
     entries: Sequence[tuple[str, FrameCounts, int, int]],
     skipped: Mapping[str, int] | None = None,
+    health: Mapping[str, Health] | None = None,
 ) -> list[tuple[int, str, str, str, list[tuple[str, str]]]]:
     """The statuses of :func:`diagnostics_array` as plain values (same arguments).
+
+    A method with a health verdict gets the worse of its divergence level and the
+    verdict's (``warn`` = WARN, ``bad`` = ERROR), the verdict and its finding codes after
+    the message, and the keys ``health`` (verdict), ``health/<code>`` (level and message
+    of each finding) and ``health_json`` (the verdict as ``--json`` prints it).
 
     Returns:
         One ``(level, name, message, hardware_id, [(key, value), ...])`` per status, in
@@ -963,15 +974,16 @@ def diagnostic_statuses(
             ("mean_r", f"{_finite_or(counts.mean_r, 1.0):.6g}"),
             ("nonfinite_dropped", str(int(dropped))),
         ]
-        statuses.append(
-            (
-                level,
-                f"ratkf/{method}",
-                f"{diverged} of {total} landmarks diverged ({100.0 * fraction:.1f}%)",
-                "ratkf",
-                values,
-            )
-        )
+        message = f"{diverged} of {total} landmarks diverged ({100.0 * fraction:.1f}%)"
+        verdict = None if health is None else health.get(method)
+        if verdict is not None:
+            level = max(level, LEVELS.index(verdict.verdict))
+            codes = ", ".join(f.code for f in verdict.findings)
+            message += f"; health {verdict.verdict}" + (f" ({codes})" if codes else "")
+            values.append(("health", verdict.verdict))
+            values += [(f"health/{f.code}", f"{f.level}: {f.message}") for f in verdict.findings]
+            values.append(("health_json", json.dumps(verdict.to_dict(), sort_keys=True)))
+        statuses.append((level, f"ratkf/{method}", message, "ratkf", values))
     if skipped is not None:
         total_skipped = sum(skipped.values())
         statuses.append(

@@ -34,6 +34,7 @@ from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.health.verdict import Health
 from ratkf_cli.output import cdr, messages
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
 from ratkf_cli.output.typestore import output_typestore, schema_text
@@ -163,6 +164,8 @@ class FrameOutput:
         methods: one entry per method, names unique.
         skipped: input messages skipped so far, per reason (the ``ratkf/input`` status of
             ``/diagnostics``).
+        health: the health verdict per method, given with the last image of a run (its
+            ``/diagnostics`` then carry the verdicts); empty before.
     """
 
     stamp_ns: int
@@ -173,6 +176,7 @@ class FrameOutput:
     tracks: TrackOverlay
     methods: Sequence[MethodFrame]
     skipped: Mapping[str, int] = field(default_factory=dict)
+    health: Mapping[str, Health] = field(default_factory=dict)
 
 
 class OutputWriter:
@@ -631,7 +635,9 @@ class OutputWriter:
             (
                 DIAGNOSTICS_TOPIC,
                 _DIAGNOSTICS,
-                cdr.diagnostics_array_cdr(stamp, frame.image_topic, status_entries, frame.skipped),
+                cdr.diagnostics_array_cdr(
+                    stamp, frame.image_topic, status_entries, frame.skipped, frame.health or None
+                ),
             )
         )
         return pending
