@@ -62,6 +62,8 @@ class JobResult:
         images: images processed.
         landmarks: landmarks per method.
         diverged: diverged landmarks per method.
+        health: health verdict per method (``verdict`` and ``findings``, as ``ratkf run
+            --json`` gives them); empty for a job that did not run.
         error: the one-line error for a failed job, else ``None``.
         traceback: the traceback of an unexpected exception (a bug), else ``None``.
     """
@@ -73,6 +75,7 @@ class JobResult:
     images: int = 0
     landmarks: dict[str, int] = field(default_factory=dict)
     diverged: dict[str, int] = field(default_factory=dict)
+    health: dict[str, dict[str, object]] = field(default_factory=dict)
     error: str | None = None
     traceback: str | None = None
 
@@ -233,6 +236,7 @@ def run_job(job: BatchJob) -> JobResult:
         images=summary.images_processed,
         landmarks={m: s.landmarks for m, s in summary.methods.items()},
         diverged={m: s.diverged for m, s in summary.methods.items()},
+        health={m: s.health.to_dict() for m, s in summary.methods.items()},
     )
 
 

@@ -45,6 +45,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("ratkf_cli.cli.eval", "eval_command"),
     "info": ("ratkf_cli.cli.info", "info"),
     "paper": ("ratkf_cli.cli.paper", "paper"),
+    "report": ("ratkf_cli.cli.report", "report"),
     "run": ("ratkf_cli.cli.run", "run"),
     "simulate": ("ratkf_cli.cli.simulate", "simulate"),
 }

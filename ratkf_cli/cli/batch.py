@@ -12,7 +12,13 @@ import click
 
 from ratkf_cli.batch import BatchSummary, JobResult, make_executor, plan_jobs, run_batch
 from ratkf_cli.cli.options import load_config_file
-from ratkf_cli.cli.run import JOB_OPTION_NAMES, build_run_config
+from ratkf_cli.cli.run import (
+    FAIL_ON_EXIT_CODE,
+    JOB_OPTION_NAMES,
+    build_run_config,
+    fail_on_option,
+    health_reached,
+)
 from ratkf_cli.cli.run import run as run_command
 from ratkf_cli.cli.table import format_table
 
@@ -53,6 +59,7 @@ Examples:
 @click.option("--force", is_flag=True, help="Redo inputs whose output is already complete.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary table.")
 @click.option("--json", "as_json", is_flag=True, help="Print the batch summary as JSON.")
+@fail_on_option
 @click.option(
     "--config",
     type=click.Path(dir_okay=False),
@@ -69,6 +76,7 @@ def batch(
     force: bool,
     quiet: bool,
     as_json: bool,
+    fail_on: str | None,
     **options: Any,
 ) -> None:
     """Run ratkf on every INPUT (files, bag directories or glob patterns).
@@ -76,7 +84,8 @@ def batch(
     Each input gets OUTDIR/<name>.mcap (name from the input; inputs sharing a name are
     told apart by their parent directory). An input whose output is already complete is
     skipped unless --force. A bad log is reported and the others go on; the exit status
-    is 1 if any input failed. Every option of `ratkf run` applies to every input.
+    is 1 if any input failed, else 3 if a method's health verdict reached --fail-on.
+    Every option of `ratkf run` applies to every input.
     """
     template = build_run_config(Path("<batch>"), Path("<batch>.mcap"), force=force, **options)
     jobs = plan_jobs(inputs, outdir, template)
@@ -98,6 +107,10 @@ def batch(
     if summary.failed:
         click.echo(f"Error: {summary.failed} of {len(summary.results)} inputs failed", err=True)
         click.get_current_context().exit(1)
+    verdicts = [str(h["verdict"]) for r in summary.results for h in r.health.values()]
+    if health_reached(verdicts, fail_on):
+        click.echo(f"Error: a health verdict reached --fail-on {fail_on}", err=True)
+        click.get_current_context().exit(FAIL_ON_EXIT_CODE)
 
 
 def batch_text(summary: BatchSummary) -> str:
@@ -105,14 +118,20 @@ def batch_text(summary: BatchSummary) -> str:
     methods = sorted({m for r in summary.results for m in r.landmarks})
     header = ["input", "status", "s", "images"]
     for m in methods:
-        header += [f"{m} lm", f"{m} div"]
+        header += [f"{m} lm", f"{m} div", f"{m} health"]
     rows = []
     for r in summary.results:
         row: list[object] = [r.input, r.status, f"{r.duration_s:.1f}", r.images]
         for m in methods:
-            row += [r.landmarks.get(m, ""), r.diverged.get(m, "")]
+            health = r.health.get(m, {})
+            row += [r.landmarks.get(m, ""), r.diverged.get(m, ""), health.get("verdict", "")]
         rows.append(row)
     lines = [format_table(header, rows)]
+    for r in summary.results:
+        for m, health in sorted(r.health.items()):
+            findings = health.get("findings", [])
+            for f in findings if isinstance(findings, list) else []:
+                lines.append(f"{r.input}: {m} {f['level']} {f['code']}: {f['message']}")
     for r in summary.results:
         if r.error:
             lines.append(r.error if r.error.startswith(r.input) else f"{r.input}: {r.error}")

@@ -240,8 +240,9 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 share,
                 REJECTED_WARN,
                 REJECTED_BAD,
-                f"{100 * share:.1f}% of updates rejected by the NIS gate (threshold "
-                f"{100 * REJECTED_WARN:.0f}%): the observations disagree with the model: "
+                f"{100 * share:.1f}% of updates rejected by the NIS gate (warn above "
+                f"{100 * REJECTED_WARN:.0f}%, bad above {100 * REJECTED_BAD:.0f}%): the "
+                "observations disagree with the model: "
                 f"{_MOUNT_POSE_PIXEL_TIME}",
             )
         )
@@ -307,8 +308,9 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 DIVERGED_WARN,
                 DIVERGED_BAD,
                 f"{100 * share:.1f}% of landmarks diverged or ended behind a camera that saw "
-                f"them (threshold {100 * DIVERGED_WARN:.0f}%): --init-depth far from the "
-                "scene depth (or method rational), or a wrong mount (--extrinsics)",
+                f"them (warn above {100 * DIVERGED_WARN:.0f}%, bad above "
+                f"{100 * DIVERGED_BAD:.0f}%): --init-depth far from the scene depth (the "
+                "rational methods guard against it), or a wrong mount (--extrinsics)",
             )
         )
         if math.isfinite(method.low_parallax):
@@ -348,8 +350,9 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 share,
                 IMAGES_SKIPPED_WARN,
                 IMAGES_SKIPPED_BAD,
-                f"{skipped} of {run.images_total} images skipped ({100 * share:.0f}%)"
-                + (f": {listed}" if listed else ""),
+                f"{skipped} of {run.images_total} images skipped ({100 * share:.0f}%; warn "
+                f"above {100 * IMAGES_SKIPPED_WARN:.0f}%, bad above "
+                f"{100 * IMAGES_SKIPPED_BAD:.0f}%)" + (f": {listed}" if listed else ""),
             )
         )
     findings = tuple(f for f in found if f is not None)

@@ -41,8 +41,8 @@ def _codes(health: Health) -> dict[str, str]:
 
 
 def test_chi_square_constants_are_scipys() -> None:
-    assert CHI2_2_MEDIAN == pytest.approx(chi2.ppf(0.5, 2), rel=1e-12)
-    assert CHI2_2_Q99 == pytest.approx(chi2.ppf(0.99, 2), rel=1e-12)
+    assert math.isclose(CHI2_2_MEDIAN, chi2.ppf(0.5, 2), rel_tol=1e-12)
+    assert math.isclose(CHI2_2_Q99, chi2.ppf(0.99, 2), rel_tol=1e-12)
 
 
 def test_a_consistent_run_is_ok() -> None:
