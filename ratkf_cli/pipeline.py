@@ -352,8 +352,8 @@ class _Run:
         cam = base @ self.extrinsic
         covariance = self.pose_cov if self.pose_cov is not None else lookup.covariance
         if covariance is None:  # a /tf frame pair carries no covariance
-            assert isinstance(self.poses, TfChainPoses)  # a pose topic's have the default
-            self._default_pose_noise(self.config.pose_topic or "/tf", "tf2_msgs/msg/TFMessage")
+            topic = self.summary.topics.pose_topic if self.summary.topics else "/tf"
+            self._default_pose_noise(topic, "tf2_msgs/msg/TFMessage")
             covariance = self.default_pose_cov
         pose = CameraPose(
             stamp_ns=stamp,
