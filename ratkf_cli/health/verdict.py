@@ -25,7 +25,7 @@ documented threshold (README, "Can I trust this run?"):
   them, over all landmarks. Above 1 %: warn; above 10 %: bad.
 - ``low_parallax``: landmarks whose depth σ is still above half their depth after their
   last update. Above 50 % of the updated landmarks: warn.
-- ``short_tracks``: median track length under 3 images: warn.
+- ``short_tracks``: median track length under 3 images: warn (judged from 10 images).
 - ``images_skipped``: images not used (pose gaps, no CameraInfo, no mount, …) over all
   images. Above 5 %: warn; above 50 %: bad.
 - ``little_data``: fewer than 200 updates: too few to judge the noise model (warn).
@@ -66,6 +66,8 @@ NIS_TAIL_WARN, NIS_TAIL_BAD = 0.05, 0.20
 DIVERGED_WARN, DIVERGED_BAD = 0.01, 0.10
 LOW_PARALLAX_WARN = 0.5
 SHORT_TRACK_IMAGES = 3.0
+#: tracks are not judged short in a log of fewer images (the log is what is short)
+SHORT_TRACK_MIN_IMAGES = 10
 IMAGES_SKIPPED_WARN, IMAGES_SKIPPED_BAD = 0.05, 0.50
 MIN_UPDATES = 200
 MIN_LANDMARKS = 20
@@ -325,7 +327,11 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                     "standing still, or tracks too short): depths are not observed",
                 )
             )
-    if math.isfinite(run.track_length_median) and run.track_length_median < SHORT_TRACK_IMAGES:
+    if (
+        run.images_processed >= SHORT_TRACK_MIN_IMAGES
+        and math.isfinite(run.track_length_median)
+        and run.track_length_median < SHORT_TRACK_IMAGES
+    ):
         found.append(
             Finding(
                 "short_tracks",

@@ -179,7 +179,7 @@ def _r_histogram(plt: Any, data: ReportData, colours: dict[str, Any]) -> Any:
     ax.set_yscale("log")
     ax.set_xlabel("applied correction coefficient r (1 = plain EKF step)")
     ax.set_ylabel("updates")
-    ax.set_title("Rational correction r")
+    ax.set_title("Correction coefficient r of the applied updates")
     ax.legend(fontsize=8)
     return fig
 

@@ -81,6 +81,8 @@ def test_each_finding_names_its_threshold_and_flag(
 def test_run_level_findings() -> None:
     short = dataclasses.replace(RUN, track_length_median=2.0)
     assert _codes(judge(GOOD, short)) == {"short_tracks": "warn"}
+    tiny_log = dataclasses.replace(short, images_total=5, images_processed=5)
+    assert _codes(judge(GOOD, tiny_log)) == {}  # the log is short, not the tracks
     skipped = dataclasses.replace(
         RUN, images_processed=90, image_skips={"pose_gap": 8, "before_camera_info": 2}
     )
