@@ -192,8 +192,8 @@ class MethodFacts:
 
 _MOUNT_POSE_PIXEL_TIME = (
     "a wrong camera mount (--extrinsics or /tf_static), pose noise too small "
-    "(--pose-sigma), pixel noise too small (--pixel-sigma), or a time offset between the "
-    "camera and pose stamps"
+    "(--pose-sigma), pixel noise too small (--pixel-sigma), a time offset between the "
+    "camera and pose stamps, or --init-depth far from the scene depth"
 )
 
 #: image skip reasons and what addresses them
