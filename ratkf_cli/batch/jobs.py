@@ -73,6 +73,8 @@ class JobResult:
         skipped_messages: input messages skipped per reason.
         warnings: the run's warnings.
         options_sha256: canonical digest of the job's options and ratkf version.
+        health: health verdict per method (``verdict`` and ``findings``, as ``ratkf run
+            --json`` gives them); empty for a job that did not run.
         error: the one-line error for a failed job, else ``None``.
         traceback: the traceback of an unexpected exception (a bug), else ``None``.
     """
@@ -89,6 +91,7 @@ class JobResult:
     skipped_messages: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     options_sha256: str | None = None
+    health: dict[str, dict[str, object]] = field(default_factory=dict)
     error: str | None = None
     traceback: str | None = None
 
@@ -310,6 +313,7 @@ def run_job(job: BatchJob) -> JobResult:
         methods=json.loads(json.dumps(methods)),
         skipped_messages=dict(sorted(summary.skipped.items())),
         warnings=list(summary.warnings),
+        health={m: s.health.to_dict() for m, s in summary.methods.items()},
     )
 
 

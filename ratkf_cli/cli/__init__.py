@@ -46,6 +46,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("ratkf_cli.cli.info", "info"),
     "layout": ("ratkf_cli.cli.layout", "layout"),
     "paper": ("ratkf_cli.cli.paper", "paper"),
+    "report": ("ratkf_cli.cli.report", "report"),
     "run": ("ratkf_cli.cli.run", "run"),
     "simulate": ("ratkf_cli.cli.simulate", "simulate"),
 }

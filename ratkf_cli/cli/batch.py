@@ -23,7 +23,13 @@ from ratkf_cli.batch.freshness import NO_OUTPUT
 from ratkf_cli.batch.manifest import Manifest, read_manifest
 from ratkf_cli.batch.security import plain_tcp_warning, tls_files
 from ratkf_cli.cli.options import load_config_file
-from ratkf_cli.cli.run import JOB_OPTION_NAMES, build_run_config
+from ratkf_cli.cli.run import (
+    FAIL_ON_EXIT_CODE,
+    JOB_OPTION_NAMES,
+    build_run_config,
+    fail_on_option,
+    health_reached,
+)
 from ratkf_cli.cli.run import run as run_command
 from ratkf_cli.cli.table import format_table
 from ratkf_cli.config import RunConfig
@@ -120,6 +126,7 @@ A manifest (fleet.toml) gives inputs their own `ratkf run` options:
     is_flag=True,
     help="Print one JSON line per job as it finishes, then the batch summary (summary.json).",
 )
+@fail_on_option
 @click.option(
     "--config",
     type=click.Path(dir_okay=False),
@@ -141,6 +148,7 @@ def batch(
     check_content: bool,
     quiet: bool,
     as_json: bool,
+    fail_on: str | None,
     **options: Any,
 ) -> None:
     """Run ratkf on every INPUT (files, bag directories or glob patterns).
@@ -149,8 +157,9 @@ def batch(
     told apart by their parent directory). An input whose output is up to date (made by
     this ratkf version, with the same options, from the same input) is skipped and keeps
     its result in OUTDIR/summary.json; any other is rerun, and the summary says why. A bad
-    log is reported and the others go on; the exit status is 1 if any input failed.
-    Every option of `ratkf run` applies to every input, under those of --manifest.
+    log is reported and the others go on; the exit status is 1 if any input failed, else 3
+    if a method's health verdict reached --fail-on. Every option of `ratkf run` applies to
+    every input, under those of --manifest.
     """
     if not inputs and manifest is None:
         raise ConfigError("batch needs at least one INPUT or --manifest")
@@ -190,6 +199,10 @@ def batch(
     if summary.failed:
         click.echo(f"Error: {summary.failed} of {len(summary.results)} inputs failed", err=True)
         ctx.exit(1)
+    verdicts = [str(h["verdict"]) for r in summary.results for h in r.health.values()]
+    if health_reached(verdicts, fail_on):
+        click.echo(f"Error: a health verdict reached --fail-on {fail_on}", err=True)
+        ctx.exit(FAIL_ON_EXIT_CODE)
 
 
 def _template(options: dict[str, Any], force: bool, check_content: bool) -> RunConfig:
@@ -260,7 +273,7 @@ def _status(result: JobResult) -> str:
 def batch_text(summary: BatchSummary) -> str:
     """The end-of-batch table: one row per input, then errors and why jobs were rerun."""
     methods = sorted({m for r in summary.results for m in r.landmarks})
-    verdicts = sorted({m for r in summary.results for m, d in r.methods.items() if "health" in d})
+    verdicts = sorted({m for r in summary.results for m in r.health})
     header = ["input", "status", "s", "images"]
     for m in methods:
         header += [f"{m} lm", f"{m} div"] + ([f"{m} health"] if m in verdicts else [])
@@ -270,12 +283,17 @@ def batch_text(summary: BatchSummary) -> str:
         for m in methods:
             row += [r.landmarks.get(m, ""), r.diverged.get(m, "")]
             if m in verdicts:
-                row.append(r.methods.get(m, {}).get("health", ""))
+                row.append(r.health.get(m, {}).get("verdict", ""))
         rows.append(row)
     lines = [format_table(header, rows)]
     for r in summary.results:
         if r.status != "skipped" and r.reason not in (None, NO_OUTPUT):
             lines.append(f"{r.input}: rerun: {r.reason}")
+    for r in summary.results:
+        for m, health in sorted(r.health.items()):
+            findings = health.get("findings", [])
+            for f in findings if isinstance(findings, list) else []:
+                lines.append(f"{r.input}: {m} {f['level']} {f['code']}: {f['message']}")
     for r in summary.results:
         if r.error:
             lines.append(r.error if r.error.startswith(r.input) else f"{r.input}: {r.error}")

@@ -34,6 +34,7 @@ from ratkf_cli import __version__
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.health.verdict import Health
 from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import cdr, messages, tf_message
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
@@ -168,6 +169,8 @@ class FrameOutput:
             :class:`~ratkf_cli.sync.tf_output.OutputTfPlanner`; empty: no ``/tf`` message),
             or ``None`` for ``world_frame → camera_frame`` at ``pose`` (a writer used on
             its own, with no input tf tree in the output).
+        health: the health verdict per method, given with the last image of a run (its
+            ``/diagnostics`` then carry the verdicts); empty before.
     """
 
     stamp_ns: int
@@ -179,6 +182,7 @@ class FrameOutput:
     methods: Sequence[MethodFrame]
     skipped: Mapping[str, int] = field(default_factory=dict)
     tf: Sequence[StaticTransform] | None = None
+    health: Mapping[str, Health] = field(default_factory=dict)
 
 
 class OutputWriter:
@@ -645,7 +649,9 @@ class OutputWriter:
             (
                 DIAGNOSTICS_TOPIC,
                 _DIAGNOSTICS,
-                cdr.diagnostics_array_cdr(stamp, frame.image_topic, status_entries, frame.skipped),
+                cdr.diagnostics_array_cdr(
+                    stamp, frame.image_topic, status_entries, frame.skipped, frame.health or None
+                ),
             )
         )
         return pending
