@@ -5,7 +5,8 @@
 - rosbags' AnyReader for a ROS 1 ``.bag``, a rosbag2 directory (sqlite3 or MCAP
   storage, one or several files), a bare ``.db3`` and a bare ros2-profile CDR ``.mcap``;
 - the ``mcap`` reader for any other bare MCAP: profile ``ros1`` (``ros1msg``), protobuf
-  and JSON (Foxglove schemas), or channels of mixed encodings.
+  and JSON (Foxglove schemas), or channels of mixed encodings;
+- :class:`~ratkf_cli.logio.tum_folder.TumFolderBackend` for a TUM RGB-D folder (``rgb.txt``).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from ratkf_cli.logio.records import (
 )
 from ratkf_cli.logio.rosbag2_storage import missing_metadata_hint, recoverable_mcaps
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
+from ratkf_cli.logio.tum_folder import TumFolderBackend, is_tum_folder
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
 
@@ -227,8 +229,9 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
 
     Args:
         path: a ROS 1 ``.bag`` (uncompressed, bz2 or lz4 chunks), a rosbag2 directory
-            (sqlite3 or MCAP storage), a bare ``.db3``, or a bare ``.mcap`` (ros2msg/CDR,
-            ros1msg, protobuf or JSON schemas).
+            (sqlite3 or MCAP storage), a bare ``.db3``, a bare ``.mcap`` (ros2msg/CDR,
+            ros1msg, protobuf or JSON schemas), or a TUM RGB-D folder (``rgb.txt``; see
+            :mod:`ratkf_cli.logio.tum_folder`).
         on_corrupt: ``stop``: a damaged file raises :class:`LogReadError` (at open or when
             the damage is reached); ``skip``: a bare MCAP file, or the MCAP storage
             files of a rosbag2 directory (found without ``metadata.yaml`` too; several
@@ -246,6 +249,8 @@ def open_log(path: str | Path, on_corrupt: str = "stop") -> Log:
     if on_corrupt not in ON_CORRUPT:
         raise ValueError(f"on_corrupt must be one of {ON_CORRUPT}, got {on_corrupt!r}")
     p = Path(path)
+    if is_tum_folder(p):  # a folder of files: read whole or not at all, whatever on_corrupt
+        return Log(TumFolderBackend(p))
     if p.is_dir() and on_corrupt == "skip":
         files = recoverable_mcaps(p)
         if files:
