@@ -51,12 +51,16 @@ from ratkf_cli.output.writer import (
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_chain import TfChainPoses
 from ratkf_cli.sync.tf_tree import StaticTfTree
-from ratkf_cli.tracking.klt import FeatureTracker, TrackFrame
+from ratkf_cli.tracking import Tracker, TrackFrame, choose_tracker, make_tracker
 
-__all__ = ["MethodSummary", "ProgressCallback", "RunSummary", "run"]
+__all__ = ["MethodSummary", "ProgressCallback", "RunSummary", "TracksCallback", "run"]
 
 #: ``progress(done_ns, total_ns)``: log time covered so far and the log's duration, ns.
 ProgressCallback = Callable[[int, int], None]
+
+#: ``on_tracks(pose, tracks)``: the camera pose and the tracks of each processed image, in
+#: image order (the sightings every method was given), e.g. to score them offline.
+TracksCallback = Callable[[CameraPose, TrackFrame], None]
 
 #: Images waiting for a later pose; older ones are dropped as ``after_pose_range``.
 MAX_PENDING_IMAGES = 256
@@ -116,6 +120,8 @@ class RunSummary:
     warnings: list[str] = field(default_factory=list)
     methods: dict[str, MethodSummary] = field(default_factory=dict)
     elapsed_s: float = 0.0
+    tracker: str = ""
+    tracker_reason: str = ""
 
     def skip(self, reason: str, detail: str) -> None:
         """Count one skipped message (or input record); the first of each reason keeps
@@ -137,6 +143,8 @@ class RunSummary:
             "skipped": dict(sorted(self.skipped.items())),
             "first_skip": dict(sorted(self.first_skip.items())),
             "warnings": list(self.warnings),
+            "tracker": self.tracker,
+            "tracker_reason": self.tracker_reason,
             "methods": [m.to_dict() for m in self.methods.values()],
             "elapsed_s": self.elapsed_s,
         }
@@ -151,7 +159,7 @@ class _Run:
         self.writer = writer
         self.summary = summary
         self.camera: CameraModel | None = None
-        self.tracker: FeatureTracker | None = None
+        self.tracker: Tracker | None = None
         self.tf = StaticTfTree()
         max_gap_ns = int(config.max_pose_gap_s * 1e9)
         self.poses: PoseBuffer | TfChainPoses = (
@@ -175,6 +183,7 @@ class _Run:
         self.decoding = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-decoder")
         self.tracking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-tracker")
         self.in_flight: deque[_InFlight] = deque()
+        self.on_tracks: TracksCallback | None = None
         for m in config.methods:
             summary.methods[m] = MethodSummary(m)
 
@@ -195,7 +204,6 @@ class _Run:
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
-        self.tracker = FeatureTracker(self.camera, self.config.tracker)
         self.drain(final=False)
 
     def on_tf_static(self, raw: RawMessage) -> None:
@@ -256,7 +264,6 @@ class _Run:
         if self.camera is None and self.intrinsics is not None:
             # --intrinsics: the camera frame is the image's own frame
             self.camera = dataclasses.replace(self.intrinsics, frame_id=adapters.frame_id(msg))
-            self.tracker = FeatureTracker(self.camera, self.config.tracker)
         self.pending.append(_PendingImage(raw.topic, stamp, msg))
         while len(self.pending) > MAX_PENDING_IMAGES:
             old = self.pending.popleft()
@@ -294,12 +301,30 @@ class _Run:
         latest = self.poses.latest_ns
         if self.camera is None and not final:
             return  # CameraInfo often follows its first image: wait for it (bounded queue)
+        if self.tracker is None and self.camera is not None and not self._make_tracker(final):
+            return  # auto: the frame rate is known from two images
         while self.pending:
             image = self.pending[0]
             if not final and (latest is None or image.stamp_ns > latest):
                 return
             self.pending.popleft()
             self.process_image(image)
+
+    def _make_tracker(self, final: bool) -> bool:
+        """Make the tracker of ``--tracker`` (``auto``: from the interval between the
+        first two pending images; wait for them unless ``final``); whether it is made."""
+        assert self.camera is not None
+        params = self.config.tracker
+        interval = None
+        if params.kind == "auto":
+            stamps = sorted({image.stamp_ns for image in self.pending})
+            if len(stamps) < 2 and not final:
+                return False
+            interval = (stamps[1] - stamps[0]) * 1e-9 if len(stamps) >= 2 else None
+        kind, reason = choose_tracker(params.kind, interval)
+        self.tracker = make_tracker(self.camera, dataclasses.replace(params, kind=kind))
+        self.summary.tracker, self.summary.tracker_reason = kind, reason
+        return True
 
     def process_image(self, image: _PendingImage) -> None:
         msg, stamp = image.msg, image.stamp_ns
@@ -333,7 +358,7 @@ class _Run:
             pivot_w=base.translation.copy(),
         )
         gray = self.decoding.submit(_decode_gray, self.camera, msg)
-        tracks = self.tracking.submit(_track, self.tracker, gray)
+        tracks = self.tracking.submit(_track, self.tracker, gray, pose)
         self.in_flight.append(_InFlight(image.topic, where, pose, self.camera, tracks))
         while len(self.in_flight) > TRACK_AHEAD:
             self.estimate(self.in_flight.popleft())
@@ -347,6 +372,8 @@ class _Run:
             self.summary.skip(err.reason, f"{image.where}: {err}")
             return
         pose, camera, image_topic = image.pose, image.camera, image.topic
+        if self.on_tracks is not None:
+            self.on_tracks(pose, tracks)
         K = camera.K
         self.summary.images_processed += 1
         map_due = self.summary.images_processed % self.config.map_every == 0
@@ -484,13 +511,14 @@ def _decode_gray(camera: CameraModel, msg: Any) -> NDArray[np.uint8]:
     return gray
 
 
-def _track(tracker: FeatureTracker, gray: Future[NDArray[np.uint8]]) -> TrackFrame:
-    """Track one decoded image (runs on the tracking thread, images in order).
+def _track(tracker: Tracker, gray: Future[NDArray[np.uint8]], pose: CameraPose) -> TrackFrame:
+    """Track one decoded image (runs on the tracking thread, images in order); the pose
+    gates descriptor matches.
 
     Raises:
         adapters.MessageError: the image's decoding failed (the tracker is not touched).
     """
-    return tracker.track(gray.result())
+    return tracker.track(gray.result(), pose)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -513,12 +541,17 @@ class _PendingImage:
     msg: Any
 
 
-def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSummary:
+def run(
+    config: RunConfig,
+    progress: ProgressCallback | None = None,
+    on_tracks: TracksCallback | None = None,
+) -> RunSummary:
     """Run the whole job: read ``config.input_path``, write ``config.output_path``.
 
     Args:
         config: the run configuration.
         progress: called after each message with the log time covered and the total, ns.
+        on_tracks: called with the pose and tracks of each processed image, in order.
 
     Returns:
         The run summary (counts per method, skipped messages per reason).
@@ -556,6 +589,7 @@ def run(config: RunConfig, progress: ProgressCallback | None = None) -> RunSumma
         with OutputWriter(config.output_path, metadata=metadata, force=config.force) as writer:
             state = _Run(config, log, writer, summary)
             state.intrinsics = intrinsics
+            state.on_tracks = on_tracks
             try:
                 handlers = {
                     topics.image_topic: state.on_image,

@@ -15,7 +15,7 @@ from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, pars
 from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
-from ratkf_cli.tracking.klt import TrackerParams
+from ratkf_cli.tracking.klt import TRACKER_KINDS, TrackerParams
 
 __all__ = ["JOB_OPTION_NAMES", "build_run_config", "run", "summary_text"]
 
@@ -114,6 +114,16 @@ Examples:
     default=300,
     show_default=True,
     help="Tracked features kept at most.",
+)
+@click.option(
+    "--tracker",
+    type=click.Choice(TRACKER_KINDS),
+    default="auto",
+    show_default=True,
+    help="Feature tracker: klt (optical flow, small motion between images), orb or sift "
+    "(descriptor tracks matched with a ratio test inside the epipolar gate of the two poses "
+    "and their covariance; a landmark seen again within 3 images keeps its track), or auto: "
+    "klt at 5 Hz and above, orb below (the run summary says what it chose).",
 )
 @click.option(
     "--map-every",
@@ -221,6 +231,7 @@ JOB_OPTION_NAMES = (
     "intrinsics",
     "extrinsics",
     "max_features",
+    "tracker",
     "map_every",
     "max_pose_gap",
     "on_corrupt",
@@ -246,6 +257,7 @@ def build_run_config(
     extrinsics: str | None,
     max_features: int,
     map_every: int,
+    tracker: str = "auto",
     max_pose_gap: float,
     no_copy_input: bool,
     on_corrupt: str = "stop",
@@ -261,7 +273,7 @@ def build_run_config(
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
         ),
-        tracker=TrackerParams(max_features=max_features),
+        tracker=TrackerParams(max_features=max_features, kind=tracker),
         camera_topic=camera_topic,
         pose_topic=pose_topic,
         extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
@@ -288,6 +300,8 @@ def summary_text(summary: RunSummary) -> str:
         f"images {summary.images_processed}/{summary.images_total} processed, "
         f"{summary.messages_copied} messages copied, {summary.elapsed_s:.1f} s"
     )
+    if summary.tracker:
+        lines.append(f"tracker {summary.tracker_reason or summary.tracker}")
     lines.append(
         f"input records copied: {summary.metadata_copied} metadata, "
         f"{summary.attachments_copied} attachments"

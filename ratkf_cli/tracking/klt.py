@@ -10,8 +10,12 @@ from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.geometry.camera import CameraModel
+from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["FeatureTracker", "TrackFrame", "TrackerParams"]
+__all__ = ["TRACKER_KINDS", "FeatureTracker", "TrackFrame", "TrackerParams"]
+
+#: ``--tracker`` choices: KLT, descriptor tracks (ORB, SIFT), or chosen by the frame rate.
+TRACKER_KINDS = ("auto", "klt", "orb", "sift")
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,6 +33,16 @@ class TrackerParams:
         quality_level: ``goodFeaturesToTrack`` quality relative to the best corner.
         border_px: tracks closer than this to the image border are dropped, pixels.
         tail_length: raw pixels kept per track for the overlay tails.
+        kind: ``klt``, ``orb``, ``sift`` or ``auto`` (``--tracker``; see
+            :func:`ratkf_cli.tracking.choose_tracker`).
+        ratio_test: descriptor tracks: a match is kept when its descriptor distance is
+            below this fraction of the second best allowed keypoint's (Lowe's ratio).
+        max_gap_images: descriptor tracks: images a track may go unseen and still be
+            matched again (the same landmark); then it is lost.
+        gate_chi2: descriptor tracks: epipolar gate on the squared point-to-line distance
+            over its variance (one degree of freedom; 9 = 3 sigma).
+        keypoint_sigma_px: descriptor tracks: pixel noise of a base-scale keypoint, px
+            (scaled with the keypoint size).
     """
 
     max_features: int = 300
@@ -41,8 +55,26 @@ class TrackerParams:
     quality_level: float = 0.01
     border_px: int = 4
     tail_length: int = 10
+    kind: str = "auto"
+    ratio_test: float = 0.9
+    max_gap_images: int = 5
+    gate_chi2: float = 9.0
+    keypoint_sigma_px: float = 1.5
 
     def __post_init__(self) -> None:
+        if self.kind not in TRACKER_KINDS:
+            raise ConfigError(
+                f"--tracker must be one of {', '.join(TRACKER_KINDS)}, got {self.kind!r}"
+            )
+        if not 0 < self.ratio_test <= 1:
+            raise ConfigError(f"ratio test must be in (0, 1], got {self.ratio_test!r}")
+        if self.max_gap_images < 0:
+            raise ConfigError(f"max gap must be >= 0 images, got {self.max_gap_images!r}")
+        if not (self.gate_chi2 > 0 and self.keypoint_sigma_px > 0):
+            raise ConfigError(
+                f"epipolar gate {self.gate_chi2!r} and keypoint sigma "
+                f"{self.keypoint_sigma_px!r} must be > 0"
+            )
         if self.max_features < 1:
             raise ConfigError(f"--max-features must be at least 1, got {self.max_features!r}")
         if self.grid_cols < 1 or self.grid_rows < 1:
@@ -102,11 +134,12 @@ class FeatureTracker:
         self._tails = np.full((0, p.tail_length, 2), np.nan, dtype=np.float32)
         self._next_id = 0
 
-    def track(self, gray: NDArray[np.uint8]) -> TrackFrame:
+    def track(self, gray: NDArray[np.uint8], pose: CameraPose | None = None) -> TrackFrame:
         """Track the current tracks into ``gray`` and add new ones where the grid is sparse.
 
         Args:
             gray: ``(H, W)`` uint8 image of the camera's size.
+            pose: the camera pose (not used by KLT; the descriptor tracker's gate).
 
         Returns:
             The tracks of this image, new ones flagged.
