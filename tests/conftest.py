@@ -12,6 +12,15 @@ from mcap.writer import IndexType, Writer
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_logs" / "corridor.mcap"
 EXTERNAL = ROOT.parent / "shared" / "external_logs"
+#: the real TUM RGB-D frames (``../shared/external_datasets``; a worktree looks one level up)
+TUM_FOLDER = next(
+    (
+        base / "shared" / "external_datasets" / "tum_fr3_long_office_household_1hz"
+        for base in (ROOT.parent, ROOT.parent.parent)
+        if (base / "shared" / "external_datasets").is_dir()
+    ),
+    ROOT.parent / "shared" / "external_datasets" / "tum_fr3_long_office_household_1hz",
+)
 
 
 @pytest.fixture(scope="session")
@@ -20,6 +29,14 @@ def external_logs() -> Path:
     if not EXTERNAL.is_dir():
         pytest.skip(f"external logs folder {EXTERNAL} is absent")
     return EXTERNAL
+
+
+@pytest.fixture(scope="session")
+def tum_folder() -> Path:
+    """The real TUM RGB-D sequence (16 frames at 1 Hz, mocap poses; skips when absent)."""
+    if not (TUM_FOLDER / "rgb.txt").is_file():
+        pytest.skip(f"TUM RGB-D folder {TUM_FOLDER} is absent")
+    return TUM_FOLDER
 
 
 @pytest.fixture(scope="session")

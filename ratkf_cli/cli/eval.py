@@ -61,9 +61,9 @@ Errors are in cm and % of the true depth in the first camera; gross = over
 @click.option(
     "--truth-max-dt",
     type=click.FloatRange(min=0),
-    default=0.005,
-    show_default=True,
-    help="Largest gap (s) between a landmark's first image and its depth image.",
+    default=None,
+    help="Largest gap (s) between a landmark's first image and its depth image. "
+    "[default: 0.005; 0.02 for a TUM folder, TUM's association tolerance]",
 )
 @click.option(
     "--depth-interpolation",
@@ -101,7 +101,7 @@ def eval_command(
     methods: tuple[str, ...],
     min_sightings: int,
     truth_depth_topic: str | None,
-    truth_max_dt: float,
+    truth_max_dt: float | None,
     depth_interpolation: str,
     match_radius: float,
     plot_dir: Path | None,

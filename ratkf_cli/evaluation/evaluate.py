@@ -30,6 +30,7 @@ from ratkf_cli.evaluation.truth import (
     points_truth,
     scene_truth,
 )
+from ratkf_cli.evaluation.tum_truth import is_tum_folder, tum_depth_truth
 
 __all__ = [
     "EVAL_SCHEMA",
@@ -45,6 +46,10 @@ EVAL_SCHEMA = "ratkf-eval"
 EVAL_SCHEMA_VERSION = 1
 _SIM_SCHEMA = "ratkf-simulate-truth"
 
+#: Largest gap between a first sighting and its depth image (``--truth-max-dt``), s; a
+#: TUM folder has its own (:data:`ratkf_cli.evaluation.tum_truth.TUM_MAX_DT_S`).
+DEPTH_MAX_DT_S = 0.005
+
 
 @dataclass(frozen=True, slots=True)
 class EvalConfig:
@@ -58,7 +63,8 @@ class EvalConfig:
         min_sightings: landmarks seen fewer times are not scored.
         plot_dir: write the PNGs there (needs matplotlib), or ``None``.
         truth_depth_topic: the depth topic when the truth log has several.
-        depth_max_dt_s: largest gap between a first stamp and its depth image, s.
+        depth_max_dt_s: largest gap between a first stamp and its depth image, s;
+            ``None``: :data:`DEPTH_MAX_DT_S`, 20 ms for a TUM folder.
         depth_interpolation: ``nearest`` or ``bilinear``.
         match_radius_m: points truth: largest distance from the first ray, m.
         gross_error_threshold: relative error of a gross error.
@@ -73,7 +79,7 @@ class EvalConfig:
     min_sightings: int = 6
     plot_dir: Path | None = None
     truth_depth_topic: str | None = None
-    depth_max_dt_s: float = 0.005
+    depth_max_dt_s: float | None = None
     depth_interpolation: str = "nearest"
     match_radius_m: float = 0.05
     gross_error_threshold: float = GROSS_ERROR_THRESHOLD
@@ -85,7 +91,8 @@ class EvalConfig:
             raise ConfigError(f"--truth-pose must be true or run, got {self.truth_pose!r}")
         if self.min_sightings < 1:
             raise ConfigError(f"--min-sightings must be at least 1, got {self.min_sightings!r}")
-        if not (math.isfinite(self.depth_max_dt_s) and self.depth_max_dt_s >= 0):
+        dt = self.depth_max_dt_s
+        if dt is not None and not (math.isfinite(dt) and dt >= 0):
             raise ConfigError(f"--truth-max-dt must be >= 0 s, got {self.depth_max_dt_s!r}")
         if self.depth_interpolation not in ("nearest", "bilinear"):
             raise ConfigError(
@@ -232,6 +239,15 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
     camera_topic = run.config.get("camera_topic") if isinstance(run.config, dict) else None
     if kind == "scene":
         return scene_truth(config.truth_path, s, run.camera_track, config.truth_pose)
+    if kind == "depth" and is_tum_folder(config.truth_path):
+        return tum_depth_truth(
+            config.truth_path,
+            s,
+            run,
+            max_dt_s=config.depth_max_dt_s,
+            depth_topic=config.truth_depth_topic,
+            interpolation=config.depth_interpolation,
+        )
     if kind == "depth":
         return depth_truth(
             config.truth_path,
@@ -239,7 +255,7 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
             run.camera_track,
             depth_topic=config.truth_depth_topic,
             camera_topic=camera_topic,
-            max_dt_ns=int(round(config.depth_max_dt_s * 1e9)),
+            max_dt_ns=int(round(_or(config.depth_max_dt_s, DEPTH_MAX_DT_S) * 1e9)),
             interpolation=config.depth_interpolation,
         )
     camera = run.camera_model
@@ -309,3 +325,7 @@ def evaluate(config: EvalConfig) -> EvalReport:
 def report_json(report: EvalReport) -> str:
     """The report as indented JSON text."""
     return json.dumps(report.to_dict(), indent=2, allow_nan=False)
+
+
+def _or(value: float | None, default: float) -> float:
+    return default if value is None else value

@@ -300,6 +300,7 @@ def depth_truth(
     camera_topic: str | None = None,
     max_dt_ns: int = 5_000_000,
     interpolation: str = "nearest",
+    camera: CameraModel | None = None,
 ) -> TruthPoints:
     """Truth from a depth image topic of a log, streamed once.
 
@@ -314,6 +315,8 @@ def depth_truth(
             nearest depth image within it is used).
         interpolation: ``nearest`` (default: never mixes depths across an edge) or
             ``bilinear``.
+        camera: the camera model when the log has no CameraInfo for the camera (a TUM
+            folder whose name names no calibration); the log's CameraInfo wins.
 
     Raises:
         TruthSourceError: no or several depth topics, no CameraInfo, unsupported encoding,
@@ -363,11 +366,13 @@ def depth_truth(
                 and "depth" not in t.topic.lower()
             ]
             colour_info = _nearest_info(_colour_topic(path, colours, camera_topic), infos)
-            if colour_info is None:
+            if colour_info is None and camera is None:
                 raise TruthSourceError(f"{path}: no CameraInfo topic for the camera")
             depth_info = _nearest_info(depth_topic, infos) or colour_info
             state = _DepthState(s, track, max_dt_ns, interpolation)
-            wanted = list(dict.fromkeys([colour_info, depth_info, depth_topic]))
+            if colour_info is None:
+                state.colour = camera
+            wanted = [t for t in dict.fromkeys([colour_info, depth_info, depth_topic]) if t]
             for raw in log.messages(wanted):
                 if raw.topic == depth_topic:
                     msg = log.decode(raw)
@@ -392,7 +397,11 @@ def depth_truth(
             "stamp of the run: is it the run's log?"
         )
     pts, depth, reason = state.finish()
-    registered = "own CameraInfo " + depth_info if depth_info != colour_info else "registered"
+    registered = (
+        "own CameraInfo " + depth_info
+        if depth_info is not None and depth_info != colour_info
+        else "registered"
+    )
     detail = (
         f"depth truth {depth_topic} ({state.encoding or '?'}, {registered}, {interpolation} "
         f"pixel, max dt {max_dt_ns / 1e6:g} ms), placed with the run's camera pose"
