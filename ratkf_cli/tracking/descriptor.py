@@ -35,6 +35,11 @@ DESCRIPTORS = {
 }
 
 
+#: Keypoints detected per image, per track kept (``--max-features``): the candidates of the
+#: matches and of the new tracks.
+KEYPOINTS_PER_TRACK = 6
+
+
 class DescriptorTracker:
     """ORB or SIFT tracks gated by the camera poses; one instance per camera stream.
 
@@ -50,7 +55,7 @@ class DescriptorTracker:
         if p.kind not in DESCRIPTORS:
             raise ValueError(f"DescriptorTracker needs kind orb or sift, got {p.kind!r}")
         self._norm, self._max_distance, self._base_size = DESCRIPTORS[p.kind]
-        n_detect = max(1000, 4 * p.max_features)
+        n_detect = max(1000, KEYPOINTS_PER_TRACK * p.max_features)
         self._detector = (
             cv2.ORB_create(nfeatures=n_detect, scaleFactor=1.25, nlevels=4, edgeThreshold=15)
             if p.kind == "orb"
@@ -173,23 +178,30 @@ class DescriptorTracker:
             (self._last, self._und, self._sigma),
             (self._first, self._first_und, self._first_sigma),
         )
-        if pose is not None:
-            for frames, px, px_sigma in sightings:
-                for frame in np.unique(frames):
-                    before = self._poses.get(int(frame))
-                    if before is None:
-                        continue
-                    rows = np.nonzero(frames == frame)[0]
-                    allowed[rows] &= epipolar_gate(
-                        before,
-                        pose,
-                        self.camera.K,
-                        px[rows],
-                        und,
-                        px_sigma[rows],
-                        sigma,
-                        p.gate_chi2,
-                    )
+        frames = sorted(
+            f for f in set(self._last.tolist()) | set(self._first.tolist()) if f in self._poses
+        )
+        known = np.zeros(self._frame + 1, dtype=bool)
+        index = np.zeros(self._frame + 1, dtype=np.intp)
+        known[frames] = True
+        index[frames] = np.arange(len(frames))
+        poses = [self._poses[f] for f in frames]
+        if pose is not None and frames:
+            for n, (seen_in, px, px_sigma) in enumerate(sightings):
+                # the first sighting is a second line only where it is not the latest
+                use = known[seen_in] & ((self._first != self._last) if n else True)
+                rows = np.nonzero(use)[0]
+                allowed[rows] &= epipolar_gate(
+                    poses,
+                    index[seen_in[rows]],
+                    pose,
+                    self.camera.K,
+                    px[rows],
+                    und,
+                    px_sigma[rows],
+                    sigma,
+                    p.gate_chi2,
+                )
         # the two closest allowed keypoints of each track: Lowe's ratio among them
         knn = self._matcher.knnMatch(self._desc, desc, k=2, mask=allowed.view(np.uint8))
         tracks_l, kps_l, d1_l = [], [], []
@@ -208,15 +220,17 @@ class DescriptorTracker:
         d1 = np.asarray(d1_l)
         # a match on the epipolar lines but behind a camera is no match
         front = np.ones(tracks.shape[0], dtype=bool)
-        if pose is not None:
-            for frames, px, _ in sightings:
-                for frame in np.unique(frames[tracks]):
-                    before = self._poses.get(int(frame))
-                    sel = frames[tracks] == frame
-                    if before is not None:
-                        front[sel] &= in_front(
-                            before, pose, self.camera.K, px[tracks[sel]], und[kps[sel]]
-                        )
+        if pose is not None and frames:
+            for seen_in, px, _ in sightings:
+                sel = known[seen_in[tracks]]
+                front[sel] &= in_front(
+                    poses,
+                    index[seen_in[tracks[sel]]],
+                    pose,
+                    self.camera.K,
+                    px[tracks[sel]],
+                    und[kps[sel]],
+                )
         tracks, kps, d1 = tracks[front], kps[front], d1[front]
         # a keypoint claimed by several tracks goes to the closest descriptor
         order = np.lexsort((d1, kps))

@@ -59,7 +59,7 @@ class TrackerParams:
     ratio_test: float = 0.9
     max_gap_images: int = 5
     gate_chi2: float = 9.0
-    keypoint_sigma_px: float = 1.5
+    keypoint_sigma_px: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in TRACKER_KINDS:

@@ -26,6 +26,7 @@ from ratkf_cli.tracking.epipolar import epipolar_gate, in_front, relative_covari
 F_PX, W, H = 300.0, 320, 240
 K = np.array([[F_PX, 0, W / 2], [0, F_PX, H / 2], [0, 0, 1.0]])
 CAMERA = CameraModel(W, H, K, np.zeros(5))
+ZERO = np.zeros(50, dtype=np.intp)  # every track seen from the first pose
 
 
 def _pose(center: np.ndarray, rotvec: np.ndarray | None = None, cov: np.ndarray | None = None):
@@ -53,13 +54,13 @@ def test_gate_allows_true_pairs_and_rejects_points_off_the_line(scene) -> None:
     a, b, X = scene
     xa, xb = _project(a, X), _project(b, X)
     sig = np.full(len(X), 1.0)
-    allowed = epipolar_gate(a, b, K, xa, xb, sig, sig, 9.0)
+    allowed = epipolar_gate([a], ZERO, b, K, xa, xb, sig, sig, 9.0)
     assert allowed.shape == (50, 50)
     assert np.diagonal(allowed).all()
     # 10 px perpendicular to the translation's image direction: off every line
     off = xb + np.array([0.0, 10.0])
-    assert not np.diagonal(epipolar_gate(a, b, K, xa, off, sig, sig, 9.0)).any()
-    assert in_front(a, b, K, xa, xb).all()
+    assert not np.diagonal(epipolar_gate([a], ZERO, b, K, xa, off, sig, sig, 9.0)).any()
+    assert in_front([a], ZERO, b, K, xa, xb).all()
 
 
 def test_a_pair_behind_a_camera_is_no_match() -> None:
@@ -69,19 +70,19 @@ def test_a_pair_behind_a_camera_is_no_match() -> None:
     xa = _project(a, X)
     Xc = X - b.center_w
     xb = (Xc @ K.T)[:, :2] / (Xc @ K.T)[:, 2:3]
-    assert epipolar_gate(a, b, K, xa, xb, np.ones(1), np.ones(1), 9.0)[0, 0]
-    assert not in_front(a, b, K, xa, xb)[0]
+    assert epipolar_gate([a], ZERO[:1], b, K, xa, xb, np.ones(1), np.ones(1), 9.0)[0, 0]
+    assert not in_front([a], ZERO[:1], b, K, xa, xb)[0]
 
 
 def test_pose_covariance_widens_the_gate(scene) -> None:
     a, b, X = scene
     xa, xb = _project(a, X), _project(b, X) + np.array([0.0, 8.0])
     sig = np.full(len(X), 1.0)
-    assert not np.diagonal(epipolar_gate(a, b, K, xa, xb, sig, sig, 9.0)).any()
+    assert not np.diagonal(epipolar_gate([a], ZERO, b, K, xa, xb, sig, sig, 9.0)).any()
     rot = np.radians(1.0) ** 2  # 1 degree: about 5 px at 300 px focal length
     cov = np.diag([1e-4] * 3 + [rot] * 3)
     b_cov = CameraPose(0, b.rotation_wc, b.center_w, cov, b.pivot_w)
-    assert np.diagonal(epipolar_gate(a, b_cov, K, xa, xb, sig, sig, 9.0)).mean() > 0.8
+    assert np.diagonal(epipolar_gate([a], ZERO, b_cov, K, xa, xb, sig, sig, 9.0)).mean() > 0.8
 
 
 def test_relative_covariance_is_the_growth_or_the_sum() -> None:
@@ -97,8 +98,8 @@ def test_without_baseline_the_rotated_point_is_gated(scene) -> None:
     b = _pose(np.zeros(3), np.array([0.0, 0.1, 0.0]))  # pure rotation
     xa, xb = _project(a, X), _project(b, X)
     sig = np.full(len(X), 1.0)
-    assert np.diagonal(epipolar_gate(a, b, K, xa, xb, sig, sig, 9.0)).all()
-    assert not np.diagonal(epipolar_gate(a, b, K, xa, xb + 6.0, sig, sig, 9.0)).any()
+    assert np.diagonal(epipolar_gate([a], ZERO, b, K, xa, xb, sig, sig, 9.0)).all()
+    assert not np.diagonal(epipolar_gate([a], ZERO, b, K, xa, xb + 6.0, sig, sig, 9.0)).any()
 
 
 def _texture(seed: int = 0) -> np.ndarray:
@@ -185,3 +186,20 @@ def test_cli_rejects_an_unknown_tracker(sample_log: Path, tmp_path: Path) -> Non
     result = CliRunner().invoke(main, args)
     assert result.exit_code != 0 and "brisk" in result.output
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_tracks_seen_from_different_poses_gate_as_one_call(scene) -> None:
+    a, b, X = scene
+    a2 = _pose(np.array([-0.2, 0.0, 0.0]), np.array([0.0, 0.03, 0.0]), np.eye(6) * 1e-5)
+    b_cov = CameraPose(0, b.rotation_wc, b.center_w, np.eye(6) * 4e-5, b.pivot_w)
+    which = np.arange(50) % 2
+    xa = np.where((which == 0)[:, None], _project(a, X), _project(a2, X))
+    xb = _project(b, X) + np.array([0.0, 3.0])
+    sig = np.full(50, 1.0)
+    both = epipolar_gate([a, a2], which, b_cov, K, xa, xb, sig, sig, 9.0)
+    for g, pose in enumerate((a, a2)):
+        rows = which == g
+        alone = epipolar_gate(
+            [pose], ZERO[: rows.sum()], b_cov, K, xa[rows], xb, sig[rows], sig, 9.0
+        )
+        assert np.array_equal(both[rows], alone)
