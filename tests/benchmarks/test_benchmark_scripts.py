@@ -94,3 +94,20 @@ def test_ratios_are_medians_of_the_same_rounds() -> None:
     # timed apart (pf): no common rounds, the best rates' ratio
     apart = bench.Timing(rate=2e6, core=nan, per_update_s=[5e-7], apart=True)
     assert apart.times_faster_than(ref) == pytest.approx(200.0)
+
+
+def test_trackers_script_prints_the_cost_ratio_to_klt() -> None:
+    out = _run("benchmarks/trackers.py", "--repeats", "1")
+    assert "klt" in out and "\norb " in out and "x klt" in out
+
+
+def test_tum_sequence_script_prints_the_figures() -> None:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import tum_sequence as bench
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    if not (bench.DEFAULT / "rgb.txt").is_file():
+        pytest.skip(f"TUM RGB-D folder {bench.DEFAULT} is absent")
+    out = _run("benchmarks/tum_sequence.py", "--tracker", "klt")
+    assert "seen in 4+ images" in out and "rational" in out and "ekf" in out
