@@ -21,6 +21,7 @@ Examples:
   ratkf convert robot.bag robot.mcap
   ratkf convert bag_dir cut.mcap --topic /camera/image_raw --topic /odom --start 10 --end 40
   ratkf convert damaged.mcap recovered.mcap --on-corrupt skip
+  ratkf convert rgbd_dataset_freiburg1_desk desk.mcap    # a TUM RGB-D folder
 """
 )
 @click.argument("log", type=click.Path(path_type=Path))

@@ -27,6 +27,7 @@ Examples:
   ratkf run bag_dir -o out.mcap --method ekf --method rational --init-depth 10
   ratkf run log.mcap -o out.mcap --camera-topic /cam0/image_raw --pose-topic /odom \\
       --extrinsics "0.1 0 0.2 -0.5 0.5 -0.5 0.5" --json
+  ratkf run rgbd_dataset_freiburg3_long_office_household -o out.mcap --tracker orb
 """
 )
 @click.argument("log", type=click.Path(path_type=Path))
@@ -175,7 +176,8 @@ def run(
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
 
     LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
-    ROS 1 .bag with camera images, CameraInfo and a pose source.
+    ROS 1 .bag with camera images, CameraInfo and a pose source, or a TUM RGB-D folder
+    (rgb.txt, rgb/, groundtruth.txt).
     """
     config = build_run_config(log, output, force=force, **options)
     eval_config = None
