@@ -203,3 +203,12 @@ def test_tracks_seen_from_different_poses_gate_as_one_call(scene) -> None:
             [pose], ZERO[: rows.sum()], b_cov, K, xa[rows], xb, sig[rows], sig, 9.0
         )
         assert np.array_equal(both[rows], alone)
+
+
+def test_without_poses_tracks_match_by_descriptor_alone() -> None:
+    tracker = DescriptorTracker(CAMERA, TrackerParams(kind="orb"))
+    frames = _frames(shift_px=12, n=3)
+    first = tracker.track(frames[0][0])
+    second = tracker.track(frames[1][0])
+    kept = np.intersect1d(first.ids, second.ids[~second.is_new])
+    assert kept.size > 0.5 * len(first)
