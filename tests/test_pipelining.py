@@ -55,9 +55,9 @@ def test_images_are_tracked_on_the_tracking_thread(
     threads: set[str] = set()
     track = FeatureTracker.track
 
-    def spy(self: FeatureTracker, gray: object) -> TrackFrame:
+    def spy(self: FeatureTracker, gray: object, pose: object = None) -> TrackFrame:
         threads.add(threading.current_thread().name)
-        return track(self, gray)  # type: ignore[arg-type]
+        return track(self, gray, pose)  # type: ignore[arg-type]
 
     decoders: set[str] = set()
     decode = adapters.gray_from_image
@@ -81,11 +81,11 @@ def test_a_tracking_failure_stops_the_run_and_leaves_no_output(
     calls = []
     track = FeatureTracker.track
 
-    def failing(self: FeatureTracker, gray: object) -> TrackFrame:
+    def failing(self: FeatureTracker, gray: object, pose: object = None) -> TrackFrame:
         calls.append(1)
         if len(calls) == 5:
             raise RuntimeError("tracker bug")
-        return track(self, gray)  # type: ignore[arg-type]
+        return track(self, gray, pose)  # type: ignore[arg-type]
 
     monkeypatch.setattr(FeatureTracker, "track", failing)
     with pytest.raises(RuntimeError, match="tracker bug"):
