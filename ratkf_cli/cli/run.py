@@ -17,7 +17,7 @@ from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.health.verdict import LEVELS
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
-from ratkf_cli.tracking.klt import TrackerParams
+from ratkf_cli.tracking.klt import TRACKER_KINDS, TrackerParams
 
 __all__ = [
     "FAIL_ON_EXIT_CODE",
@@ -57,6 +57,7 @@ Examples:
   ratkf run log.mcap -o out.mcap --camera-topic /cam0/image_raw --pose-topic /odom \\
       --extrinsics "0.1 0 0.2 -0.5 0.5 -0.5 0.5" --json
   ratkf run sample_logs/corridor.mcap -o out.mcap --layout out.layout.json
+  ratkf run rgbd_dataset_freiburg3_long_office_household -o out.mcap --tracker orb
 """
 )
 @click.argument("log", type=click.Path(path_type=Path))
@@ -149,6 +150,16 @@ Examples:
     help="Tracked features kept at most.",
 )
 @click.option(
+    "--tracker",
+    type=click.Choice(TRACKER_KINDS),
+    default="auto",
+    show_default=True,
+    help="Feature tracker: klt (optical flow, small motion between images), orb or sift "
+    "(descriptor tracks matched with a ratio test inside the epipolar gate of the two poses "
+    "and their covariance; a landmark seen again within 3 images keeps its track), or auto: "
+    "klt at 5 Hz and above, orb below (the run summary says what it chose).",
+)
+@click.option(
     "--map-every",
     type=click.IntRange(min=1),
     default=10,
@@ -209,7 +220,8 @@ def run(
     """Track features in LOG, estimate their 3-D positions, write an MCAP.
 
     LOG is a rosbag2 directory (MCAP or sqlite3 storage), a bare .mcap, a .db3 or a
-    ROS 1 .bag with camera images, CameraInfo and a pose source.
+    ROS 1 .bag with camera images, CameraInfo and a pose source, or a TUM RGB-D folder
+    (rgb.txt, rgb/, groundtruth.txt).
 
     The summary gives each method a health verdict (ok, warn, bad) computed from the run
     itself, with one line per finding naming the likely cause and the flag to change
@@ -283,6 +295,7 @@ JOB_OPTION_NAMES = (
     "intrinsics",
     "extrinsics",
     "max_features",
+    "tracker",
     "map_every",
     "max_pose_gap",
     "on_corrupt",
@@ -308,6 +321,7 @@ def build_run_config(
     extrinsics: str | None,
     max_features: int,
     map_every: int,
+    tracker: str = "auto",
     max_pose_gap: float,
     no_copy_input: bool,
     on_corrupt: str = "stop",
@@ -323,7 +337,7 @@ def build_run_config(
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
         ),
-        tracker=TrackerParams(max_features=max_features),
+        tracker=TrackerParams(max_features=max_features, kind=tracker),
         camera_topic=camera_topic,
         pose_topic=pose_topic,
         extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
@@ -351,6 +365,8 @@ def summary_text(summary: RunSummary) -> str:
         f"images {summary.images_processed}/{summary.images_total} processed, "
         f"{summary.messages_copied} messages copied, {summary.elapsed_s:.1f} s"
     )
+    if summary.tracker:
+        lines.append(f"tracker {summary.tracker_reason or summary.tracker}")
     lines.append(
         f"input records copied: {summary.metadata_copied} metadata, "
         f"{summary.attachments_copied} attachments"
