@@ -166,7 +166,10 @@ def test_run_convert_and_eval_depth_truth(sim_folder: tuple[Path, Path]) -> None
     runner = CliRunner()
     direct = folder.parent / "direct.mcap"
     args = ["run", str(folder), "-o", str(direct), "--intrinsics", str(yaml), "--json"]
-    result = runner.invoke(main, [*args, "--tracker", "klt", "--init-depth", "10"])
+    # the simulated ground truth is exact: say so, instead of the default pose noise that a
+    # covariance-free source gets (README, "Pose noise of sources without covariance")
+    exact = ["--pose-sigma", "0.001 0.02"]
+    result = runner.invoke(main, [*args, "--tracker", "klt", "--init-depth", "10", *exact])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
     assert summary["images_processed"] == summary["images_total"] > 20
@@ -178,7 +181,7 @@ def test_run_convert_and_eval_depth_truth(sim_folder: tuple[Path, Path]) -> None
     assert topics["/camera/depth/image"] == topics["/camera/rgb/image_color"] > 20
     again = folder.parent / "again.mcap"
     args = ["run", str(converted), "-o", str(again), "--intrinsics", str(yaml), "--quiet"]
-    result = runner.invoke(main, [*args, "--tracker", "klt", "--init-depth", "10"])
+    result = runner.invoke(main, [*args, "--tracker", "klt", "--init-depth", "10", *exact])
     assert result.exit_code == 0, result.output
     a = read_run_output(direct).methods["rational"].final_map
     b = read_run_output(again).methods["rational"].final_map
