@@ -79,7 +79,7 @@ def pixel_variance(
     drift = float(params.tracker_drift_px)
     if drift == 0.0:
         return None
-    var = np.multiply(age, drift, out=out, dtype=np.float64)
+    var: NDArray[np.float64] = np.multiply(age, drift, out=out, dtype=np.float64)
     np.square(var, out=var)
     var += float(params.pixel_sigma_px) ** 2
     return var

@@ -128,7 +128,8 @@ class Solution:
     @property
     def converged(self) -> NDArray[np.bool_]:
         """``(M,)`` ``reason == REASON_CONVERGED``."""
-        return self.reason == REASON_CONVERGED
+        converged: NDArray[np.bool_] = self.reason == REASON_CONVERGED
+        return converged
 
 
 def _levenberg_marquardt(
@@ -190,10 +191,13 @@ def _determined(
     a1 = axis / np.linalg.norm(axis, axis=1)[:, None]
     depth1 = np.einsum("mi,mi->m", a1, X - s.c[:, f].T)
     var1 = np.einsum("mi,mij,mj->m", a1, C, a1)
-    finite = np.isfinite(C).all(axis=(1, 2))
+    finite: NDArray[np.bool_] = np.isfinite(C).all(axis=(1, 2))  # type: ignore[assignment]
     with np.errstate(invalid="ignore"):
         positive = np.linalg.eigvalsh(np.where(finite[:, None, None], C, 0.0)).min(axis=1) > 0
-        return finite & positive & (np.sqrt(np.maximum(var1, 0.0)) <= max_rel * depth1)
+        ok: NDArray[np.bool_] = (
+            finite & positive & (np.sqrt(np.maximum(var1, 0.0)) <= max_rel * depth1)
+        )
+        return ok
 
 
 def solve_landmarks(

@@ -316,7 +316,8 @@ def _dlt_one(s: Gathered) -> NDArray[np.float64]:
     Ninv, _ = inv3(N)
     with np.errstate(invalid="ignore", over="ignore"):
         Y = np.einsum("mij,mj->mi", Ninv, sums[6:9].T)
-    return s.c[:, s.starts].T + Y
+    X: NDArray[np.float64] = s.c[:, s.starts].T + Y
+    return X
 
 
 def gather(

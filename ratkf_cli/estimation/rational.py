@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -60,7 +62,15 @@ def rational_coefficients(
     """
     if out is not None and work is not None:
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            return rational_coefficients_into(z, numer, denom, step_numer, step_denom, out, work)
+            return rational_coefficients_into(
+                cast("NDArray[np.float64]", z),
+                cast("NDArray[np.float64]", numer),
+                cast("NDArray[np.float64]", denom),
+                cast("NDArray[np.float64]", step_numer),
+                cast("NDArray[np.float64]", step_denom),
+                out,
+                work,
+            )
     z_a = np.asarray(z, dtype=np.float64)
     d = np.asarray(denom, dtype=np.float64)
     dd = np.asarray(step_denom, dtype=np.float64)

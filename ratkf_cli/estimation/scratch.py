@@ -108,7 +108,7 @@ class Rows:
         """An unused row (a contiguous ``(m,)`` view); its content is undefined."""
         if self._free:
             return self._free.pop()
-        row = self._arr[self._i]
+        row: NDArray[Any] = self._arr[self._i]
         self._i += 1
         return row
 
