@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
-from ratkf_cli.estimation.noise import pixel_variance, shared_ray_state
-from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.bank_storage import LandmarkStorage
+from ratkf_cli.estimation.kernel import UPPER
+from ratkf_cli.estimation.observation import CheckedPose, check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import (
     FLAG_CORRECTED,
@@ -21,18 +20,9 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
-from ratkf_cli.estimation.scratch import scratch
-from ratkf_cli.estimation.update import (
-    _FULL,
-    _UPPER,
-    ComponentStep,
-    StepResult,
-    batch_update,
-    batch_update_components,
-)
 from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["METHODS", "LandmarkFilterBank", "make_filter"]
+__all__ = ["METHODS", "LandmarkFilterBank"]
 
 #: Methods of this module (all methods: :data:`ratkf_cli.estimation.METHODS`).
 METHODS: tuple[str, ...] = ("ekf", "rational")
@@ -41,19 +31,6 @@ _INITIAL_CAPACITY = 256
 #: The direct id → row table is kept while the largest id is below this many times the
 #: number of landmarks (plus the initial capacity): at most 8 bytes × that per landmark.
 _DENSE_FACTOR = 8
-
-
-def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:
-    """Create an empty filter bank for ``method`` (one of :data:`METHODS`).
-
-    Raises:
-        ConfigError: for an unknown method (the message lists the known ones).
-    """
-    if method not in METHODS:
-        raise ConfigError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-    if not isinstance(params, FilterParams):
-        raise ConfigError(f"params must be a FilterParams, got {type(params).__name__!r}")
-    return LandmarkFilterBank(method, params)
 
 
 def _as_ids(ids: NDArray[np.uint64]) -> NDArray[np.uint64]:
@@ -77,7 +54,7 @@ def _first_occurrences(ids: NDArray[np.uint64]) -> tuple[NDArray[np.intp], bool]
     return np.sort(first), False
 
 
-class LandmarkFilterBank:
+class LandmarkFilterBank(LandmarkStorage):
     """Independent 3-D point filters, one per track id, updated in vectorised batches.
 
     Each landmark is a Cartesian world point with a 3×3 covariance, initialised undelayed
@@ -102,7 +79,6 @@ class LandmarkFilterBank:
             raise ConfigError(f"unknown method {method!r} (known: {', '.join(self.METHODS)})")
         self.method = method
         self.params = params
-        self._rational = method == "rational"
         self._n = 0
         self._diverged_total = 0
         self._sorted_ids = np.empty(0, dtype=np.uint64)
@@ -112,80 +88,10 @@ class LandmarkFilterBank:
         # Dropped for good when the ids become sparse (see _index_dense).
         self._row_of_id: NDArray[np.intp] | None = np.full(_INITIAL_CAPACITY, -1, np.intp)
         # (pose, check_pose(pose)) while initialize runs (see _pose_arrays)
-        self._checked_pose: tuple[CameraPose, Any] | None = None
+        self._checked_pose: tuple[CameraPose, CheckedPose] | None = None
         self._allocate(_INITIAL_CAPACITY)
 
     # -- storage ---------------------------------------------------------------------
-
-    def _allocate(self, capacity: int) -> None:
-        """(Re)allocate every per-landmark array with ``capacity`` rows, keeping the data."""
-        n = self._n
-        first = not hasattr(self, "_ids")
-
-        def grow(old: NDArray[Any] | None, shape: tuple[int, ...], dtype: type) -> NDArray[Any]:
-            arr: NDArray[Any] = np.zeros((capacity, *shape), dtype=dtype)
-            if old is not None:
-                arr[:n] = old[:n]
-            return arr
-
-        def grow_rows(old: NDArray[Any] | None, rows: int) -> NDArray[Any]:
-            arr: NDArray[Any] = np.zeros((rows, capacity))
-            if old is not None:
-                arr[:, :n] = old[:, :n]
-            return arr
-
-        # Positions, covariances and anchors are component rows of one (rows, capacity)
-        # array, the layout of the element-wise update: a batch is gathered with one 2-D
-        # take per run of rows and scattered with 1-D puts. Rows (see _STATE_ROWS):
-        # 0-2 x, 3-8 the covariance's upper triangle (every method keeps P symmetric:
-        # :meth:`_get_P`, :meth:`_set_P`), 9-11 the anchor camera's optical axis a, 12 the
-        # anchor offset a·c (the anchor depth of X is a·X − a·c), 13-15 the anchor centre c,
-        # then the rows of a subclass. ``_x``, ``_anchor_center`` and ``_anchor_axis`` are
-        # (capacity, 3) views of the same memory.
-        self._state: NDArray[np.float64] = grow_rows(
-            None if first else self._state, self._STATE_ROWS
-        )
-        st = self._state
-        self._xc: NDArray[np.float64] = st[0:3]
-        self._Pc: NDArray[np.float64] = st[3:9]
-        self._anchor_axis_c: NDArray[np.float64] = st[9:12]
-        self._anchor_offset: NDArray[np.float64] = st[12]
-        self._anchor_center_c: NDArray[np.float64] = st[13:16]
-        self._x: NDArray[np.float64] = self._xc.T
-        self._anchor_center: NDArray[np.float64] = self._anchor_center_c.T
-        self._anchor_axis: NDArray[np.float64] = self._anchor_axis_c.T
-        self._ids: NDArray[np.uint64] = grow(None if first else self._ids, (), np.uint64)
-        self._status: NDArray[np.uint8] = grow(None if first else self._status, (), np.uint8)
-        self._sightings: NDArray[np.uint32] = grow(
-            None if first else self._sightings, (), np.uint32
-        )
-        self._updates: NDArray[np.uint32] = grow(None if first else self._updates, (), np.uint32)
-        self._first_stamp_ns: NDArray[np.int64] = grow(
-            None if first else self._first_stamp_ns, (), np.int64
-        )
-        self._first_uv: NDArray[np.float32] = grow(
-            None if first else self._first_uv, (2,), np.float32
-        )
-        self._last_r: NDArray[np.float64] = grow(None if first else self._last_r, (), np.float64)
-        self._nis: NDArray[np.float64] = grow(None if first else self._nis, (), np.float64)
-
-    def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
-        """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""
-        # C-contiguous, like the (M, 3, 3) stacks the methods' matmuls were written for
-        upper = self._Pc.take(rows, axis=1)
-        return np.ascontiguousarray(upper[_FULL].T).reshape(-1, 3, 3)
-
-    def _set_P(self, rows: NDArray[np.intp], P: NDArray[np.float64]) -> None:
-        """Store ``(M, 3, 3)`` symmetric covariances (their upper triangle) into ``rows``."""
-        self._Pc[:, rows] = np.asarray(P, dtype=np.float64).reshape(-1, 9)[:, _UPPER].T
-
-    def _reserve(self, extra: int) -> None:
-        need = self._n + extra
-        capacity = self._ids.shape[0]
-        if need > capacity:
-            while capacity < need:
-                capacity *= 2
-            self._allocate(capacity)
 
     def _index_dense(self, new_ids: NDArray[np.uint64], rows: NDArray[np.intp]) -> None:
         """Enter new ids into the direct table, or drop it when the ids are too sparse."""
@@ -218,172 +124,6 @@ class LandmarkFilterBank:
         pos = np.minimum(self._sorted_ids.searchsorted(ids), n - 1)
         known = self._sorted_ids[pos] == ids
         return known, self._sorted_rows[pos]
-
-    # -- method hooks (overridden by the other methods' banks) ------------------------
-
-    def _pose_arrays(
-        self, pose: CameraPose
-    ) -> tuple[
-        NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64]
-    ]:
-        """:func:`check_pose` of ``pose``; the result of :meth:`initialize`'s own check."""
-        checked = self._checked_pose
-        if checked is not None and checked[0] is pose:
-            return checked[1]
-        return check_pose(pose)
-
-    def _initial_state(
-        self, z: NDArray[np.float64], K: NDArray[np.float64], pose: CameraPose
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """State and covariance of new landmarks (:func:`initial_ray_state`, read-only).
-
-        Shared with the other banks given the same image and parameters
-        (:func:`~ratkf_cli.estimation.noise.shared_ray_state`).
-        """
-        R, t, cov, pivot = self._pose_arrays(pose)
-        x0, P0, _ = shared_ray_state(z, K, R, t, cov, pivot, self.params)
-        return x0, P0
-
-    def _on_created(
-        self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-    ) -> None:
-        """Fill a method's own per-landmark storage for new ``rows`` (nothing here)."""
-
-    def _step(
-        self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-    ) -> StepResult:
-        """One vectorised update of the landmarks in ``rows`` (state as stored)."""
-        # np.take gathers are several times faster than fancy indexing on 2-D/3-D arrays.
-        return batch_update(
-            self._x.take(rows, axis=0),
-            self._get_P(rows),
-            z,
-            K,
-            pose,
-            self.params,
-            rational=self._rational,
-            n_updates=self._updates.take(rows),
-            anchor_center_w=self._anchor_center.take(rows, axis=0),
-            anchor_axis_w=self._anchor_axis.take(rows, axis=0),
-            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
-        )
-
-    def _step_store(
-        self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-        sightings: NDArray[np.uint32] | None = None,
-        n_updates: NDArray[np.uint32] | None = None,
-    ) -> StepResult | ComponentStep:
-        """Update the landmarks in ``rows`` and store their new state.
-
-        A subclass that overrides :meth:`_step` gets its result stored here; the Cartesian
-        methods of this class, and subclasses with their own :meth:`_update_rows`, take the
-        component fast path (:meth:`_step_components`).
-        ``sightings`` and ``n_updates`` (``(M,)``, optional) are the already gathered
-        ``_sightings[rows]`` and ``_updates[rows]``.
-        """
-        cls = type(self)
-        if (
-            cls._step is LandmarkFilterBank._step
-            or cls._update_rows is not LandmarkFilterBank._update_rows
-        ):
-            return self._step_components(rows, z, K, pose, sightings, n_updates)
-        res = self._step(rows, z, K, pose)
-        self._x[rows] = res.positions_xyz
-        self._set_P(rows, res.covariances)
-        return res
-
-    def _gather_noise(
-        self,
-        rows: NDArray[np.intp],
-        var_out: NDArray[np.float64],
-        sightings: NDArray[np.uint32] | None,
-        n_updates: NDArray[np.uint32] | None,
-    ) -> tuple[NDArray[np.float64] | None, NDArray[np.uint32] | None]:
-        """Per-landmark pixel variance (into ``var_out``, or ``None``) and updates so far."""
-        var_px = None
-        if float(self.params.tracker_drift_px) != 0.0:
-            if sightings is None:
-                sightings = self._sightings.take(rows)
-            np.subtract(sightings, 1, out=var_out)  # images since the first sighting
-            var_px = pixel_variance(self.params, var_out, out=var_out)
-        if self.params.gate_nis is None:
-            n_updates = None
-        elif n_updates is None:
-            n_updates = self._updates.take(rows)
-        return var_px, n_updates
-
-    def _step_components(
-        self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-        sightings: NDArray[np.uint32] | None = None,
-        n_updates: NDArray[np.uint32] | None = None,
-    ) -> ComponentStep:
-        """:meth:`_step` and the store on component rows: 1-D takes, one update, 1-D puts."""
-        M = rows.shape[0]
-        g = scratch("bank-gather", 16, M)
-        # x, P, anchor axis and offset: state rows 0-12
-        self._state[0:13].take(rows, axis=1, out=g[0:13], mode="clip")
-        g[13:15] = z.T
-        var_px, n_updates = self._gather_noise(rows, g[15], sightings, n_updates)
-        out = scratch("bank-store", 9, M)
-        res = self._update_rows(g, K, pose, n_updates, var_px, out)
-        self._scatter_components(rows, out)
-        return res
-
-    def _update_rows(
-        self,
-        g: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-        n_updates: NDArray[np.uint32],
-        var_px: NDArray[np.float64] | None,
-        out: NDArray[np.float64],
-    ) -> ComponentStep:
-        """The update kernel on gathered rows (``g``: ``(16, M)``: x 0-2, P 3-8, anchor axis
-        9-11, anchor offset 12, pixels 13-14), new state into ``out`` (``(9, M)``)."""
-        return batch_update_components(
-            g[0:3],
-            g[3:9],
-            g[13:15],
-            K,
-            pose,
-            self.params,
-            rational=self._rational,
-            n_updates=n_updates,
-            anchor_axis_c=g[9:12],
-            anchor_offset=g[12],
-            pixel_var_px2=var_px,
-            x_out=out[0:3],
-            P_out=out[3:9],
-        )
-
-    def _scatter_components(self, rows: NDArray[np.intp], out: NDArray[np.float64]) -> None:
-        """Store ``out`` (``(9, M)``: 3 state rows, 6 upper-triangle rows) into ``rows``."""
-        for k in range(3):
-            self._xc[k][rows] = out[k]
-        for k in range(6):
-            self._Pc[k][rows] = out[3 + k]
-
-    def _positions_covariances(
-        self, rows: NDArray[np.intp]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """World positions ``(M, 3)`` and their covariances ``(M, 3, 3)`` of ``rows``."""
-        return self._x.take(rows, axis=0), self._get_P(rows)
 
     # -- public API ------------------------------------------------------------------
 
@@ -462,7 +202,7 @@ class LandmarkFilterBank:
         rows = np.arange(n, n + k)
         self._ids[new] = new_ids
         self._xc[:, new] = x0.T
-        self._Pc[:, new] = P0.reshape(k, 9)[:, _UPPER].T
+        self._Pc[:, new] = P0.reshape(k, 9)[:, UPPER].T
         self._status[new] = STATUS_TRACKED
         self._sightings[new] = 1
         self._updates[new] = 0

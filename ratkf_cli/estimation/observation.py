@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = [
+    "CheckedPose",
     "check_intrinsics",
     "check_pose",
     "jacobian_from_projection",
@@ -29,11 +30,13 @@ def check_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     return K_a
 
 
-def check_pose(
-    pose: CameraPose,
-) -> tuple[
+#: ``(R (3, 3), t (3,), Σ (6, 6) or None, pivot (3,))``, float64: a checked pose.
+CheckedPose = tuple[
     NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64]
-]:
+]
+
+
+def check_pose(pose: CameraPose) -> CheckedPose:
     """Validate a pose; return ``(R (3,3), t (3,), Σ (6,6) or None, pivot (3,))`` as float64."""
     R = np.asarray(pose.rotation_wc, dtype=np.float64)
     t = np.asarray(pose.center_w, dtype=np.float64).reshape(-1)

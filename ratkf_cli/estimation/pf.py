@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank
+from ratkf_cli.estimation.kernel import StepResult
 from ratkf_cli.estimation.noise import pixel_variance
 from ratkf_cli.estimation.observation import (
     check_intrinsics,
@@ -33,7 +34,6 @@ from ratkf_cli.estimation.observation import (
 )
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import FLAG_GATED, FLAG_NEGATIVE_DEPTH
-from ratkf_cli.estimation.update import StepResult
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["PfFilterBank"]
@@ -84,17 +84,24 @@ class PfFilterBank(LandmarkFilterBank):
         self._particles[rows] = self._x[rows][:, None, :] + np.einsum("mkl,mpl->mpk", L, e)
         self._logw[rows] = 0.0
 
-    def _step(
+    def _step_store(
         self,
         rows: NDArray[np.intp],
         z: NDArray[np.float64],
         K: NDArray[np.float64],
         pose: CameraPose,
+        sightings: NDArray[np.uint32] | None = None,
+        n_updates: NDArray[np.uint32] | None = None,
     ) -> StepResult:
+        """Weight, resample and store the particles of ``rows`` (they are this bank's own
+        rows, so it gathers them itself rather than through a kernel block)."""
         Kc = check_intrinsics(K)
         R, t, cov, pivot = check_pose(pose)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-            return self._pf_update(rows, np.asarray(z, dtype=np.float64), Kc, R, t, cov, pivot)
+            res = self._pf_update(rows, np.asarray(z, dtype=np.float64), Kc, R, t, cov, pivot)
+        self._x[rows] = res.positions_xyz
+        self._set_P(rows, res.covariances)
+        return res
 
     def _pf_update(
         self,

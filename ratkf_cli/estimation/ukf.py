@@ -25,8 +25,8 @@ intermediate values are discarded), so no NaN reaches the result.
 ``Rz`` is the pixel noise plus the pose covariance through the projection Jacobian at the
 mean (as for the other methods).
 
-**Layout.** The kernel works on component rows, like the other methods
-(:func:`ukf_batch_update_components`; the bank gathers and scatters 1-D rows): the sigma
+**Layout.** The kernel (:class:`UkfKernel`) works on the component rows of a
+:class:`~ratkf_cli.estimation.kernel.LandmarkBlock`, like the other methods: the sigma
 points' ``(N1, N2, D)`` are a ``(3, 7, m)`` block, computed as ``K Rᵀ (x − t) ± c K Rᵀ L_j``
 (the projection is linear before the division), their pixels ``(2, 7, m)``, ``L``
 ``(3, 3, m)``, ``Pxy`` and the gain ``(3, 2, m)``. Products by constant matrices are
@@ -39,31 +39,20 @@ noise, as in the other methods).
 from __future__ import annotations
 
 import functools
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank
-from ratkf_cli.estimation.noise import pixel_variance
-from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.ekf_steps import gate
+from ratkf_cli.estimation.kernel import UPPER, Camera, ComponentStep, Kernel, LandmarkBlock
 from ratkf_cli.estimation.params import FilterParams
-from ratkf_cli.estimation.records import (
-    FLAG_CHEIRALITY_GUARD,
-    FLAG_GATED,
-    FLAG_NEGATIVE_DEPTH,
-)
-from ratkf_cli.estimation.scratch import chunks, scratch
-from ratkf_cli.estimation.update import (
-    _UPPER,
-    ComponentStep,
-    StepResult,
-    component_rows,
-    upper_rows,
-)
-from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.estimation.records import FLAG_CHEIRALITY_GUARD, FLAG_GATED, FLAG_NEGATIVE_DEPTH
+from ratkf_cli.estimation.scratch import scratch
 
-__all__ = ["UkfFilterBank", "merwe_weights", "ukf_batch_update", "ukf_batch_update_components"]
+__all__ = ["UkfFilterBank", "UkfKernel", "merwe_weights"]
 
 
 def merwe_weights(
@@ -109,425 +98,273 @@ class _Blocks:
         return block.reshape(*shape, self._m) if shape else block[0]
 
 
-#: Rows of the float / bool work arrays of one chunk of :func:`_ukf_chunk`.
+#: Rows of the float / bool work arrays of one chunk of :func:`UkfKernel.update`.
 _NF = 156
 _NB = 20
 
 
-def ukf_batch_update(
-    positions_xyz: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    z_px: NDArray[np.float64],
-    K: NDArray[np.float64],
-    pose: CameraPose,
-    params: FilterParams,
-    *,
-    n_updates: NDArray[np.integer] | None = None,
-    anchor_center_w: NDArray[np.float64] | None = None,
-    anchor_axis_w: NDArray[np.float64] | None = None,
-    pixel_var_px2: NDArray[np.float64] | None = None,
-    obs_cov: NDArray[np.float64] | None = None,
-) -> StepResult:
-    """Unscented update of ``M`` Cartesian landmarks with one image.
+@dataclass(frozen=True, slots=True)
+class UkfKernel:
+    """The unscented update of Cartesian landmarks (see the module).
 
-    Same arguments and result as :func:`~ratkf_cli.estimation.update.batch_update`
-    (``r`` is 1 for an applied update, 0 otherwise); ``obs_cov`` ``(M, 2, 2)``, when given,
-    replaces ``Rz`` (the pixel and pose noise) entirely, as filterpy's ``R`` does. The
-    covariances (``(M, 3, 3)``, m²) and ``obs_cov`` (px²) are taken as symmetric (their
-    upper triangle is used). Wraps :func:`ukf_batch_update_components`.
+    Same rules and result as :class:`~ratkf_cli.estimation.update.CartesianKernel`
+    (``r`` is 1 for an applied update, 0 otherwise); the block's ``obs_cov``, when given,
+    replaces ``Rz`` (the pixel and pose noise) entirely, as filterpy's ``R`` does.
     """
-    x = np.asarray(positions_xyz, dtype=np.float64)
-    P = np.asarray(covariances, dtype=np.float64)
-    z = np.asarray(z_px, dtype=np.float64)
-    M = x.shape[0]
-    if x.shape != (M, 3) or P.shape != (M, 3, 3) or z.shape != (M, 2):
-        raise ValueError(
-            f"expected (M, 3), (M, 3, 3), (M, 2) arrays, got {x.shape!r}, {P.shape!r}, {z.shape!r}"
+
+    def update(
+        self, block: LandmarkBlock, camera: Camera, params: FilterParams, out: ComponentStep
+    ) -> None:
+        """One chunk (a :class:`~ratkf_cli.estimation.kernel.Kernel`).
+
+        Kept as one function (about 230 lines) on purpose: it is one pass of numbered
+        stages (sigma points, guard, unscented moments, gain, store, diagnostics) over
+        ~40 work blocks of one scratch array, each handed to the next stage; split, every
+        stage would take and return a dozen of them, and the order of the blocks (which
+        the bit-identical results and the cache behaviour depend on) would be spread out.
+
+        Every quantity is a block of ``(m,)`` rows: the sigma points ``(3, 7, m)``, their
+        pixels ``(2, 7, m)``, ``L`` ``(3, 3, m)``, ``Pxy`` and ``G`` ``(3, 2, m)``; the linear
+        maps by ``K Rᵀ`` are one matmul each.
+        """
+        m = block.m
+        blk = _Blocks(scratch("ukf", _NF, m))
+        bb = _Blocks(scratch("ukf-bool", _NB, m, np.bool_))
+        c, Wm, Wc = _merwe_weights_3(params.ukf_alpha, params.ukf_beta, params.ukf_kappa)
+        Wi = float(Wc[1])  # the weight of every sigma point but the centre (Wm_i = Wc_i)
+        x, P6, z = block.state, block.cov, block.z
+        xo, Po = out.state_xyz, out.state_cov
+        depth, nis = out.depth_before, out.nis
+        applied, diverged, flags = out.applied, out.diverged, out.flags
+        var_px: NDArray[np.float64] | float = (
+            float(params.pixel_sigma_px) ** 2 if block.pixel_var is None else block.pixel_var
         )
-    obs_c = None
-    if obs_cov is not None:
-        obs_c = np.ascontiguousarray(
-            np.asarray(obs_cov, dtype=np.float64).reshape(M, 4)[:, [0, 1, 3]].T
-        )
-    step = ukf_batch_update_components(
-        np.ascontiguousarray(x.T),
-        upper_rows(P),
-        np.ascontiguousarray(z.T),
-        K,
-        pose,
-        params,
-        n_updates=n_updates,
-        anchor_center_c=component_rows(anchor_center_w),
-        anchor_axis_c=component_rows(anchor_axis_w),
-        pixel_var_px2=pixel_var_px2,
-        obs_cov_c=obs_c,
-    )
-    return step.step_result()
+        R, t, cov, pivot = camera.R, camera.t, camera.cov, camera.pivot
+        obs_cov = block.obs_cov
+        KR = camera.K @ R.T
+        a = np.ascontiguousarray(R[:, 2])
+        tcol = t[:, None]
+        tmp = blk()
+        bt = bb()
 
-
-def ukf_batch_update_components(
-    xc: NDArray[np.float64],
-    Pc: NDArray[np.float64],
-    zc: NDArray[np.float64],
-    K: NDArray[np.float64],
-    pose: CameraPose,
-    params: FilterParams,
-    *,
-    n_updates: NDArray[np.integer] | None = None,
-    anchor_center_c: NDArray[np.float64] | None = None,
-    anchor_axis_c: NDArray[np.float64] | None = None,
-    anchor_offset: NDArray[np.float64] | None = None,
-    pixel_var_px2: NDArray[np.float64] | None = None,
-    obs_cov_c: NDArray[np.float64] | None = None,
-    x_out: NDArray[np.float64] | None = None,
-    P_out: NDArray[np.float64] | None = None,
-) -> ComponentStep:
-    """:func:`ukf_batch_update` on component rows (the storage layout of the filter bank).
-
-    Args:
-        xc: ``(3, M)`` prior means, world frame, metres, one row per coordinate.
-        Pc: ``(6, M)`` prior covariances, m², upper triangle ``P00 P01 P02 P11 P12 P22``.
-        zc: ``(2, M)`` undistorted observed pixels ``u``, ``v``.
-        K, pose, params, n_updates, pixel_var_px2: as :func:`ukf_batch_update`.
-        anchor_center_c: ``(3, M)`` anchor camera centres, metres (with ``anchor_axis_c``:
-            the "behind the anchor camera" test).
-        anchor_axis_c: ``(3, M)`` anchor optical axes (unit rows).
-        anchor_offset: ``(M,)`` ``a·c`` of each anchor, metres; with ``anchor_axis_c`` it
-            replaces ``anchor_center_c`` (anchor depth ``a·X − a·c``).
-        obs_cov_c: ``(3, M)`` rows ``Rz00 Rz01 Rz11``, px²: replaces the pixel and pose
-            noise (``obs_cov`` of :func:`ukf_batch_update`).
-        x_out: ``(3, M)`` array receiving the state to store (new when ``None``); may not
-            overlap the inputs.
-        P_out: ``(6, M)`` array receiving the covariance to store (same rules).
-
-    Returns:
-        A :class:`~ratkf_cli.estimation.update.ComponentStep`.
-    """
-    M = xc.shape[1]
-    if xc.shape != (3, M) or Pc.shape != (6, M) or zc.shape != (2, M):
-        raise ValueError(
-            f"expected (3, M), (6, M), (2, M) arrays, got {xc.shape!r}, {Pc.shape!r}, {zc.shape!r}"
-        )
-    Kc = check_intrinsics(K)
-    R, t, cov, pivot = check_pose(pose)
-    out = ComponentStep(
-        state_xyz=np.empty((3, M)) if x_out is None else x_out,
-        state_cov=np.empty((6, M)) if P_out is None else P_out,
-        applied=np.empty(M, dtype=bool),
-        diverged=np.empty(M, dtype=bool),
-        innovation=np.empty((M, 2)),
-        nis=np.empty(M),
-        r_dims=np.empty((M, 2)),
-        r=np.empty(M),
-        depth_before=np.empty(M),
-        depth_after=np.empty(M),
-        sigma_depth=np.empty(M),
-        flags=np.empty(M, dtype=np.uint8),
-    )
-    var_px = None if pixel_var_px2 is None else np.asarray(pixel_var_px2, dtype=np.float64)
-    upd = None if n_updates is None else np.asarray(n_updates)
-    weights = _merwe_weights_3(params.ukf_alpha, params.ukf_beta, params.ukf_kappa)
-    # Non-finite intermediate values (landmarks not in front of the camera, overflow) are
-    # detected and masked (the prior state is kept): no warnings.
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for s in chunks(M):
-            _ukf_chunk(
-                s,
-                xc,
-                Pc,
-                zc,
-                Kc,
-                R,
-                t,
-                cov,
-                pivot,
-                params,
-                weights,
-                upd,
-                anchor_center_c,
-                anchor_axis_c,
-                anchor_offset,
-                var_px,
-                obs_cov_c,
-                out,
-            )
-    return out
-
-
-def _ukf_chunk(
-    s: slice,
-    xc: NDArray[np.float64],
-    Pc: NDArray[np.float64],
-    zc: NDArray[np.float64],
-    Kc: NDArray[np.float64],
-    R: NDArray[np.float64],
-    t: NDArray[np.float64],
-    cov: NDArray[np.float64] | None,
-    pivot: NDArray[np.float64],
-    params: FilterParams,
-    weights: tuple[float, NDArray[np.float64], NDArray[np.float64]],
-    n_updates_all: NDArray[np.integer] | None,
-    anchor_c_all: NDArray[np.float64] | None,
-    anchor_a_all: NDArray[np.float64] | None,
-    anchor_o_all: NDArray[np.float64] | None,
-    var_all: NDArray[np.float64] | None,
-    obs_all: NDArray[np.float64] | None,
-    res: ComponentStep,
-) -> None:
-    """One chunk of :func:`ukf_batch_update_components`.
-
-    Every quantity is a block of ``(m,)`` rows: the sigma points ``(3, 7, m)``, their
-    pixels ``(2, 7, m)``, ``L`` ``(3, 3, m)``, ``Pxy`` and ``G`` ``(3, 2, m)``; the linear
-    maps by ``K Rᵀ`` are one matmul each.
-    """
-    m = s.stop - s.start
-    blk = _Blocks(scratch("ukf", _NF, m))
-    bb = _Blocks(scratch("ukf-bool", _NB, m, np.bool_))
-    c, Wm, Wc = weights
-    Wi = float(Wc[1])  # the weight of every sigma point but the centre (Wm_i = Wc_i)
-    x = xc[:, s]
-    P6 = Pc[:, s]
-    z = zc[:, s]
-    xo = res.state_xyz[:, s]
-    Po = res.state_cov[:, s]
-    depth, nis = res.depth_before[s], res.nis[s]
-    applied, diverged, flags = res.applied[s], res.diverged[s], res.flags[s]
-    var_px: NDArray[np.float64] | float = (
-        float(params.pixel_sigma_px) ** 2 if var_all is None else var_all[s]
-    )
-    KR = Kc @ R.T
-    a = np.ascontiguousarray(R[:, 2])
-    tcol = t[:, None]
-    tmp = blk()
-    bt = bb()
-
-    # Products by constant matrices are element-wise products summed over a leading axis
-    # (not matmul or einsum, whose rounding may depend on m: a landmark's result must not
-    # depend on the rest of the batch).
-    d = np.subtract(x, tcol, out=blk(3))  # X − t
-    prod = blk(3, 3, 3)
-    N0 = np.add.reduce(np.multiply(KR[:, :, None], d, out=prod[0]), axis=1, out=blk(3))
-    # K3 = (0, 0, 1) (every pinhole K) makes K3 Rᵀ the optical axis a to the last bit: D
-    # is then the depth, summed in the same order
-    d_is_depth = KR[2].tolist() == a.tolist()
-    if d_is_depth:
-        np.copyto(depth, N0[2])
-    else:
-        np.add.reduce(np.multiply(a[:, None], d, out=prod[0, 0]), axis=0, out=depth)
-    ok = np.isfinite(depth, out=bb())
-    ok &= np.greater(depth, params.min_depth_m, out=bt)
-
-    # (n + λ) P = L Lᵀ, closed-form 3×3 Cholesky; pivots floored at 1e-15 · trace
-    A = np.multiply(P6, c, out=blk(6))
-    a00, a01, a02, a11, a12, a22 = A
-    fl = np.add(a00, a11, out=blk())
-    fl += a22
-    np.maximum(fl, 1e-300, out=fl)
-    fl *= 1e-15
-    L = blk(3, 3)  # L[i, j]; its columns L_j are the sigma-point offsets
-    L[0, 1:] = 0.0
-    L[1, 2] = 0.0
-    l00, l10, l20, l11, l21, l22 = L[0, 0], L[1, 0], L[2, 0], L[1, 1], L[2, 1], L[2, 2]
-    np.maximum(a00, fl, out=l00)
-    np.sqrt(l00, out=l00)
-    np.divide(A[1:3], l00, out=L[1:3, 0])  # l10, l20
-    np.multiply(l10, l10, out=l11)
-    np.subtract(a11, l11, out=l11)
-    np.maximum(l11, fl, out=l11)
-    np.sqrt(l11, out=l11)
-    np.multiply(l20, l10, out=l21)
-    np.subtract(a12, l21, out=l21)
-    l21 /= l11
-    np.multiply(l20, l20, out=l22)
-    np.subtract(a22, l22, out=l22)
-    l22 -= np.multiply(l21, l21, out=tmp)
-    np.maximum(l22, fl, out=l22)
-    np.sqrt(l22, out=l22)
-
-    # K Rᵀ L_j: the change of (N1, N2, D) along each offset (the projection is linear)
-    Q = np.add.reduce(np.multiply(KR[:, :, None, None], L, out=prod), axis=1, out=blk(3, 3))
-    # shrink the spread where a sigma point would not be in front of the camera
-    if d_is_depth:  # the D row is a·L_j
-        aL = np.abs(Q[2], out=blk(3))
-    else:
-        aL = np.add.reduce(np.multiply(a[:, None, None], L, out=prod[0]), axis=0, out=blk(3))
-        np.abs(aL, out=aL)
-    reach = np.maximum.reduce(aL, axis=0, out=blk())  # max_j |a·L_j|
-    room = np.multiply(depth, params.guard_depth_fraction, out=blk())
-    np.maximum(room, params.min_depth_m, out=room)
-    np.subtract(depth, room, out=room)  # depth − floor
-    guard = np.greater(reach, room, out=bb())
-    guard &= ok
-    shrink = blk()
-    shrink.fill(1.0)
-    any_guard = bool(guard.any())
-    if any_guard:
-        np.divide(room, reach, out=shrink, where=guard)
-        ok &= np.greater(shrink, 0.0, out=bt)
-
-    # sigma points X₀ = x, X_{1+j} = x + c L_j, X_{4+j} = x − c L_j, projected
-    NN = prod.reshape(27, m)[:21].reshape(3, 7, m)  # prod is no longer needed
-    NN[:, 0] = N0
-    np.multiply(Q, shrink, out=NN[:, 1:4])
-    np.subtract(N0[:, None], NN[:, 1:4], out=NN[:, 4:7])
-    NN[:, 1:4] += N0[:, None]
-    Y = np.divide(NN[0:2], NN[2], out=blk(2, 7))  # (2, 7, m)
-    if any_guard:  # Y_i' = Y₀ + (Y_i − Y₀) / c where the spread was shrunk
-        dYg = np.subtract(Y[:, 1:], Y[:, 0:1], out=blk(2, 6))
-        dYg /= shrink
-        dYg += Y[:, 0:1]
-        np.copyto(Y[:, 1:], dYg, where=guard)
-    rz = None
-    if obs_all is None and cov is not None:
-        # Rz = σ² I + (H B) Σ (H B)ᵀ with H the projection Jacobian at the mean
-        J = scratch("ukf-pose", 6, 2 * m).reshape(6, 2, m)  # J[k, i]: ∂h_i/∂(pose)_k
-        inv_D0 = np.divide(1.0, N0[2], out=blk())
-        H = J[0:3]  # H[j, i] = ∂h_i/∂X_j = (K_i Rᵀ − h_i K3 Rᵀ)_j / D
-        np.multiply(KR[2][:, None, None], Y[:, 0], out=H)
-        np.subtract(KR[0:2].T[:, :, None], H, out=H)
-        H *= inv_D0
-        rz = _pose_noise(blk, J, x, pivot, cov)
-        np.add(rz[0], var_px, out=rz[0])
-        np.add(rz[2], var_px, out=rz[2])
-    pr = NN  # (3, 7, m), NN is no longer needed
-    np.multiply(Y, Wm[:, None], out=pr[0:2])
-    ybar = np.add.reduce(pr[0:2], axis=1, out=blk(2))  # ȳ = Σ Wm_i Y_i
-    dY = np.subtract(Y, ybar[:, None], out=Y)
-    np.multiply(dY[0:2], dY[0], out=pr[0:2])  # uu, vu
-    np.multiply(dY[1], dY[1], out=pr[2])  # vv
-    pr *= Wc[:, None]
-    S = np.add.reduce(pr, axis=1, out=blk(3))  # Pyy: S00 S01 S11
-    # Pxy = Σ Wc_i (X_i − x)(Y_i − ȳ)ᵀ = W Σ_j L_j (dY_{1+j} − dY_{4+j})ᵀ (full spread)
-    dd = np.subtract(dY[:, 1:4], dY[:, 4:7], out=blk(2, 3))
-    Pxy = blk(3, 2)
-    t32 = blk(3, 2)
-    np.multiply(L[:, 0, None], dd[None, :, 0], out=Pxy)
-    for j in (1, 2):
-        Pxy += np.multiply(L[:, j, None], dd[None, :, j], out=t32)
-    Pxy *= Wi
-    if obs_all is not None:  # S = Pyy + Rz
-        S += obs_all[:, s]
-    elif rz is not None:
-        for k in range(3):
-            S[k] += rz[k]
-    else:
-        S[0] += var_px
-        S[2] += var_px
-    det = np.multiply(S[0], S[2], out=blk())
-    det -= np.multiply(S[1], S[1], out=tmp)
-    ok &= np.isfinite(det, out=bt)
-    ok &= np.greater(det, 0.0, out=bt)
-    not_ok = np.logical_not(ok, out=bb())
-    any_not_ok = bool(not_ok.any())
-    if any_not_ok:
-        np.copyto(det, 1.0, where=not_ok)
-    np.divide(1.0, det, out=det)
-    Si = np.multiply(S[::-1], det, out=blk(3))  # S⁻¹: i00 i01 i11 (closed form)
-    np.negative(Si[1], out=Si[1])
-    delta = np.subtract(z, ybar, out=blk(2))  # Δ = z − ȳ (0 where not defined)
-    if any_not_ok:
-        np.copyto(delta, 0.0, where=not_ok)
-    w = np.multiply(Si[0:2], delta[0], out=blk(2))  # S⁻¹ Δ
-    t2 = blk(2)
-    w += np.multiply(Si[1:3], delta[1], out=t2)
-    np.multiply(delta, w, out=t2)
-    np.add(t2[0], t2[1], out=nis)  # NIS = Δᵀ S⁻¹ Δ
-    if any_not_ok:
-        np.copyto(nis, 0.0, where=not_ok)
-    G = np.multiply(Pxy[:, 0:1], Si[0:2], out=blk(3, 2))  # K = Pxy Pyy⁻¹
-    G += np.multiply(Pxy[:, 1:2], Si[1:3], out=t32)
-
-    gated = bb()
-    gated.fill(False)
-    if params.gate_nis is not None:
-        np.less_equal(nis, params.gate_nis, out=gated)
-        np.logical_not(gated, out=gated)  # ~(nis ≤ gate): NaN is gated
-        gated &= ok
-        if n_updates_all is None:
-            if params.gate_min_updates != 0:
-                gated.fill(False)
+        # Products by constant matrices are element-wise products summed over a leading axis
+        # (not matmul or einsum, whose rounding may depend on m: a landmark's result must not
+        # depend on the rest of the batch).
+        d = np.subtract(x, tcol, out=blk(3))  # X − t
+        prod = blk(3, 3, 3)
+        N0 = np.add.reduce(np.multiply(KR[:, :, None], d, out=prod[0]), axis=1, out=blk(3))
+        # K3 = (0, 0, 1) (every pinhole K) makes K3 Rᵀ the optical axis a to the last bit: D
+        # is then the depth, summed in the same order
+        d_is_depth = KR[2].tolist() == a.tolist()
+        if d_is_depth:
+            np.copyto(depth, N0[2])
         else:
-            gated &= np.greater_equal(n_updates_all[s], params.gate_min_updates, out=bt)
-    np.logical_not(gated, out=applied)
-    applied &= ok
+            np.add.reduce(np.multiply(a[:, None], d, out=prod[0, 0]), axis=0, out=depth)
+        ok = np.isfinite(depth, out=bb())
+        ok &= np.greater(depth, params.min_depth_m, out=bt)
 
-    np.multiply(G, delta, out=t32)
-    np.add(t32[:, 0], t32[:, 1], out=xo)
-    xo += x  # x⁺ = x + K Δ
-    GS = np.multiply(G[:, 0:1], S[0:2], out=blk(3, 2))  # K S
-    GS += np.multiply(G[:, 1:2], S[1:3], out=t32)
-    # K S Kᵀ, into the blocks of Q and L (no longer needed)
-    F = np.multiply(GS[:, None, 0], G[None, :, 0], out=Q)
-    F2 = np.multiply(GS[:, None, 1], G[None, :, 1], out=L)
-    F += F2
-    np.add(F, F.transpose(1, 0, 2), out=F2)  # symmetrised: P⁺ = P − ½ (F + Fᵀ)
-    Fu = F2.reshape(9, m).take(_UPPER, axis=0, out=A)
-    Fu *= 0.5
-    np.subtract(P6, Fu, out=Po)  # P⁺ = P − K S Kᵀ
-    fin = bb(9)
-    np.isfinite(xo, out=fin[0:3])
-    np.isfinite(Po, out=fin[3:9])
-    finite = np.logical_and.reduce(fin, axis=0, out=bb())
-    all_finite = bool(finite.all())
-    store = applied if all_finite else np.logical_and(applied, finite, out=bb())
-    if not store.all():
-        np.logical_not(store, out=bt)
-        np.copyto(xo, x, where=bt)
-        np.copyto(Po, P6, where=bt)
+        # (n + λ) P = L Lᵀ, closed-form 3×3 Cholesky; pivots floored at 1e-15 · trace
+        A = np.multiply(P6, c, out=blk(6))
+        a00, a01, a02, a11, a12, a22 = A
+        fl = np.add(a00, a11, out=blk())
+        fl += a22
+        np.maximum(fl, 1e-300, out=fl)
+        fl *= 1e-15
+        L = blk(3, 3)  # L[i, j]; its columns L_j are the sigma-point offsets
+        L[0, 1:] = 0.0
+        L[1, 2] = 0.0
+        l00, l10, l20, l11, l21, l22 = L[0, 0], L[1, 0], L[2, 0], L[1, 1], L[2, 1], L[2, 2]
+        np.maximum(a00, fl, out=l00)
+        np.sqrt(l00, out=l00)
+        np.divide(A[1:3], l00, out=L[1:3, 0])  # l10, l20
+        np.multiply(l10, l10, out=l11)
+        np.subtract(a11, l11, out=l11)
+        np.maximum(l11, fl, out=l11)
+        np.sqrt(l11, out=l11)
+        np.multiply(l20, l10, out=l21)
+        np.subtract(a12, l21, out=l21)
+        l21 /= l11
+        np.multiply(l20, l20, out=l22)
+        np.subtract(a22, l22, out=l22)
+        l22 -= np.multiply(l21, l21, out=tmp)
+        np.maximum(l22, fl, out=l22)
+        np.sqrt(l22, out=l22)
 
-    depth_after = res.depth_after[s]
-    np.subtract(xo, tcol, out=d)
-    np.add.reduce(np.multiply(a[:, None], d, out=d), axis=0, out=depth_after)
-    # behind the current camera after the update (the stored state is finite: ≤ is ~>)
-    behind = np.less_equal(depth_after, 0.0, out=bb())
-    behind &= store
-    # diverged = ~ok | (applied & ~finite) | behind
-    if any_not_ok or not all_finite:
-        np.logical_not(finite, out=bt)
+        # K Rᵀ L_j: the change of (N1, N2, D) along each offset (the projection is linear)
+        Q = np.add.reduce(np.multiply(KR[:, :, None, None], L, out=prod), axis=1, out=blk(3, 3))
+        # shrink the spread where a sigma point would not be in front of the camera
+        if d_is_depth:  # the D row is a·L_j
+            aL = np.abs(Q[2], out=blk(3))
+        else:
+            aL = np.add.reduce(np.multiply(a[:, None, None], L, out=prod[0]), axis=0, out=blk(3))
+            np.abs(aL, out=aL)
+        reach = np.maximum.reduce(aL, axis=0, out=blk())  # max_j |a·L_j|
+        room = np.multiply(depth, params.guard_depth_fraction, out=blk())
+        np.maximum(room, params.min_depth_m, out=room)
+        np.subtract(depth, room, out=room)  # depth − floor
+        guard = np.greater(reach, room, out=bb())
+        guard &= ok
+        shrink = blk()
+        shrink.fill(1.0)
+        any_guard = bool(guard.any())
+        if any_guard:
+            np.divide(room, reach, out=shrink, where=guard)
+            ok &= np.greater(shrink, 0.0, out=bt)
+
+        # sigma points X₀ = x, X_{1+j} = x + c L_j, X_{4+j} = x − c L_j, projected
+        NN = prod.reshape(27, m)[:21].reshape(3, 7, m)  # prod is no longer needed
+        NN[:, 0] = N0
+        np.multiply(Q, shrink, out=NN[:, 1:4])
+        np.subtract(N0[:, None], NN[:, 1:4], out=NN[:, 4:7])
+        NN[:, 1:4] += N0[:, None]
+        Y = np.divide(NN[0:2], NN[2], out=blk(2, 7))  # (2, 7, m)
+        if any_guard:  # Y_i' = Y₀ + (Y_i − Y₀) / c where the spread was shrunk
+            dYg = np.subtract(Y[:, 1:], Y[:, 0:1], out=blk(2, 6))
+            dYg /= shrink
+            dYg += Y[:, 0:1]
+            np.copyto(Y[:, 1:], dYg, where=guard)
+        rz = None
+        if obs_cov is None and cov is not None:
+            # Rz = σ² I + (H B) Σ (H B)ᵀ with H the projection Jacobian at the mean
+            J = scratch("ukf-pose", 6, 2 * m).reshape(6, 2, m)  # J[k, i]: ∂h_i/∂(pose)_k
+            inv_D0 = np.divide(1.0, N0[2], out=blk())
+            H = J[0:3]  # H[j, i] = ∂h_i/∂X_j = (K_i Rᵀ − h_i K3 Rᵀ)_j / D
+            np.multiply(KR[2][:, None, None], Y[:, 0], out=H)
+            np.subtract(KR[0:2].T[:, :, None], H, out=H)
+            H *= inv_D0
+            rz = _pose_noise(blk, J, x, pivot, cov)
+            np.add(rz[0], var_px, out=rz[0])
+            np.add(rz[2], var_px, out=rz[2])
+        pr = NN  # (3, 7, m), NN is no longer needed
+        np.multiply(Y, Wm[:, None], out=pr[0:2])
+        ybar = np.add.reduce(pr[0:2], axis=1, out=blk(2))  # ȳ = Σ Wm_i Y_i
+        dY = np.subtract(Y, ybar[:, None], out=Y)
+        np.multiply(dY[0:2], dY[0], out=pr[0:2])  # uu, vu
+        np.multiply(dY[1], dY[1], out=pr[2])  # vv
+        pr *= Wc[:, None]
+        S = np.add.reduce(pr, axis=1, out=blk(3))  # Pyy: S00 S01 S11
+        # Pxy = Σ Wc_i (X_i − x)(Y_i − ȳ)ᵀ = W Σ_j L_j (dY_{1+j} − dY_{4+j})ᵀ (full spread)
+        dd = np.subtract(dY[:, 1:4], dY[:, 4:7], out=blk(2, 3))
+        Pxy = blk(3, 2)
+        t32 = blk(3, 2)
+        np.multiply(L[:, 0, None], dd[None, :, 0], out=Pxy)
+        for j in (1, 2):
+            Pxy += np.multiply(L[:, j, None], dd[None, :, j], out=t32)
+        Pxy *= Wi
+        if obs_cov is not None:  # S = Pyy + Rz
+            S += obs_cov
+        elif rz is not None:
+            for k in range(3):
+                S[k] += rz[k]
+        else:
+            S[0] += var_px
+            S[2] += var_px
+        det = np.multiply(S[0], S[2], out=blk())
+        det -= np.multiply(S[1], S[1], out=tmp)
+        ok &= np.isfinite(det, out=bt)
+        ok &= np.greater(det, 0.0, out=bt)
+        not_ok = np.logical_not(ok, out=bb())
+        any_not_ok = bool(not_ok.any())
+        if any_not_ok:
+            np.copyto(det, 1.0, where=not_ok)
+        np.divide(1.0, det, out=det)
+        Si = np.multiply(S[::-1], det, out=blk(3))  # S⁻¹: i00 i01 i11 (closed form)
+        np.negative(Si[1], out=Si[1])
+        delta = np.subtract(z, ybar, out=blk(2))  # Δ = z − ȳ (0 where not defined)
+        if any_not_ok:
+            np.copyto(delta, 0.0, where=not_ok)
+        w = np.multiply(Si[0:2], delta[0], out=blk(2))  # S⁻¹ Δ
+        t2 = blk(2)
+        w += np.multiply(Si[1:3], delta[1], out=t2)
+        np.multiply(delta, w, out=t2)
+        np.add(t2[0], t2[1], out=nis)  # NIS = Δᵀ S⁻¹ Δ
+        if any_not_ok:
+            np.copyto(nis, 0.0, where=not_ok)
+        G = np.multiply(Pxy[:, 0:1], Si[0:2], out=blk(3, 2))  # K = Pxy Pyy⁻¹
+        G += np.multiply(Pxy[:, 1:2], Si[1:3], out=t32)
+
+        gated = gate(bb(), nis, ok, block.n_updates, params, bt)
+        np.logical_not(gated, out=applied)
+        applied &= ok
+
+        np.multiply(G, delta, out=t32)
+        np.add(t32[:, 0], t32[:, 1], out=xo)
+        xo += x  # x⁺ = x + K Δ
+        GS = np.multiply(G[:, 0:1], S[0:2], out=blk(3, 2))  # K S
+        GS += np.multiply(G[:, 1:2], S[1:3], out=t32)
+        # K S Kᵀ, into the blocks of Q and L (no longer needed)
+        F = np.multiply(GS[:, None, 0], G[None, :, 0], out=Q)
+        F2 = np.multiply(GS[:, None, 1], G[None, :, 1], out=L)
+        F += F2
+        np.add(F, F.transpose(1, 0, 2), out=F2)  # symmetrised: P⁺ = P − ½ (F + Fᵀ)
+        Fu = F2.reshape(9, m).take(UPPER, axis=0, out=A)
+        Fu *= 0.5
+        np.subtract(P6, Fu, out=Po)  # P⁺ = P − K S Kᵀ
+        fin = bb(9)
+        np.isfinite(xo, out=fin[0:3])
+        np.isfinite(Po, out=fin[3:9])
+        finite = np.logical_and.reduce(fin, axis=0, out=bb())
+        all_finite = bool(finite.all())
+        store = applied if all_finite else np.logical_and(applied, finite, out=bb())
+        if not store.all():
+            np.logical_not(store, out=bt)
+            np.copyto(xo, x, where=bt)
+            np.copyto(Po, P6, where=bt)
+
+        depth_after = out.depth_after
+        np.subtract(xo, tcol, out=d)
+        np.add.reduce(np.multiply(a[:, None], d, out=d), axis=0, out=depth_after)
+        # behind the current camera after the update (the stored state is finite: ≤ is ~>)
+        behind = np.less_equal(depth_after, 0.0, out=bb())
+        behind &= store
+        # diverged = ~ok | (applied & ~finite) | behind
+        if any_not_ok or not all_finite:
+            np.logical_not(finite, out=bt)
+            bt &= applied
+            np.logical_or(not_ok, bt, out=diverged)
+            diverged |= behind
+        else:
+            np.copyto(diverged, behind)
+        axis, offset, center = block.anchor_axis, block.anchor_offset, block.anchor_center
+        if axis is not None and (center is not None or offset is not None):
+            if offset is not None:  # a·X − a·c
+                np.multiply(axis, xo, out=d)
+            else:
+                assert center is not None
+                np.subtract(xo, center, out=d)
+                d *= axis
+            adepth = np.add(d[0], d[1], out=tmp)
+            adepth += d[2]
+            if offset is not None:
+                adepth -= offset
+            np.less_equal(adepth, 0.0, out=bt)
+            bt &= store
+            diverged |= bt
+        u8 = bt.view(np.uint8)
+        np.less(shrink, 1.0, out=bt)
         bt &= applied
-        np.logical_or(not_ok, bt, out=diverged)
-        diverged |= behind
-    else:
-        np.copyto(diverged, behind)
-    if anchor_a_all is not None and (anchor_c_all is not None or anchor_o_all is not None):
-        if anchor_o_all is not None:  # a·X − a·c
-            np.multiply(anchor_a_all[:, s], xo, out=d)
+        np.multiply(u8, np.uint8(FLAG_CHEIRALITY_GUARD), out=flags)
+        flags |= np.multiply(gated.view(np.uint8), np.uint8(FLAG_GATED), out=u8)
+        if any_not_ok:  # FLAG_NEGATIVE_DEPTH: behind | (~ok & ~(depth > 0))
+            np.greater(depth, 0.0, out=bt)
+            np.logical_not(bt, out=bt)
+            bt &= not_ok
+            bt |= behind
         else:
-            assert anchor_c_all is not None
-            np.subtract(xo, anchor_c_all[:, s], out=d)
-            d *= anchor_a_all[:, s]
-        adepth = np.add(d[0], d[1], out=tmp)
-        adepth += d[2]
-        if anchor_o_all is not None:
-            adepth -= anchor_o_all[s]
-        np.less_equal(adepth, 0.0, out=bt)
-        bt &= store
-        diverged |= bt
-    u8 = bt.view(np.uint8)
-    np.less(shrink, 1.0, out=bt)
-    bt &= applied
-    np.multiply(u8, np.uint8(FLAG_CHEIRALITY_GUARD), out=flags)
-    flags |= np.multiply(gated.view(np.uint8), np.uint8(FLAG_GATED), out=u8)
-    if any_not_ok:  # FLAG_NEGATIVE_DEPTH: behind | (~ok & ~(depth > 0))
-        np.greater(depth, 0.0, out=bt)
-        np.logical_not(bt, out=bt)
-        bt &= not_ok
-        bt |= behind
-    else:
-        np.copyto(bt, behind)
-    flags |= np.multiply(u8, np.uint8(FLAG_NEGATIVE_DEPTH), out=u8)
+            np.copyto(bt, behind)
+        flags |= np.multiply(u8, np.uint8(FLAG_NEGATIVE_DEPTH), out=u8)
 
-    a0, a1, a2 = a.tolist()  # aᵀ P⁺ a over the upper triangle
-    wa = np.array([a0 * a0, 2.0 * a0 * a1, 2.0 * a0 * a2, a1 * a1, 2.0 * a1 * a2, a2 * a2])
-    var_depth = np.add.reduce(np.multiply(Po, wa[:, None], out=A), axis=0, out=tmp)
-    np.maximum(var_depth, 0.0, out=var_depth)
-    np.sqrt(var_depth, out=res.sigma_depth[s])
-    if not np.isfinite(depth, out=bt).all():
-        np.logical_not(bt, out=bt)
-        np.copyto(depth, 0.0, where=bt)
-    res.r[s] = applied
-    res.r_dims[s] = 1.0
-    res.innovation[s] = delta.T
+        a0, a1, a2 = a.tolist()  # aᵀ P⁺ a over the upper triangle
+        wa = np.array([a0 * a0, 2.0 * a0 * a1, 2.0 * a0 * a2, a1 * a1, 2.0 * a1 * a2, a2 * a2])
+        var_depth = np.add.reduce(np.multiply(Po, wa[:, None], out=A), axis=0, out=tmp)
+        np.maximum(var_depth, 0.0, out=var_depth)
+        np.sqrt(var_depth, out=out.sigma_depth)
+        if not np.isfinite(depth, out=bt).all():
+            np.logical_not(bt, out=bt)
+            np.copyto(depth, 0.0, where=bt)
+        out.r[...] = applied
+        out.r_dims[...] = 1.0
+        out.innovation[...] = delta.T
 
 
 def _pose_noise(
@@ -554,7 +391,7 @@ def _pose_noise(
     np.matmul(cov, J.reshape(6, 2 * m), out=SJ)  # Σ Jᵀ
     SJ3 = SJ.reshape(6, 2, m)
     rz = blk(3)
-    # (J Σ Jᵀ)_ab = Σ_k J[k, a] (Σ J)[k, b], summed in order (not einsum: see _ukf_chunk)
+    # (J Σ Jᵀ)_ab = Σ_k J[k, a] (Σ J)[k, b], summed in order (not einsum: see UkfKernel)
     p01 = np.multiply(J[:, 0], SJ3[:, 1], out=blk(6))
     np.add.reduce(p01, axis=0, out=rz[1])  # _01
     np.add.reduce(np.multiply(J, SJ3, out=SJ3), axis=0, out=rz[0::2])  # _00, _11
@@ -562,55 +399,11 @@ def _pose_noise(
 
 
 class UkfFilterBank(LandmarkFilterBank):
-    """Cartesian landmarks updated with the unscented transform (:func:`ukf_batch_update`).
+    """Cartesian landmarks updated with the unscented transform (:class:`UkfKernel`).
 
     Same initialisation, storage and output as ``ekf``/``rational``; costs more per update
     (seven projections, a Cholesky factor per landmark).
     """
 
     METHODS = ("ukf",)
-
-    def _step(
-        self,
-        rows: NDArray[np.intp],
-        z: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-    ) -> StepResult:
-        return ukf_batch_update(
-            self._x.take(rows, axis=0),
-            self._get_P(rows),
-            z,
-            K,
-            pose,
-            self.params,
-            n_updates=self._updates.take(rows),
-            anchor_center_w=self._anchor_center.take(rows, axis=0),
-            anchor_axis_w=self._anchor_axis.take(rows, axis=0),
-            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
-        )
-
-    def _update_rows(
-        self,
-        g: NDArray[np.float64],
-        K: NDArray[np.float64],
-        pose: CameraPose,
-        n_updates: NDArray[np.uint32],
-        var_px: NDArray[np.float64] | None,
-        out: NDArray[np.float64],
-    ) -> ComponentStep:
-        """The unscented update on the rows the bank gathered (see the base class)."""
-        return ukf_batch_update_components(
-            g[0:3],
-            g[3:9],
-            g[13:15],
-            K,
-            pose,
-            self.params,
-            n_updates=n_updates,
-            anchor_axis_c=g[9:12],
-            anchor_offset=g[12],
-            pixel_var_px2=var_px,
-            x_out=out[0:3],
-            P_out=out[3:9],
-        )
+    _KERNELS: ClassVar[dict[str, Kernel]] = {"ukf": UkfKernel()}

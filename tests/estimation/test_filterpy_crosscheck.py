@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from estimation_helpers import make_pose, random_intrinsics
+from stack_wrappers import ukf_batch_update
 
 from ratkf_cli.estimation import FilterParams
 from ratkf_cli.estimation.observation import observation_model
-from ratkf_cli.estimation.ukf import ukf_batch_update
 from ratkf_cli.estimation.update import batch_update
 
 filterpy_kalman = pytest.importorskip("filterpy.kalman")

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from stack_wrappers import idp_batch_update
 
 from ratkf_cli.estimation import FilterParams
-from ratkf_cli.estimation.idp import idp_batch_update
 from ratkf_cli.geometry.pose import CameraPose
 
 FIELDS = (

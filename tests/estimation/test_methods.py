@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from estimation_helpers import make_pose, project
+from stack_wrappers import ukf_batch_update
 
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.estimation import (
@@ -15,9 +16,8 @@ from ratkf_cli.estimation import (
     FilterParams,
     make_filter,
 )
-from ratkf_cli.estimation.idp import idp_to_xyz, xyz_to_idp
+from ratkf_cli.estimation.idp_coords import idp_to_xyz, xyz_to_idp
 from ratkf_cli.estimation.noise import pixel_variance
-from ratkf_cli.estimation.ukf import ukf_batch_update
 
 K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from ratkf_cli.estimation import FilterParams, make_filter
 from ratkf_cli.estimation import shared as shared_mod
-from ratkf_cli.estimation.idp import idp_initial_state
+from ratkf_cli.estimation.idp_coords import idp_initial_state
 from ratkf_cli.estimation.noise import (
     initial_ray_noise,
     initial_ray_state,

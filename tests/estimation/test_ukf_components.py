@@ -7,12 +7,13 @@ import pytest
 from estimation_helpers import generic_problem, make_pose, project
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stack_wrappers import ukf_batch_update
 from ukf_reference import _ukf_update, reference_ukf_update
 
 from ratkf_cli.estimation import FilterParams, make_filter
-from ratkf_cli.estimation.bank import LandmarkFilterBank
+from ratkf_cli.estimation.noise import pixel_variance
 from ratkf_cli.estimation.observation import check_pose, observation_model, pose_jacobian
-from ratkf_cli.estimation.ukf import UkfFilterBank, merwe_weights, ukf_batch_update
+from ratkf_cli.estimation.ukf import UkfFilterBank, merwe_weights
 
 pytestmark = pytest.mark.skipif(
     np.finfo(np.longdouble).eps > 1e-17, reason="needs an extended-precision long double"
@@ -202,9 +203,24 @@ def test_obs_cov_matches_the_stack_implementation(seed, m) -> None:
 
 
 class _StackPathBank(UkfFilterBank):
-    """The same bank, updated through ``_step`` (``ukf_batch_update``) and ``_set_P``."""
+    """The same bank, updated through the stack wrapper (``ukf_batch_update``, ``_set_P``)."""
 
-    _step_store = LandmarkFilterBank._step_store  # type: ignore[assignment]
+    def _step_store(self, rows, z, K, pose, sightings=None, n_updates=None):  # type: ignore[no-untyped-def]
+        res = ukf_batch_update(
+            self._x.take(rows, axis=0),
+            self._get_P(rows),
+            z,
+            K,
+            pose,
+            self.params,
+            n_updates=self._updates.take(rows),
+            anchor_center_w=self._anchor_center.take(rows, axis=0),
+            anchor_axis_w=self._anchor_axis.take(rows, axis=0),
+            pixel_var_px2=pixel_variance(self.params, self._sightings.take(rows) - 1),
+        )
+        self._x[rows] = res.positions_xyz
+        self._set_P(rows, res.covariances)
+        return res
 
 
 @settings(max_examples=30, deadline=None, derandomize=True)

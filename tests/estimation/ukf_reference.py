@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.estimation.kernel import StepResult
 from ratkf_cli.estimation.observation import (
     check_intrinsics,
     check_pose,
@@ -23,7 +24,6 @@ from ratkf_cli.estimation.records import (
     FLAG_NEGATIVE_DEPTH,
 )
 from ratkf_cli.estimation.ukf import merwe_weights
-from ratkf_cli.estimation.update import StepResult
 from ratkf_cli.geometry.pose import CameraPose
 
 
