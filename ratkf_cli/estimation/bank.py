@@ -74,7 +74,7 @@ class LandmarkFilterBank(LandmarkStorage):
     _STATE_ROWS = 16
 
     def __init__(self, method: str, params: FilterParams) -> None:
-        """Empty bank; prefer :func:`make_filter`, which validates ``method``."""
+        """Empty bank; prefer :func:`~ratkf_cli.estimation.make_filter` (it checks ``params``)."""
         if method not in self.METHODS:
             raise ConfigError(f"unknown method {method!r} (known: {', '.join(self.METHODS)})")
         self.method = method

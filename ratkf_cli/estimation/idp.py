@@ -67,12 +67,14 @@ class IdpKernel:
     ) -> None:
         """One chunk (a :class:`~ratkf_cli.estimation.kernel.Kernel`), on ``(m,)`` rows.
 
-        Kept as one function (about 220 lines) on purpose: one pass of stages (the affine
+        Kept as one function (about 180 lines) on purpose: one pass of stages (the affine
         map ``C y + o``, prediction and Jacobian, gain, rational coefficient and guard,
         store, diagnostics in Cartesian depth) over rows of one scratch array that are
         handed on and given back as soon as they are dead; split, each stage would take
         and return a dozen rows and the allocation order, which the bit-identical results
-        and the cache behaviour depend on, would be spread over several functions.
+        and the cache behaviour depend on, would be spread over several functions. The
+        last, self-contained stage (the Cartesian depth after the update) is
+        :func:`_depth_after`.
         """
         rational = self.rational
         m = block.m
@@ -86,7 +88,6 @@ class IdpKernel:
         R0 = [R0c[k] for k in range(9)]  # R0[k, j] = R0[3 k + j]
         zu, zv = block.z[0], block.z[1]
         yo = [out.state_xyz[k] for k in range(3)]
-        Po = [out.state_cov[k] for k in range(6)]
         nis, r, depth = out.nis, out.r, out.depth_before
         applied, diverged, flags = out.applied, out.diverged, out.flags
         var_px: Any = (
@@ -242,50 +243,68 @@ class IdpKernel:
         u8 = bt.view(np.uint8)
         flags |= np.multiply(u8, np.uint8(FLAG_NEGATIVE_DEPTH), out=u8)
         # Cartesian depth in the current camera after the update, and its σ (J P Jᵀ)
-        rho_o = yo[2]
-        pos = np.greater(rho_o, 0.0, out=newb())
-        safe = new()
-        safe.fill(1.0)  # 1 / ρ⁺ where ρ⁺ > 0, else 1 (= 1 / 1)
-        inv_safe = np.divide(1.0, rho_o, out=safe, where=pos)
-        depth_after = out.depth_after
-        np.multiply(gz_o, inv_safe, out=depth_after)
-        depth_after += ac
-        np.logical_not(pos, out=pos)
-        np.copyto(depth_after, -1.0, where=pos)
-        jd0 = np.multiply(aR0[0], inv_safe, out=new())
-        jd1 = np.multiply(aR0[1], inv_safe, out=new())
-        jd2 = np.multiply(gz_o, inv_safe, out=new())
-        jd2 *= inv_safe
-        np.negative(jd2, out=jd2)
-        # aᵀ-like quadratic form jdᵀ P⁺ jd (upper triangle, off-diagonal terms twice)
-        var = new()
-        np.multiply(jd0, jd0, out=var)
-        var *= Po[0]
-        for ja, jb, Pk, twice in (
-            (jd1, jd1, Po[3], False),
-            (jd2, jd2, Po[5], False),
-            (jd0, jd1, Po[1], True),
-            (jd0, jd2, Po[2], True),
-            (jd1, jd2, Po[4], True),
-        ):
-            np.multiply(ja, jb, out=tmp)
-            tmp *= Pk
-            if twice:
-                tmp *= 2.0
-            var += tmp
-        np.isfinite(var, out=bt)
-        np.maximum(var, 0.0, out=var)
-        np.logical_not(bt, out=bt)
-        np.copyto(var, 0.0, where=bt)
-        np.sqrt(var, out=out.sigma_depth)
-        np.isfinite(depth_after, out=bt)
-        np.logical_not(bt, out=bt)
-        np.copyto(depth_after, -1.0, where=bt)
-        np.isfinite(depth, out=bt)
-        np.logical_not(bt, out=bt)
-        np.copyto(depth, 0.0, where=bt)
+        _depth_after(w, gz_o, aR0, ac, out)
         out.innovation[:, 0] = g.du
         out.innovation[:, 1] = g.dv
+
+
+def _depth_after(
+    w: Work,
+    gz_o: NDArray[np.float64],
+    aR0: list[NDArray[np.float64]],
+    ac: NDArray[np.float64],
+    out: ComponentStep,
+) -> None:
+    """``out.depth_after`` (−1 where not in front of the anchor) and ``out.sigma_depth``
+    (``sqrt(jdᵀ P⁺ jd)``, ``jd`` the gradient of the depth in ``y``) of the stored ``y``;
+    ``out.depth_before`` 0 where not finite. ``gz_o`` = ``a·(R0 m⁺)``, ``aR0`` the rows
+    ``a·R0``, ``ac`` = ``a·(c0 − t)`` (``a`` the current optical axis)."""
+    new, newb, tmp, bt = w.new, w.newb, w.tmp, w.bt
+    yo = [out.state_xyz[k] for k in range(3)]
+    Po = [out.state_cov[k] for k in range(6)]
+    depth = out.depth_before
+    rho_o = yo[2]
+    pos = np.greater(rho_o, 0.0, out=newb())
+    safe = new()
+    safe.fill(1.0)  # 1 / ρ⁺ where ρ⁺ > 0, else 1 (= 1 / 1)
+    inv_safe = np.divide(1.0, rho_o, out=safe, where=pos)
+    depth_after = out.depth_after
+    np.multiply(gz_o, inv_safe, out=depth_after)
+    depth_after += ac
+    np.logical_not(pos, out=pos)
+    np.copyto(depth_after, -1.0, where=pos)
+    jd0 = np.multiply(aR0[0], inv_safe, out=new())
+    jd1 = np.multiply(aR0[1], inv_safe, out=new())
+    jd2 = np.multiply(gz_o, inv_safe, out=new())
+    jd2 *= inv_safe
+    np.negative(jd2, out=jd2)
+    # aᵀ-like quadratic form jdᵀ P⁺ jd (upper triangle, off-diagonal terms twice)
+    var = new()
+    np.multiply(jd0, jd0, out=var)
+    var *= Po[0]
+    for ja, jb, Pk, twice in (
+        (jd1, jd1, Po[3], False),
+        (jd2, jd2, Po[5], False),
+        (jd0, jd1, Po[1], True),
+        (jd0, jd2, Po[2], True),
+        (jd1, jd2, Po[4], True),
+    ):
+        np.multiply(ja, jb, out=tmp)
+        tmp *= Pk
+        if twice:
+            tmp *= 2.0
+        var += tmp
+    np.isfinite(var, out=bt)
+    np.maximum(var, 0.0, out=var)
+    np.logical_not(bt, out=bt)
+    np.copyto(var, 0.0, where=bt)
+    np.sqrt(var, out=out.sigma_depth)
+    np.isfinite(depth_after, out=bt)
+    np.logical_not(bt, out=bt)
+    np.copyto(depth_after, -1.0, where=bt)
+    np.isfinite(depth, out=bt)
+    np.logical_not(bt, out=bt)
+    np.copyto(depth, 0.0, where=bt)
 
 
 class IdpFilterBank(LandmarkFilterBank):

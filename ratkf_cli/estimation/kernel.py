@@ -80,6 +80,56 @@ class LandmarkBlock:
     anchor_rotation: F64 | None = None
     obs_cov: F64 | None = None
 
+    @classmethod
+    def of_stacks(
+        cls,
+        state: NDArray[np.floating],
+        cov: NDArray[np.floating],
+        z_px: NDArray[np.floating],
+        *,
+        n_updates: NDArray[np.integer] | None = None,
+        pixel_var_px2: NDArray[np.floating] | None = None,
+        anchor_axis_w: NDArray[np.floating] | None = None,
+        anchor_center_w: NDArray[np.floating] | None = None,
+        anchor_rotation_w: NDArray[np.floating] | None = None,
+        obs_cov: NDArray[np.floating] | None = None,
+    ) -> LandmarkBlock:
+        """The block of per-landmark stacks (copied into contiguous component rows).
+
+        Args:
+            state: ``(M, 3)`` prior states; ``cov``: ``(M, 3, 3)`` their covariances
+                (symmetric: the upper triangle is used); ``z_px``: ``(M, 2)`` pixels.
+            n_updates, pixel_var_px2: ``(M,)`` (see the attributes).
+            anchor_axis_w, anchor_center_w: ``(M, 3)``; ``anchor_rotation_w``:
+                ``(M, 3, 3)``; ``obs_cov``: ``(M, 2, 2)`` px² (upper triangle used).
+
+        Raises:
+            ValueError: when ``state``, ``cov`` and ``z_px`` are not ``(M, 3)``,
+                ``(M, 3, 3)`` and ``(M, 2)``.
+        """
+        x = np.asarray(state, dtype=np.float64)
+        P = np.asarray(cov, dtype=np.float64)
+        z = np.asarray(z_px, dtype=np.float64)
+        M = x.shape[0]
+        if x.shape != (M, 3) or P.shape != (M, 3, 3) or z.shape != (M, 2):
+            raise ValueError(
+                f"expected (M, 3), (M, 3, 3), (M, 2) arrays, got {x.shape!r}, {P.shape!r}, "
+                f"{z.shape!r}"
+            )
+        rot = None if anchor_rotation_w is None else np.reshape(anchor_rotation_w, (M, 9))
+        obs = None if obs_cov is None else np.reshape(obs_cov, (M, 4))[:, [0, 1, 3]]
+        return cls(
+            state=np.ascontiguousarray(x.T),
+            cov=upper_rows(P),
+            z=np.ascontiguousarray(z.T),
+            n_updates=None if n_updates is None else np.asarray(n_updates),
+            pixel_var=None if pixel_var_px2 is None else np.asarray(pixel_var_px2, np.float64),
+            anchor_axis=component_rows(anchor_axis_w),
+            anchor_center=component_rows(anchor_center_w),
+            anchor_rotation=component_rows(rot),
+            obs_cov=component_rows(obs),
+        )
+
     @property
     def m(self) -> int:
         """Number of landmarks ``M``."""

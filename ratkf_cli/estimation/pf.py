@@ -126,32 +126,8 @@ class PfFilterBank(LandmarkFilterBank):
         front = (ND[:, :, 2] > 0.0) & (((Xp - t) @ a) > p.min_depth_m)
         Dsafe = np.where(front, ND[:, :, 2], 1.0)
         Y = ND[:, :, :2] / Dsafe[:, :, None]
-        # Rz: pixel noise and the pose covariance through H at the mean
-        var: Any = float(p.pixel_sigma_px) ** 2
-        pv = pixel_variance(p, self._sightings[rows] - 1)
-        if pv is not None:
-            var = pv
-        Rz = np.zeros((M, 2, 2))
-        Rz[:, 0, 0] = var
-        Rz[:, 1, 1] = var
         ok = np.isfinite(depth) & (depth > p.min_depth_m)
-        if cov is not None:
-            NDm = (x - t) @ KR.T
-            Dm = np.where(ok, NDm[:, 2], 1.0)
-            H = jacobian_from_projection(NDm[:, :2] / Dm[:, None], 1.0 / Dm, KR)
-            J = pose_jacobian(H, x, pivot)
-            Rz = Rz + J @ cov @ J.transpose(0, 2, 1)
-        det = Rz[:, 0, 0] * Rz[:, 1, 1] - Rz[:, 0, 1] ** 2
-        Ri = (
-            np.stack(
-                (
-                    np.stack((Rz[:, 1, 1], -Rz[:, 0, 1]), -1),
-                    np.stack((-Rz[:, 0, 1], Rz[:, 0, 0]), -1),
-                ),
-                axis=1,
-            )
-            / det[:, None, None]
-        )
+        Rz, Ri = self._pixel_noise(rows, x, ok, KR, t, cov, pivot)
         # prior weights, predicted pixel and its spread (for NIS and the gate)
         w_prior = np.exp(logw - logw.max(axis=1, keepdims=True)) * front
         wsum = w_prior.sum(axis=1)
@@ -190,27 +166,7 @@ class PfFilterBank(LandmarkFilterBank):
         resample = applied & (ess < 0.5 * self._np)
         Xnew = Xp.copy()
         lw_new = np.where(applied[:, None], np.log(w), logw)  # log 0 = −inf: a dead particle
-        idx = np.flatnonzero(resample)
-        if idx.size:
-            cdf = np.cumsum(w[idx], axis=1)
-            cdf[:, -1] = 1.0
-            u = (self._rng.random((idx.size, 1)) + np.arange(self._np)[None, :]) / self._np
-            # one searchsorted for every row: offset row k by k (cdf and u are in [0, 1])
-            off = np.arange(idx.size, dtype=np.float64)[:, None]
-            flat = np.searchsorted((cdf + off).ravel(), (u + off).ravel())
-            pick = np.minimum(
-                flat.reshape(idx.size, self._np) - off.astype(np.intp) * self._np, self._np - 1
-            )
-            Xr = np.take_along_axis(Xp[idx], pick[:, :, None], axis=1)
-            hbw = (4.0 / (5.0 * self._np)) ** (1.0 / 7.0)  # n = 3
-            Cj = C[idx] * hbw**2
-            trace = np.trace(Cj, axis1=1, axis2=2)
-            Lj = np.linalg.cholesky(Cj + (1e-12 * trace + 1e-300)[:, None, None] * np.eye(3))
-            Xr = Xr + np.einsum("mkl,mpl->mpk", Lj, self._rng.standard_normal(Xr.shape))
-            Xnew[idx] = Xr
-            lw_new[idx] = 0.0
-            mean_r, C_r = _weighted_moments(Xr, np.full((idx.size, self._np), 1.0 / self._np))
-            mean[idx], C[idx] = mean_r, C_r
+        self._resample(np.flatnonzero(resample), w, Xp, Xnew, lw_new, mean, C)
         finite = np.isfinite(mean).all(axis=1) & np.isfinite(C).all(axis=(1, 2))
         store = applied & finite
         self._particles[rows[store]] = Xnew[store]
@@ -239,3 +195,79 @@ class PfFilterBank(LandmarkFilterBank):
             sigma_depth=np.sqrt(np.maximum(np.einsum("k,mkl,l->m", a, P_out, a), 0.0)),
             flags=flags,
         )
+
+    def _resample(
+        self,
+        idx: NDArray[np.intp],
+        w: NDArray[np.float64],
+        Xp: NDArray[np.float64],
+        Xnew: NDArray[np.float64],
+        lw_new: NDArray[np.float64],
+        mean: NDArray[np.float64],
+        C: NDArray[np.float64],
+    ) -> None:
+        """Systematic resampling and regularisation of the landmarks ``idx`` (rows of the
+        batch): new particles into ``Xnew``, zero log-weights into ``lw_new``, their
+        moments into ``mean`` ``(M, 3)`` and ``C`` ``(M, 3, 3)``; ``w`` ``(M, Np)`` are the
+        normalised weights and ``Xp`` ``(M, Np, 3)`` the particles."""
+        if not idx.size:
+            return
+        cdf = np.cumsum(w[idx], axis=1)
+        cdf[:, -1] = 1.0
+        u = (self._rng.random((idx.size, 1)) + np.arange(self._np)[None, :]) / self._np
+        # one searchsorted for every row: offset row k by k (cdf and u are in [0, 1])
+        off = np.arange(idx.size, dtype=np.float64)[:, None]
+        flat = np.searchsorted((cdf + off).ravel(), (u + off).ravel())
+        pick = np.minimum(
+            flat.reshape(idx.size, self._np) - off.astype(np.intp) * self._np, self._np - 1
+        )
+        Xr = np.take_along_axis(Xp[idx], pick[:, :, None], axis=1)
+        hbw = (4.0 / (5.0 * self._np)) ** (1.0 / 7.0)  # n = 3
+        Cj = C[idx] * hbw**2
+        trace = np.trace(Cj, axis1=1, axis2=2)
+        Lj = np.linalg.cholesky(Cj + (1e-12 * trace + 1e-300)[:, None, None] * np.eye(3))
+        Xr = Xr + np.einsum("mkl,mpl->mpk", Lj, self._rng.standard_normal(Xr.shape))
+        Xnew[idx] = Xr
+        lw_new[idx] = 0.0
+        mean_r, C_r = _weighted_moments(Xr, np.full((idx.size, self._np), 1.0 / self._np))
+        mean[idx], C[idx] = mean_r, C_r
+
+    def _pixel_noise(
+        self,
+        rows: NDArray[np.intp],
+        x: NDArray[np.float64],
+        ok: NDArray[np.bool_],
+        KR: NDArray[np.float64],
+        t: NDArray[np.float64],
+        cov: NDArray[np.float64] | None,
+        pivot: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``Rz`` ``(M, 2, 2)`` px² (pixel noise and the pose covariance through ``H`` at the
+        means ``x`` ``(M, 3)``, where ``ok``) and its inverse."""
+        p = self.params
+        M = rows.shape[0]
+        var: Any = float(p.pixel_sigma_px) ** 2
+        pv = pixel_variance(p, self._sightings[rows] - 1)
+        if pv is not None:
+            var = pv
+        Rz = np.zeros((M, 2, 2))
+        Rz[:, 0, 0] = var
+        Rz[:, 1, 1] = var
+        if cov is not None:
+            NDm = (x - t) @ KR.T
+            Dm = np.where(ok, NDm[:, 2], 1.0)
+            H = jacobian_from_projection(NDm[:, :2] / Dm[:, None], 1.0 / Dm, KR)
+            J = pose_jacobian(H, x, pivot)
+            Rz = Rz + J @ cov @ J.transpose(0, 2, 1)
+        det = Rz[:, 0, 0] * Rz[:, 1, 1] - Rz[:, 0, 1] ** 2
+        Ri = (
+            np.stack(
+                (
+                    np.stack((Rz[:, 1, 1], -Rz[:, 0, 1]), -1),
+                    np.stack((-Rz[:, 0, 1], Rz[:, 0, 0]), -1),
+                ),
+                axis=1,
+            )
+            / det[:, None, None]
+        )
+        return Rz, Ri

@@ -117,11 +117,12 @@ class UkfKernel:
     ) -> None:
         """One chunk (a :class:`~ratkf_cli.estimation.kernel.Kernel`).
 
-        Kept as one function (about 230 lines) on purpose: it is one pass of numbered
-        stages (sigma points, guard, unscented moments, gain, store, diagnostics) over
-        ~40 work blocks of one scratch array, each handed to the next stage; split, every
-        stage would take and return a dozen of them, and the order of the blocks (which
-        the bit-identical results and the cache behaviour depend on) would be spread out.
+        Kept as one function (about 200 lines) on purpose: it is one pass of stages
+        (sigma points, guard, unscented moments, gain, store, diagnostics) over ~40 work
+        blocks of one scratch array, each handed to the next stage; split, every stage
+        would take and return a dozen of them, and the order of the blocks (which the
+        bit-identical results and the cache behaviour depend on) would be spread out. The
+        one self-contained stage, the Cholesky factor, is :func:`_cholesky3`.
 
         Every quantity is a block of ``(m,)`` rows: the sigma points ``(3, 7, m)``, their
         pixels ``(2, 7, m)``, ``L`` ``(3, 3, m)``, ``Pxy`` and ``G`` ``(3, 2, m)``; the linear
@@ -163,32 +164,9 @@ class UkfKernel:
         ok = np.isfinite(depth, out=bb())
         ok &= np.greater(depth, params.min_depth_m, out=bt)
 
-        # (n + λ) P = L Lᵀ, closed-form 3×3 Cholesky; pivots floored at 1e-15 · trace
+        # (n + λ) P = L Lᵀ; L[i, j], its columns L_j are the sigma-point offsets
         A = np.multiply(P6, c, out=blk(6))
-        a00, a01, a02, a11, a12, a22 = A
-        fl = np.add(a00, a11, out=blk())
-        fl += a22
-        np.maximum(fl, 1e-300, out=fl)
-        fl *= 1e-15
-        L = blk(3, 3)  # L[i, j]; its columns L_j are the sigma-point offsets
-        L[0, 1:] = 0.0
-        L[1, 2] = 0.0
-        l00, l10, l20, l11, l21, l22 = L[0, 0], L[1, 0], L[2, 0], L[1, 1], L[2, 1], L[2, 2]
-        np.maximum(a00, fl, out=l00)
-        np.sqrt(l00, out=l00)
-        np.divide(A[1:3], l00, out=L[1:3, 0])  # l10, l20
-        np.multiply(l10, l10, out=l11)
-        np.subtract(a11, l11, out=l11)
-        np.maximum(l11, fl, out=l11)
-        np.sqrt(l11, out=l11)
-        np.multiply(l20, l10, out=l21)
-        np.subtract(a12, l21, out=l21)
-        l21 /= l11
-        np.multiply(l20, l20, out=l22)
-        np.subtract(a22, l22, out=l22)
-        l22 -= np.multiply(l21, l21, out=tmp)
-        np.maximum(l22, fl, out=l22)
-        np.sqrt(l22, out=l22)
+        L = _cholesky3(A, blk(), blk(3, 3), tmp)
 
         # K Rᵀ L_j: the change of (N1, N2, D) along each offset (the projection is linear)
         Q = np.add.reduce(np.multiply(KR[:, :, None, None], L, out=prod), axis=1, out=blk(3, 3))
@@ -365,6 +343,40 @@ class UkfKernel:
         out.r[...] = applied
         out.r_dims[...] = 1.0
         out.innovation[...] = delta.T
+
+
+def _cholesky3(
+    A: NDArray[np.float64],
+    fl: NDArray[np.float64],
+    L: NDArray[np.float64],
+    tmp: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Closed-form lower Cholesky factor of ``A`` (``(6, m)`` upper triangles) into ``L``
+    ``(3, 3, m)``, pivots floored at ``1e-15 · trace``; ``fl``, ``tmp``: ``(m,)`` work rows."""
+    a00, a01, a02, a11, a12, a22 = A
+    np.add(a00, a11, out=fl)
+    fl += a22
+    np.maximum(fl, 1e-300, out=fl)
+    fl *= 1e-15
+    L[0, 1:] = 0.0
+    L[1, 2] = 0.0
+    l00, l10, l20, l11, l21, l22 = L[0, 0], L[1, 0], L[2, 0], L[1, 1], L[2, 1], L[2, 2]
+    np.maximum(a00, fl, out=l00)
+    np.sqrt(l00, out=l00)
+    np.divide(A[1:3], l00, out=L[1:3, 0])  # l10, l20
+    np.multiply(l10, l10, out=l11)
+    np.subtract(a11, l11, out=l11)
+    np.maximum(l11, fl, out=l11)
+    np.sqrt(l11, out=l11)
+    np.multiply(l20, l10, out=l21)
+    np.subtract(a12, l21, out=l21)
+    l21 /= l11
+    np.multiply(l20, l20, out=l22)
+    np.subtract(a22, l22, out=l22)
+    l22 -= np.multiply(l21, l21, out=tmp)
+    np.maximum(l22, fl, out=l22)
+    np.sqrt(l22, out=l22)
+    return L
 
 
 def _pose_noise(

@@ -21,9 +21,7 @@ from ratkf_cli.estimation.kernel import (
     ComponentStep,
     LandmarkBlock,
     StepResult,
-    component_rows,
     run_kernel,
-    upper_rows,
 )
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.rational import rational_coefficients_into
@@ -97,22 +95,14 @@ def batch_update(
     Returns:
         A :class:`StepResult`; never contains NaN or inf in the state to store.
     """
-    x = np.asarray(positions_xyz, dtype=np.float64)
-    P = np.asarray(covariances, dtype=np.float64)
-    z = np.asarray(z_px, dtype=np.float64)
-    M = x.shape[0]
-    if x.shape != (M, 3) or P.shape != (M, 3, 3) or z.shape != (M, 2):
-        raise ValueError(
-            f"expected (M, 3), (M, 3, 3), (M, 2) arrays, got {x.shape!r}, {P.shape!r}, {z.shape!r}"
-        )
-    block = LandmarkBlock(
-        state=np.ascontiguousarray(x.T),
-        cov=upper_rows(P),
-        z=np.ascontiguousarray(z.T),
-        n_updates=None if n_updates is None else np.asarray(n_updates),
-        pixel_var=None if pixel_var_px2 is None else np.asarray(pixel_var_px2, np.float64),
-        anchor_axis=component_rows(anchor_axis_w),
-        anchor_center=component_rows(anchor_center_w),
+    block = LandmarkBlock.of_stacks(
+        positions_xyz,
+        covariances,
+        z_px,
+        n_updates=n_updates,
+        pixel_var_px2=pixel_var_px2,
+        anchor_axis_w=anchor_axis_w,
+        anchor_center_w=anchor_center_w,
     )
     kernel = CartesianKernel(rational=rational)
     return run_kernel(kernel, block, Camera.of(K, pose), params).step_result()

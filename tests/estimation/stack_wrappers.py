@@ -18,9 +18,7 @@ from ratkf_cli.estimation.kernel import (
     Camera,
     LandmarkBlock,
     StepResult,
-    component_rows,
     run_kernel,
-    upper_rows,
 )
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.ukf import UkfKernel
@@ -45,28 +43,15 @@ def ukf_batch_update(
 ) -> StepResult:
     """Unscented update of ``M`` Cartesian landmarks: the arguments of ``batch_update``;
     ``obs_cov`` ``(M, 2, 2)`` px², when given, replaces ``Rz`` (upper triangle used)."""
-    x = np.asarray(positions_xyz, dtype=np.float64)
-    P = np.asarray(covariances, dtype=np.float64)
-    z = np.asarray(z_px, dtype=np.float64)
-    M = x.shape[0]
-    if x.shape != (M, 3) or P.shape != (M, 3, 3) or z.shape != (M, 2):
-        raise ValueError(
-            f"expected (M, 3), (M, 3, 3), (M, 2) arrays, got {x.shape!r}, {P.shape!r}, {z.shape!r}"
-        )
-    obs_c = None
-    if obs_cov is not None:
-        obs_c = np.ascontiguousarray(
-            np.asarray(obs_cov, dtype=np.float64).reshape(M, 4)[:, [0, 1, 3]].T
-        )
-    block = LandmarkBlock(
-        state=np.ascontiguousarray(x.T),
-        cov=upper_rows(P),
-        z=np.ascontiguousarray(z.T),
-        n_updates=None if n_updates is None else np.asarray(n_updates),
-        pixel_var=None if pixel_var_px2 is None else np.asarray(pixel_var_px2, np.float64),
-        anchor_axis=component_rows(anchor_axis_w),
-        anchor_center=component_rows(anchor_center_w),
-        obs_cov=obs_c,
+    block = LandmarkBlock.of_stacks(
+        positions_xyz,
+        covariances,
+        z_px,
+        n_updates=n_updates,
+        pixel_var_px2=pixel_var_px2,
+        anchor_axis_w=anchor_axis_w,
+        anchor_center_w=anchor_center_w,
+        obs_cov=obs_cov,
     )
     return run_kernel(UkfKernel(), block, Camera.of(K, pose), params).step_result()
 
@@ -87,16 +72,14 @@ def idp_batch_update(
 ) -> StepResult:
     """Update ``M`` inverse-depth landmarks ``y`` ``(M, 3)`` (covariance ``Py``, anchors
     ``R0`` ``(M, 3, 3)`` and ``c0`` ``(M, 3)``); the result's state is ``y``."""
-    y_a = np.asarray(y, dtype=np.float64)
-    M = y_a.shape[0]
-    block = LandmarkBlock(
-        state=np.ascontiguousarray(y_a.T),
-        cov=upper_rows(np.asarray(Py, dtype=np.float64).reshape(M, 3, 3)),
-        z=np.ascontiguousarray(np.asarray(z_px, dtype=np.float64).T),
-        n_updates=None if n_updates is None else np.asarray(n_updates),
-        pixel_var=None if pixel_var_px2 is None else np.asarray(pixel_var_px2, np.float64),
-        anchor_rotation=np.ascontiguousarray(np.asarray(R0, dtype=np.float64).reshape(M, 9).T),
-        anchor_center=np.ascontiguousarray(np.asarray(c0, dtype=np.float64).T),
+    block = LandmarkBlock.of_stacks(
+        y,
+        np.reshape(Py, (-1, 3, 3)),
+        z_px,
+        n_updates=n_updates,
+        pixel_var_px2=pixel_var_px2,
+        anchor_center_w=c0,
+        anchor_rotation_w=R0,
     )
     kernel = IdpKernel(rational=rational)
     return run_kernel(kernel, block, Camera.of(K, pose), params).step_result()
