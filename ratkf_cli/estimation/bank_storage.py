@@ -22,10 +22,9 @@ from ratkf_cli.estimation.kernel import (
     FULL,
     UPPER,
     Camera,
-    ComponentStep,
     Kernel,
     LandmarkBlock,
-    StepResult,
+    StepDiagnostics,
     run_kernel,
 )
 from ratkf_cli.estimation.noise import pixel_variance, shared_ray_state
@@ -170,7 +169,7 @@ class LandmarkStorage:
         pose: CameraPose,
         sightings: NDArray[np.uint32] | None = None,
         n_updates: NDArray[np.uint32] | None = None,
-    ) -> StepResult | ComponentStep:
+    ) -> StepDiagnostics:
         """Update the landmarks in ``rows`` with one image and store their new state.
 
         Gathers the rows into a :class:`LandmarkBlock` (one 2-D take), runs the method's

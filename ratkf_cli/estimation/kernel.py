@@ -31,6 +31,7 @@ __all__ = [
     "ComponentStep",
     "Kernel",
     "LandmarkBlock",
+    "StepDiagnostics",
     "StepResult",
     "run_kernel",
     "upper_rows",
@@ -182,14 +183,10 @@ class Camera:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class StepResult:
-    """Result of one update of ``M`` landmarks, the state as stacks.
+class StepDiagnostics:
+    """What one update of ``M`` landmarks says besides the state to store.
 
     Attributes:
-        positions_xyz: ``(M, 3)`` state to store (world frame, metres, or ``y`` for inverse
-            depth): the updated state where the update was applied and finite, the prior
-            state otherwise.
-        covariances: ``(M, 3, 3)`` covariance to store (same rule).
         applied: ``(M,)`` bool, the update was applied (not gated, well-posed). An applied
             update can still diverge (then ``diverged`` is set too).
         diverged: ``(M,)`` bool, the landmark must become ``STATUS_DIVERGED``: non-finite
@@ -206,8 +203,6 @@ class StepResult:
         flags: ``(M,)`` uint8 ``FLAG_*`` bits.
     """
 
-    positions_xyz: F64
-    covariances: F64
     applied: NDArray[np.bool_]
     diverged: NDArray[np.bool_]
     innovation: F64
@@ -221,26 +216,31 @@ class StepResult:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class ComponentStep:
-    """Result of :func:`run_kernel` for ``M`` landmarks.
+class StepResult(StepDiagnostics):
+    """Result of one update of ``M`` landmarks, the state as stacks.
 
-    The same quantities as :class:`StepResult`, with the state to store as component
-    rows: ``state_xyz`` ``(3, M)`` and ``state_cov`` ``(6, M)`` (the upper triangle
-    ``P00 P01 P02 P11 P12 P22``).
+    Attributes:
+        positions_xyz: ``(M, 3)`` state to store (world frame, metres, or ``y`` for inverse
+            depth): the updated state where the update was applied and finite, the prior
+            state otherwise.
+        covariances: ``(M, 3, 3)`` covariance to store (same rule).
+    """
+
+    positions_xyz: F64
+    covariances: F64
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ComponentStep(StepDiagnostics):
+    """Result of :func:`run_kernel` for ``M`` landmarks, the state as component rows.
+
+    Attributes:
+        state_xyz: ``(3, M)`` state to store (same rule as :class:`StepResult`).
+        state_cov: ``(6, M)`` its covariance, upper triangle ``P00 P01 P02 P11 P12 P22``.
     """
 
     state_xyz: F64
     state_cov: F64
-    applied: NDArray[np.bool_]
-    diverged: NDArray[np.bool_]
-    innovation: F64
-    nis: F64
-    r_dims: F64
-    r: F64
-    depth_before: F64
-    depth_after: F64
-    sigma_depth: F64
-    flags: NDArray[np.uint8]
 
     @classmethod
     def empty(cls, m: int, x_out: F64 | None = None, P_out: F64 | None = None) -> ComponentStep:
@@ -263,20 +263,22 @@ class ComponentStep:
     def chunk(self, s: slice) -> ComponentStep:
         """The result of landmarks ``s`` (views, written by a kernel)."""
         diagnostics = {name: getattr(self, name)[s] for name in _DIAGNOSTICS}
-        return ComponentStep(self.state_xyz[:, s], self.state_cov[:, s], **diagnostics)
+        return ComponentStep(
+            state_xyz=self.state_xyz[:, s], state_cov=self.state_cov[:, s], **diagnostics
+        )
 
     def step_result(self) -> StepResult:
         """The same step with the state as ``(M, 3)`` means and ``(M, 3, 3)`` covariances."""
         m = self.state_xyz.shape[1]
         return StepResult(
-            np.ascontiguousarray(self.state_xyz.T),
-            np.ascontiguousarray(self.state_cov[FULL].T).reshape(m, 3, 3),
+            positions_xyz=np.ascontiguousarray(self.state_xyz.T),
+            covariances=np.ascontiguousarray(self.state_cov[FULL].T).reshape(m, 3, 3),
             **{name: getattr(self, name) for name in _DIAGNOSTICS},
         )
 
 
-#: The fields of :class:`StepResult` and :class:`ComponentStep` after the state.
-_DIAGNOSTICS = tuple(f.name for f in fields(StepResult)[2:])
+#: The fields of :class:`StepDiagnostics`.
+_DIAGNOSTICS = tuple(f.name for f in fields(StepDiagnostics))
 
 
 class Kernel(Protocol):
