@@ -85,7 +85,8 @@ class RunConfig:
         pose_topic: pose topic, or ``None`` to auto-detect.
         extrinsics: ``(x, y, z, qx, qy, qz, qw)`` pose-child ``<-`` camera optical frame,
             or ``None`` to use ``/tf_static``.
-        map_every: write the full map every this many processed images (and after the last).
+        map_every: also write a snapshot of every landmark so far every this many processed
+            images, or ``None`` (default) for the final map after the last image only.
         copy_input: copy every input topic, MCAP metadata record and attachment into the
             output.
         force: overwrite an existing output.
@@ -108,7 +109,7 @@ class RunConfig:
     camera_topic: str | None = None
     pose_topic: str | None = None
     extrinsics: tuple[float, ...] | None = None
-    map_every: int = 10
+    map_every: int | None = None
     copy_input: bool = True
     force: bool = False
     max_pose_gap_s: float = 0.5
@@ -124,7 +125,7 @@ class RunConfig:
             raise ConfigError("at least one --method is needed")
         if len(set(self.methods)) != len(self.methods):
             raise ConfigError(f"--method given twice: {list(self.methods)!r}")
-        if self.map_every < 1:
+        if self.map_every is not None and self.map_every < 1:
             raise ConfigError(f"--map-every must be at least 1, got {self.map_every!r}")
         if not (math.isfinite(self.max_pose_gap_s) and self.max_pose_gap_s > 0):
             raise ConfigError(f"--max-pose-gap must be > 0 seconds, got {self.max_pose_gap_s!r}")

@@ -40,6 +40,7 @@ from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.logio.topics import TopicSelection, select_topics
+from ratkf_cli.output.publication import MapSnapshot, MethodPublication, concat_tables
 from ratkf_cli.output.writer import (
     METADATA_NAME,
     FrameOutput,
@@ -170,6 +171,9 @@ class _Run:
             make_filter(m, config.filter) for m in config.methods
         ]
         self.held: FrameOutput | None = None
+        self.held_snapshots: list[MapSnapshot | None] = []
+        # retired landmarks wait on disk next to the output for the final map
+        self.publications = [MethodPublication(config.output_path.parent) for _ in config.methods]
         self.schemas: dict[str, str] = {}
         # decoding and tracking, one image ahead of the filters (see the module docstring)
         self.decoding = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-decoder")
@@ -349,15 +353,18 @@ class _Run:
         pose, camera, image_topic = image.pose, image.camera, image.topic
         K = camera.K
         self.summary.images_processed += 1
-        map_due = self.summary.images_processed % self.config.map_every == 0
+        every = self.config.map_every
+        map_due = every is not None and self.summary.images_processed % every == 0
         # the same sightings go to every method
         old = ~tracks.is_new
         old_ids, old_px = tracks.ids[old], tracks.undistorted_px[old]
         new = tracks.is_new
         new_ids, new_px, new_raw = tracks.ids[new], tracks.undistorted_px[new], tracks.raw_px[new]
         frames = []
-        for bank in self.banks:
-            bank.mark_lost(tracks.lost_ids)
+        snapshots: list[MapSnapshot | None] = []
+        for bank, publication in zip(self.banks, self.publications, strict=True):
+            retired = bank.retire(tracks.lost_ids)  # final: out of the bank, onto disk
+            publication.retire(retired)
             batch = bank.update(old_ids, old_px, K, pose)
             n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)
             applied = batch.r > 0.0  # gated or too close to the camera: not applied
@@ -368,13 +375,18 @@ class _Run:
             totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
             totals.rejected += int((~applied).sum())
             totals.r_sum += float(batch.r[applied].sum())
+            active = bank.table()
+            snapshots.append(publication.snapshot(active) if map_due else None)
             frames.append(
                 MethodFrame(
                     method=bank.method,
                     updated=bank.table(np.sort(changed)),
                     batch=batch,
                     counts=counts,
-                    map=bank.table() if map_due else None,
+                    map=None,
+                    retired=retired,
+                    cloud=retired,
+                    ellipsoids=active,
                 )
             )
         frame = FrameOutput(
@@ -392,33 +404,57 @@ class _Run:
             methods=frames,
             skipped=dict(self.summary.skipped),
         )
-        self._hold(frame)
+        self._hold(frame, snapshots)
 
-    def _hold(self, frame: FrameOutput) -> None:
+    def _hold(self, frame: FrameOutput, snapshots: list[MapSnapshot | None]) -> None:
         """Write frames one behind, so the last one can carry the final map."""
         if self.held is not None:
-            self.writer.write_frame(self.held)
-        self.held = frame
+            self._write_held()
+        self.held, self.held_snapshots = frame, snapshots
+
+    def _write_held(self) -> None:
+        """Write the held frame and the map snapshots due with it."""
+        held = self.held
+        assert held is not None
+        self.writer.write_frame(held)
+        for mf, publication, snapshot in zip(
+            held.methods, self.publications, self.held_snapshots, strict=True
+        ):
+            if snapshot is not None:
+                for part in publication.map_parts(snapshot):
+                    self.writer.write_map(held.stamp_ns, held.world_frame, mf.method, part)
 
     def stop_tracking(self) -> None:
-        """End the decoding and tracking threads (a running image is waited for)."""
+        """End the decoding and tracking threads (a running image is waited for) and
+        delete the spools of retired landmarks."""
         self.decoding.shutdown(wait=True, cancel_futures=True)
         self.tracking.shutdown(wait=True, cancel_futures=True)
+        for publication in self.publications:
+            publication.close()
 
     def finish(self) -> None:
         self.drain(final=True)
         while self.in_flight:
             self.estimate(self.in_flight.popleft())
         if self.held is not None:
-            methods = [
-                dataclasses.replace(mf, map=bank.table())
-                for mf, bank in zip(self.held.methods, self.banks, strict=True)
-            ]
-            self.writer.write_frame(dataclasses.replace(self.held, methods=methods))
+            # the last image: its cloud adds the landmarks still tracked (so the clouds of
+            # the run hold the final map once), and the final map follows in parts
+            methods, finals = [], []
+            for mf, bank, publication in zip(
+                self.held.methods, self.banks, self.publications, strict=True
+            ):
+                active = bank.table()
+                parts = [t for t in (mf.retired, active) if t is not None and len(t)]
+                cloud = concat_tables(parts) if parts else mf.cloud
+                methods.append(dataclasses.replace(mf, cloud=cloud))
+                finals.append(publication.snapshot(active))
+            self.held = dataclasses.replace(self.held, methods=methods)
+            self.held_snapshots = finals
+            self._write_held()
             self.held = None
         for bank in self.banks:
             totals = self.summary.methods[bank.method]
-            totals.landmarks = len(bank)
+            totals.landmarks = bank.created_total
             totals.diverged = bank.diverged_total
 
     # -- copying --------------------------------------------------------------------------

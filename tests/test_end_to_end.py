@@ -21,11 +21,13 @@ from ratkf_cli.simulate.truth import SceneTruth, default_truth_path
 EXPECTED_TYPES = {
     "/ratkf/ekf/landmarks": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/ekf/map": "ratkf_msgs/msg/LandmarkArray",
+    "/ratkf/ekf/retired": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/ekf/diagnostics": "ratkf_msgs/msg/FrameDiagnostics",
     "/ratkf/ekf/cloud": "sensor_msgs/msg/PointCloud2",
     "/ratkf/ekf/ellipsoids": "visualization_msgs/msg/MarkerArray",
     "/ratkf/rational/landmarks": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/rational/map": "ratkf_msgs/msg/LandmarkArray",
+    "/ratkf/rational/retired": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/rational/diagnostics": "ratkf_msgs/msg/FrameDiagnostics",
     "/ratkf/rational/cloud": "sensor_msgs/msg/PointCloud2",
     "/ratkf/rational/ellipsoids": "visualization_msgs/msg/MarkerArray",

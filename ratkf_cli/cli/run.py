@@ -118,9 +118,10 @@ Examples:
 @click.option(
     "--map-every",
     type=click.IntRange(min=1),
-    default=10,
-    show_default=True,
-    help="Write the full map every N images (and always after the last).",
+    default=None,
+    help="Also write a snapshot of every landmark so far every N images (default: only "
+    "the final map after the last image; snapshots make the output grow with the square "
+    "of the log's length).",
 )
 @click.option(
     "--max-pose-gap",
@@ -245,7 +246,7 @@ def build_run_config(
     intrinsics: Path | None = None,
     extrinsics: str | None,
     max_features: int,
-    map_every: int,
+    map_every: int | None,
     max_pose_gap: float,
     no_copy_input: bool,
     on_corrupt: str = "stop",

@@ -104,7 +104,10 @@ class LandmarkFilterBank:
         self.params = params
         self._rational = method == "rational"
         self._n = 0
+        self._created_total = 0
         self._diverged_total = 0
+        # the direct table maps id - _id_base to a row (see _index_dense, _rebuild_index)
+        self._id_base = 0
         self._sorted_ids = np.empty(0, dtype=np.uint64)
         self._sorted_rows = np.empty(0, dtype=np.intp)
         # Track ids are usually small consecutive integers: then a direct id → row table
@@ -192,7 +195,11 @@ class LandmarkFilterBank:
         table = self._row_of_id
         if table is None:
             return
-        hi = int(new_ids.max())
+        base = self._id_base
+        if int(new_ids.min()) < base:
+            self._row_of_id = None  # an id below the table's base: the sorted index alone
+            return
+        hi = int(new_ids.max()) - base
         if hi >= _DENSE_FACTOR * (self._n + _INITIAL_CAPACITY):
             self._row_of_id = None  # sparse ids: the sorted index alone
             return
@@ -200,7 +207,7 @@ class LandmarkFilterBank:
             grown = np.full(max(2 * table.shape[0], hi + 1), -1, np.intp)
             grown[: table.shape[0]] = table
             table = self._row_of_id = grown
-        table[new_ids] = rows
+        table[new_ids - np.uint64(base)] = rows
 
     def _lookup(self, ids: NDArray[np.uint64]) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
         """``(known (M,) bool, rows (M,))``; ``rows`` is meaningless where not known."""
@@ -209,11 +216,13 @@ class LandmarkFilterBank:
             return np.zeros(ids.shape[0], dtype=bool), np.zeros(ids.shape[0], dtype=np.intp)
         table = self._row_of_id
         if table is not None:
-            # mode="clip": ids beyond the table (or ≥ 2⁶³, negative as intp) read an entry
-            # that is then discarded by the range test.
-            rows = table.take(ids, mode="clip")
+            # mode="clip": ids beyond the table (or ≥ 2⁶³, negative as intp; ids below the
+            # base wrap around to huge offsets) read an entry that is then discarded by the
+            # range test.
+            offsets = ids - np.uint64(self._id_base) if self._id_base else ids
+            rows = table.take(offsets, mode="clip")
             known = rows >= 0
-            known &= ids < np.uint64(table.shape[0])
+            known &= offsets < np.uint64(table.shape[0])
             return known, rows
         pos = np.minimum(self._sorted_ids.searchsorted(ids), n - 1)
         known = self._sorted_ids[pos] == ids
@@ -388,8 +397,13 @@ class LandmarkFilterBank:
     # -- public API ------------------------------------------------------------------
 
     def __len__(self) -> int:
-        """Number of landmarks ever initialised (every status)."""
+        """Number of landmarks held: initialised and not retired (every status)."""
         return self._n
+
+    @property
+    def created_total(self) -> int:
+        """Number of landmarks ever initialised, retired ones included."""
+        return self._created_total
 
     @property
     def diverged_total(self) -> int:
@@ -478,6 +492,7 @@ class LandmarkFilterBank:
         self._anchor_offset[new] = a0 * t0 + a1 * t1 + a2 * t2  # a·c
         self._on_created(rows, z_new, Kc, pose)
         self._n += k
+        self._created_total += k
 
         self._index_dense(new_ids, rows)
         if in_order:  # new_ids is strictly increasing already
@@ -595,6 +610,67 @@ class LandmarkFilterBank:
         rows = rows[known]
         rows = rows[self._status.take(rows) == STATUS_TRACKED]
         self._status[rows] = STATUS_LOST
+
+    def retire(self, ids: NDArray[np.uint64]) -> LandmarkTable:
+        """The tracker ended these tracks: mark them lost and take them out of the bank.
+
+        A retired landmark is never updated again (track ids are unique in a run), so its
+        row is final: it is returned and its storage freed, which keeps the bank's memory
+        and per-image cost bounded by the landmarks still tracked, however long the log.
+        ``TRACKED`` landmarks become ``LOST`` first (as :meth:`mark_lost`); ``DIVERGED``
+        ones stay so. :attr:`diverged_total` and :attr:`created_total` keep counting them.
+
+        Args:
+            ids: ``(M,)`` uint64 track ids; unknown (or already retired) ids are ignored.
+
+        Returns:
+            The retired landmarks' final state, in the order of ``ids`` (each id once).
+        """
+        ids_a = _as_ids(ids)
+        if ids_a.shape[0]:
+            keep, _ = _first_occurrences(ids_a)
+            ids_a = ids_a[keep]
+        known, rows = self._lookup(ids_a)
+        rows = rows[known]
+        if rows.shape[0] == 0:
+            return self.table(np.empty(0, dtype=np.uint64))
+        self._status[rows[self._status.take(rows) == STATUS_TRACKED]] = STATUS_LOST
+        retired = self.table(ids_a[known])
+        alive = np.ones(self._n, dtype=bool)
+        alive[rows] = False
+        self._compact(np.flatnonzero(alive))
+        return retired
+
+    def _compact(self, kept: NDArray[np.intp]) -> None:
+        """Keep only ``kept`` rows (ascending), moved to the front; rebuild the id index."""
+        k = kept.shape[0]
+        self._state[:, :k] = self._state.take(kept, axis=1)
+        for name in (
+            "_ids",
+            "_status",
+            "_sightings",
+            "_updates",
+            "_first_stamp_ns",
+            "_first_uv",
+            "_last_r",
+            "_nis",
+        ):
+            arr = getattr(self, name)
+            arr[:k] = arr.take(kept, axis=0)
+        self._compact_rows(kept)
+        self._n = k
+        ids = self._ids[:k]
+        order = np.argsort(ids, kind="stable")
+        self._sorted_ids = ids[order]
+        self._sorted_rows = order.astype(np.intp)
+        # the direct table again, from the smallest id held (ids grow over a run)
+        self._id_base = int(self._sorted_ids[0]) if k else 0
+        self._row_of_id = np.full(_INITIAL_CAPACITY, -1, np.intp)
+        if k:
+            self._index_dense(ids, np.arange(k))
+
+    def _compact_rows(self, kept: NDArray[np.intp]) -> None:
+        """Compact a method's own per-landmark storage like :meth:`_compact` (nothing here)."""
 
     def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
         """A copy of the landmarks' state.

@@ -70,6 +70,11 @@ class PfFilterBank(LandmarkFilterBank):
             self._particles[:n] = old_p[:n]
             self._logw[:n] = old_w[:n]
 
+    def _compact_rows(self, kept: NDArray[np.intp]) -> None:
+        k = kept.shape[0]
+        self._particles[:k] = self._particles.take(kept, axis=0)
+        self._logw[:k] = self._logw.take(kept, axis=0)
+
     def _on_created(
         self,
         rows: NDArray[np.intp],

@@ -1,8 +1,10 @@
 """Read what ``ratkf eval`` needs from a ``ratkf run`` output MCAP, in one streaming pass.
 
-Topics read (``formats/README.md``): ``/ratkf/<m>/map`` (the last message is the final map;
-earlier ones are kept as snapshots for NEES over time), ``/ratkf/<m>/diagnostics`` (every
-``UpdateDiagnostics``), ``/ratkf/camera_pose`` (the run's camera pose at every processed image)
+Topics read (``formats/README.md``): ``/ratkf/<m>/map`` (the messages of the last log time
+together are the final map, a map may be split into several messages of one log time;
+earlier maps, ``--map-every`` snapshots, are kept for NEES over time),
+``/ratkf/<m>/diagnostics`` (every ``UpdateDiagnostics``), ``/ratkf/camera_pose`` (the run's
+camera pose at every processed image)
 and the first copied ``sensor_msgs/msg/CameraInfo`` if any; plus the MCAP metadata record
 ``"ratkf"`` (the run configuration). Messages are decoded with ``mcap_ros2``'s decoder.
 """
@@ -107,9 +109,11 @@ class MethodLog:
 
     Attributes:
         method: method name.
-        final_map: the last ``/ratkf/<m>/map`` message.
+        final_map: the final map: the ``/ratkf/<m>/map`` messages of the last stamp
+            together, rows ordered by landmark id.
         final_stamp_ns: its stamp, ns.
-        snapshots: every map message ``(stamp_ns, table)`` in log-time order (the final included).
+        snapshots: every map ``(stamp_ns, table)`` in log-time order (the final included),
+            each the union of the map messages of its stamp, rows ordered by id.
         updates: every ``UpdateDiagnostics``.
     """
 
@@ -178,6 +182,24 @@ def _table(msg: Any) -> LandmarkTable:
     )
 
 
+def _add_map_part(
+    maps: list[tuple[int, list[LandmarkTable]]], stamp: int, part: LandmarkTable
+) -> None:
+    """Add one map message: a part of the map of its stamp (parts of a map share it)."""
+    if maps and maps[-1][0] == stamp:
+        maps[-1][1].append(part)
+    else:
+        maps.append((stamp, [part]))
+
+
+def _by_id(parts: list[LandmarkTable]) -> LandmarkTable:
+    """The union of a map's parts, rows ordered by landmark id."""
+    fields = LandmarkTable.__slots__
+    joined = [np.concatenate([getattr(p, f) for p in parts]) for f in fields]
+    order = np.argsort(joined[0], kind="stable")
+    return LandmarkTable(*(a.take(order, axis=0) for a in joined))
+
+
 def _updates(
     chunks: list[NDArray[np.float64]], ids: list[NDArray[np.uint64]], stamps: list[int]
 ) -> UpdateLog:
@@ -243,7 +265,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
                         input_path = Path(rec.metadata["input"])
             pose_rows: list[tuple[float, ...]] = []
             pose_ns: list[int] = []
-            snaps: dict[str, list[tuple[int, LandmarkTable]]] = {m: [] for m in wanted}
+            snaps: dict[str, list[tuple[int, list[LandmarkTable]]]] = {m: [] for m in wanted}
             upd: dict[str, list[NDArray[np.float64]]] = {m: [] for m in wanted}
             upd_ids: dict[str, list[NDArray[np.uint64]]] = {m: [] for m in wanted}
             upd_ns: dict[str, list[int]] = {m: [] for m in wanted}
@@ -262,7 +284,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
                     if camera is None:
                         camera = _camera(msg, p, topic)
                 elif topic.endswith("/map"):
-                    snaps[topic.split("/")[2]].append((_ns(msg.header.stamp), _table(msg)))
+                    _add_map_part(snaps[topic.split("/")[2]], _ns(msg.header.stamp), _table(msg))
                 else:
                     m = topic.split("/")[2]
                     upd_ns[m].append(_ns(msg.header.stamp))
@@ -284,10 +306,9 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
     for m in wanted:
         if not snaps[m]:
             raise EvalError(f"{p}: topic /ratkf/{m}/map has no message")
-        last_ns, last = snaps[m][-1]
-        out[m] = MethodLog(
-            m, last, last_ns, tuple(snaps[m]), _updates(upd[m], upd_ids[m], upd_ns[m])
-        )
+        maps = tuple((stamp, _by_id(parts)) for stamp, parts in snaps[m])
+        last_ns, last = maps[-1]
+        out[m] = MethodLog(m, last, last_ns, maps, _updates(upd[m], upd_ids[m], upd_ns[m]))
     return RunOutput(p, config, input_path, track, out, camera, world)
 
 

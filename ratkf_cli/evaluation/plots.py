@@ -7,8 +7,9 @@
 - ``r_histogram.png``: histogram of the applied correction coefficient r per method.
 - ``map_topdown.png``: top-down (x, y) map per method, 3σ ellipses of the xy covariance
   coloured by status, true points and the camera path.
-- ``nees_over_time.png``: mean and median NEES of the map snapshots over time, with the χ²₃
-  bound, and the integrity fraction.
+- ``nees_over_time.png``: mean and median NEES of the map snapshots over time (a run with
+  ``--map-every``; otherwise of the final map's landmarks grouped by time of first
+  sighting), with the χ²₃ bound, and the integrity fraction.
 """
 
 from __future__ import annotations
@@ -345,14 +346,36 @@ def _nees_series(
     return np.array(rows, dtype=np.float64).reshape(-1, 4)
 
 
+#: Fewer map snapshots than this (a run without ``--map-every``: the final map only):
+#: the NEES over time is that of the final map's landmarks by time of first sighting.
+_MIN_SNAPSHOTS = 3
+_FIRST_SIGHTING_BINS = 40
+
+
+def _by_first_sighting(table: Any) -> list[tuple[int, Any]]:
+    """The final map's landmarks in up to 40 groups of first-sighting time: ``(the group's
+    latest first sighting (ns), its rows)``, as :func:`_nees_series` takes snapshots."""
+    n = len(table)
+    if n == 0:
+        return []
+    order = np.argsort(table.first_stamp_ns, kind="stable")
+    groups = []
+    for rows in np.array_split(order, min(_FIRST_SIGHTING_BINS, n)):
+        part = type(table)(*(getattr(table, f)[rows] for f in table.__slots__))
+        groups.append((int(part.first_stamp_ns.max()), part))
+    return groups
+
+
 def _nees_over_time(
     plt: Any, run: RunOutput, truth: TruthPoints, colours: dict[str, Any], config: EvalConfig
 ) -> Any:
     bound = nees_threshold(config.integrity_probability)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.4), sharex=True)
     t0 = run.camera_track.stamps_ns[0] / 1e9 if run.camera_track.stamps_ns.size else 0.0
+    by_first_sighting = all(len(log.snapshots) < _MIN_SNAPSHOTS for log in run.methods.values())
     for m, log in run.methods.items():
-        s = _nees_series(log.snapshots, truth, config.min_sightings, bound)
+        series = _by_first_sighting(log.final_map) if by_first_sighting else log.snapshots
+        s = _nees_series(series, truth, config.min_sightings, bound)
         if s.size == 0:
             continue
         x = s[:, 0] - t0
@@ -370,7 +393,11 @@ def _nees_over_time(
     ax2.axhline(p, color="k", ls=":", lw=1, label=f"{p:.1f} % target")
     ax2.set_ylim(0, 100)
     ax2.set_ylabel("NEES ≤ bound (%)")
-    ax2.set_xlabel("time since the first image (s)")
+    ax2.set_xlabel(
+        "first sighting, time since the first image (s): final estimates"
+        if by_first_sighting
+        else "time since the first image (s)"
+    )
     ax2.grid(True, alpha=0.3)
     ax2.legend(fontsize=8, loc="lower left")
     fig.tight_layout()

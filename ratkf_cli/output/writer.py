@@ -36,6 +36,7 @@ from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.output import cdr, messages
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
+from ratkf_cli.output.publication import converged_mask
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
 
@@ -81,7 +82,8 @@ def method_topic(method: str, leaf: str) -> str:
 
     Args:
         method: estimation method name, e.g. ``"rational"``.
-        leaf: ``"landmarks"``, ``"map"``, ``"diagnostics"``, ``"cloud"`` or ``"ellipsoids"``.
+        leaf: ``"landmarks"``, ``"map"``, ``"retired"``, ``"diagnostics"``, ``"cloud"`` or
+            ``"ellipsoids"``.
 
     Returns:
         The topic name.
@@ -137,8 +139,15 @@ class MethodFrame:
         updated: landmarks created or updated at this image → ``/ratkf/<m>/landmarks``.
         batch: this image's updates → ``FrameDiagnostics.updates``.
         counts: this image's counts → ``/ratkf/<m>/diagnostics`` and ``/diagnostics``.
-        map: every landmark so far when a map is due (the caller decides), else ``None``
-            → ``/ratkf/<m>/map``, ``/ratkf/<m>/cloud``, ``/ratkf/<m>/ellipsoids``.
+        map: one ``/ratkf/<m>/map`` message (a map or one part of it; more parts of the
+            same image: :meth:`OutputWriter.write_map`), or ``None``.
+        retired: landmarks whose track ended at this image → ``/ratkf/<m>/retired``
+            (not written when ``None`` or empty).
+        cloud: landmarks → ``/ratkf/<m>/cloud`` (not written when ``None`` or empty).
+        ellipsoids: candidate landmarks → ``/ratkf/<m>/ellipsoids``, of which the converged
+            ones are drawn (:func:`~ratkf_cli.output.publication.converged_mask`, at the
+            frame's camera); written (maybe with no ellipsoid) unless ``None``.
+        (Which landmarks go where is :mod:`ratkf_cli.output.publication`'s policy.)
     """
 
     method: str
@@ -146,6 +155,9 @@ class MethodFrame:
     batch: UpdateBatch
     counts: FrameCounts
     map: LandmarkTable | None
+    retired: LandmarkTable | None = None
+    cloud: LandmarkTable | None = None
+    ellipsoids: LandmarkTable | None = None
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -215,7 +227,7 @@ class OutputWriter:
         self._method_topics: dict[str, dict[str, str]] = {}
         self._landmarks_total: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
-        self._ellipsoids: dict[str, EllipsoidCache] = {}  # per map topic: the previous map
+        self._ellipsoids: dict[str, EllipsoidCache] = {}  # per topic: the previous message
 
         record = dict(metadata)
         for key, value in record.items():
@@ -427,6 +439,40 @@ class OutputWriter:
                 channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
                 self._add(channel_id, stamp, data, stamp, what)
 
+    def write_map(self, stamp_ns: int, world_frame: str, method: str, table: LandmarkTable) -> None:
+        """Write one more ``/ratkf/<m>/map`` message at ``stamp_ns`` (a part of a map whose
+        parts share the log time; see ``formats/README.md``).
+
+        Args:
+            stamp_ns: the map's image stamp, ns (header stamp and log time).
+            world_frame: frame of the positions.
+            method: method name.
+            table: the part's landmarks.
+
+        Raises:
+            LogWriteError: the stamp does not fit, or the write fails (the output is then
+                aborted).
+            ValueError: an invalid method name or an empty frame id.
+        """
+        self._check_open()
+        if not world_frame:
+            raise ValueError("empty world frame id")
+        topic = method_topic(method, "map")
+        stamp = int(stamp_ns)
+        try:
+            messages.split_stamp_ns(stamp)
+        except messages.StampRangeError as err:
+            raise LogWriteError(f"{self._path}: map at {stamp} ns: {err}") from err
+        keep = messages.finite_landmark_mask(table)
+        data, dropped = cdr.landmark_array_cdr(
+            self._typestore, stamp, world_frame, method, table, keep
+        )
+        self._count(topic, dropped)
+        what = f"map at {stamp} ns"
+        with self._writing(what):
+            channel_id = self._channel(topic, _LANDMARKS, self._own_schema(_LANDMARKS))
+            self._add(channel_id, stamp, data, stamp, what)
+
     def close(self) -> None:
         """Finish the MCAP (summary, footer), fsync it and rename it to :attr:`path`.
 
@@ -602,7 +648,14 @@ class OutputWriter:
             if topic is None:
                 topic = self._method_topics[method] = {
                     leaf: method_topic(method, leaf)
-                    for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
+                    for leaf in (
+                        "landmarks",
+                        "diagnostics",
+                        "map",
+                        "retired",
+                        "cloud",
+                        "ellipsoids",
+                    )
                 }
             msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.updated)
             self._count(topic["landmarks"], dropped)
@@ -614,8 +667,26 @@ class OutputWriter:
             self._count(topic["diagnostics"], dropped)
             pending.append((topic["diagnostics"], _FRAME_DIAGNOSTICS, msg))
 
+            if result.retired is not None and len(result.retired):
+                keep = messages.finite_landmark_mask(result.retired)
+                msg, dropped = cdr.landmark_array_cdr(
+                    ts, stamp, world, method, result.retired, keep
+                )
+                self._count(topic["retired"], dropped)
+                pending.append((topic["retired"], _LANDMARKS, msg))
+            if result.cloud is not None and len(result.cloud):
+                pending.append(self._build_cloud(stamp, world, result.cloud, topic))
+            if result.ellipsoids is not None:
+                pending.append(
+                    self._build_ellipsoids(
+                        stamp, world, method, result.ellipsoids, frame.pose, topic
+                    )
+                )
             if result.map is not None:
-                pending.extend(self._build_map(stamp, world, method, result.map, topic))
+                keep = messages.finite_landmark_mask(result.map)
+                msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.map, keep)
+                self._count(topic["map"], dropped)
+                pending.append((topic["map"], _LANDMARKS, msg))
 
             # Landmarks so far: the running sum of `initialized`, raised to the size of the
             # latest map and to `diverged_total` so the diverged fraction stays in [0, 1].
@@ -636,32 +707,43 @@ class OutputWriter:
         )
         return pending
 
-    def _build_map(
-        self, stamp: int, world: str, method: str, table: LandmarkTable, topic: dict[str, str]
-    ) -> list[tuple[str, str, Any]]:
-        """Build the map, cloud and ellipsoid messages of one method's map."""
-        ts = self._typestore
+    def _build_cloud(
+        self, stamp: int, world: str, table: LandmarkTable, topic: dict[str, str]
+    ) -> tuple[str, str, Any]:
+        """The cloud message of ``table``'s finite rows."""
         keep = messages.finite_landmark_mask(table)
-        map_msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, table, keep)
-        self._count(topic["map"], dropped)
+        idx = np.flatnonzero(keep)
+        sigma_max = np.zeros(len(table))
+        sigma_max[idx] = messages.ellipsoid_geometry(table.covariances.take(idx, axis=0))[2]
+        msg, dropped = messages.cloud(self._typestore, stamp, world, table, keep, sigma_max)
+        self._count(topic["cloud"], int(keep.size - idx.size) + dropped)
+        return topic["cloud"], _CLOUD, msg
 
-        # Eigen-decompose the finite rows whose covariance changed since the previous map;
-        # the other rows stay zero and are never read.
-        cache = self._ellipsoids.get(topic["map"])
+    def _build_ellipsoids(
+        self,
+        stamp: int,
+        world: str,
+        method: str,
+        table: LandmarkTable,
+        pose: CameraPose,
+        topic: dict[str, str],
+    ) -> tuple[str, str, Any]:
+        """The ellipsoid markers of ``table``'s finite, converged rows.
+
+        Eigen-decompose the finite rows whose covariance changed since the previous
+        message; the other rows stay zero and are never read.
+        """
+        keep = messages.finite_landmark_mask(table)
+        self._count(topic["ellipsoids"], int(keep.size - np.count_nonzero(keep)))
+        cache = self._ellipsoids.get(topic["ellipsoids"])
         if cache is None:
-            cache = self._ellipsoids[topic["map"]] = EllipsoidCache()
+            cache = self._ellipsoids[topic["ellipsoids"]] = EllipsoidCache()
         eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
-        cloud_msg, cloud_dropped = messages.cloud(ts, stamp, world, table, keep, sigma_max)
-        self._count(topic["cloud"], dropped + cloud_dropped)
+        keep &= converged_mask(table.positions_xyz, sigma_max, pose.center_w)
         markers = cdr.ellipsoid_markers_cdr(
-            ts, stamp, world, method, table, keep, eigenvalues, quat_xyzw
+            self._typestore, stamp, world, method, table, keep, eigenvalues, quat_xyzw
         )
-        self._count(topic["ellipsoids"], dropped)
-        return [
-            (topic["map"], _LANDMARKS, map_msg),
-            (topic["cloud"], _CLOUD, cloud_msg),
-            (topic["ellipsoids"], _MARKERS, markers),
-        ]
+        return topic["ellipsoids"], _MARKERS, markers
 
 
 def _reason(err: OSError) -> str:

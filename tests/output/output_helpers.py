@@ -128,6 +128,9 @@ def make_frame(
                 batch=batch,
                 counts=counts_for(batch, table),
                 map=table if with_map else None,
+                retired=table if with_map else None,
+                cloud=table if with_map else None,
+                ellipsoids=table if with_map else None,
             )
         )
     return FrameOutput(

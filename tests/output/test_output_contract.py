@@ -36,6 +36,7 @@ from ratkf_cli.output import (
 EXPECTED_SCHEMAS = {
     "/ratkf/{m}/landmarks": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/{m}/map": "ratkf_msgs/msg/LandmarkArray",
+    "/ratkf/{m}/retired": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/{m}/diagnostics": "ratkf_msgs/msg/FrameDiagnostics",
     "/ratkf/{m}/cloud": "sensor_msgs/msg/PointCloud2",
     "/ratkf/{m}/ellipsoids": "visualization_msgs/msg/MarkerArray",
@@ -126,7 +127,7 @@ def test_every_topic_decodes_with_the_contract_schema(
     for topic, entries in topics.items():
         assert {name for name, *_ in entries} == {expected[topic]}, topic
         log_times = [log_time for _, log_time, _, _ in entries]
-        if topic.endswith(("/map", "/cloud", "/ellipsoids")):
+        if topic.endswith(("/map", "/retired", "/cloud", "/ellipsoids")):
             assert log_times == [stamps[0], stamps[2]], topic
         else:
             assert log_times == stamps, topic
@@ -174,6 +175,12 @@ def test_landmarks_map_and_frame_diagnostics_equal_the_inputs(
             assert table is not None
             assert entry[3].header.frame_id == "odom"
             assert_landmarks_equal(entry[3].landmarks, table)
+        retired = topics[f"/ratkf/{method}/retired"]
+        for entry, frame in zip(retired, (frames[0], frames[2]), strict=True):
+            table = frame.methods[method_index].retired
+            assert table is not None
+            assert entry[3].method == method
+            assert_landmarks_equal(entry[3].landmarks, table)
 
 
 def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) -> None:
@@ -209,8 +216,10 @@ def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) 
 def test_ellipsoids_recover_the_covariance(written: tuple[Path, list[FrameOutput]]) -> None:
     path, frames = written
     topics = read_all(path)
-    table = frames[0].methods[1].map
-    assert table is not None
+    candidates = frames[0].methods[1].ellipsoids
+    assert candidates is not None
+    table = _converged(candidates, frames[0])
+    assert 0 < len(table) < len(candidates)  # the selection is exercised
     msg = topics["/ratkf/idp-rational/ellipsoids"][0][3]
     first, *spheres = msg.markers
     assert first.action == 3  # DELETEALL
@@ -312,7 +321,7 @@ def test_metadata_record_and_rosbags_anyreader(
         for connection, _, raw in reader.messages():
             reader.deserialize(raw, connection.msgtype)
             count += 1
-    assert count == 2 * (3 * 2 + 2 * 3) + 4 * 3
+    assert count == 2 * (3 * 2 + 2 * 4) + 4 * 3
 
 
 def test_copied_message_round_trips_byte_for_byte(tmp_path: Path) -> None:
@@ -402,9 +411,13 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
                 batch=result.batch,
                 counts=FrameCounts(8, 8, 4, 0, 0, 1, float("nan"), float("nan")),
                 map=table,
+                retired=table,
+                cloud=table,
+                ellipsoids=table,
             )
         ],
     )
+    frame.pose.center_w[:] = 1e6  # far from every landmark: every finite one converged
     frame.tracks.raw_px[0] = np.nan
     path = tmp_path / "out.mcap"
     with OutputWriter(path, metadata={}) as writer:
@@ -413,6 +426,7 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
     assert dropped == {
         "/ratkf/ekf/landmarks": 3,
         "/ratkf/ekf/map": 3,
+        "/ratkf/ekf/retired": 3,
         "/ratkf/ekf/cloud": 4,
         "/ratkf/ekf/ellipsoids": 3,
         "/ratkf/ekf/diagnostics": 3,  # the NaN update row, mean_nis and mean_r
@@ -431,7 +445,7 @@ def test_non_finite_rows_are_skipped_and_counted(tmp_path: Path, rng: np.random.
     assert (diag.mean_nis, diag.mean_r) == (0.0, 1.0)
     assert [u.landmark_id for u in diag.updates] == result.batch.landmark_ids[[0, 2, 3]].tolist()
     status, _input = topics["/diagnostics"][0][3].status
-    assert {kv.key: kv.value for kv in status.values}["nonfinite_dropped"] == "16"
+    assert {kv.key: kv.value for kv in status.values}["nonfinite_dropped"] == "19"
 
 
 @pytest.mark.parametrize(
@@ -468,7 +482,10 @@ def test_marker_ids_wrap_to_int32(tmp_path: Path, rng: np.random.Generator) -> N
     table = LandmarkTable(ids, *(getattr(table, f) for f in LandmarkTable.__slots__[1:]))
     frame = make_frame(rng, methods=("ekf",), n_map=4, n_updated=0)
     result = frame.methods[0]
-    frame.methods[0] = MethodFrame("ekf", result.updated, result.batch, result.counts, table)
+    frame.methods[0] = MethodFrame(
+        "ekf", result.updated, result.batch, result.counts, table, None, table, table
+    )
+    frame.pose.center_w[:] = 1e6  # far from every landmark: every one converged
     path = tmp_path / "out.mcap"
     with OutputWriter(path, metadata={}) as writer:
         writer.write_frame(frame)
@@ -518,10 +535,39 @@ def test_empty_frame_and_empty_tables(tmp_path: Path, rng: np.random.Generator) 
         assert writer.nonfinite_dropped == {}  # NaN means without updates are expected
     topics = read_all(path)
     assert topics["/ratkf/ekf/map"][0][3].landmarks == []
-    cloud = topics["/ratkf/ekf/cloud"][0][3]
-    assert (cloud.width, cloud.row_step, bytes(cloud.data)) == (0, 0, b"")
+    # nothing retired: no retired landmarks, no cloud; the ellipsoids of the last image
+    # are still cleared
+    assert "/ratkf/ekf/retired" not in topics and "/ratkf/ekf/cloud" not in topics
     assert len(topics["/ratkf/ekf/ellipsoids"][0][3].markers) == 1
     (points,) = topics["/ratkf/tracks"][0][3].points
     assert points.points == []
     diag = topics["/ratkf/ekf/diagnostics"][0][3]
     assert diag.updates == []
+
+
+def _converged(table: LandmarkTable, frame: FrameOutput) -> LandmarkTable:
+    """The rows of ``table`` drawn as ellipsoids at ``frame``: largest sigma at most 10 % of
+    the distance from the camera (computed here with numpy's eigvalsh)."""
+    sigma = np.sqrt(np.clip(np.linalg.eigvalsh(table.covariances)[:, 2], 0.0, None))
+    distance = np.linalg.norm(table.positions_xyz - frame.pose.center_w, axis=1)
+    rows = np.flatnonzero(sigma <= 0.1 * distance)
+    return LandmarkTable(*(getattr(table, f)[rows] for f in LandmarkTable.__slots__))
+
+
+def test_ellipsoids_only_for_converged_landmarks(tmp_path: Path, rng: np.random.Generator) -> None:
+    table = random_table(rng, 3)
+    table.covariances[:] = np.diag([0.01, 0.01, 1.0])  # sigma max 1 m
+    table.positions_xyz[:] = [[0.0, 0.0, 9.0], [0.0, 0.0, 11.0], [0.0, 0.0, 30.0]]
+    frame = make_frame(rng, methods=("ekf",), n_updated=0)
+    frame.pose.center_w[:] = 0.0
+    result = frame.methods[0]
+    frame.methods[0] = MethodFrame(
+        "ekf", result.updated, result.batch, result.counts, None, ellipsoids=table
+    )
+    path = tmp_path / "out.mcap"
+    with OutputWriter(path, metadata={}) as writer:
+        writer.write_frame(frame)
+    first, *spheres = read_all(path)["/ratkf/ekf/ellipsoids"][0][3].markers
+    assert first.action == 3  # DELETEALL: the previous image's ellipsoids go
+    # 1 m at 9 m is 11 % of the distance: not converged; at 11 m and 30 m it is
+    assert [m.id for m in spheres] == table.ids[1:].astype(int).tolist()

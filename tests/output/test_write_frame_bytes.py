@@ -12,6 +12,7 @@ import numpy as np
 from mcap.reader import make_reader
 from output_helpers import STAMP_NS, make_frame, reference_ellipsoid_geometry
 
+from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output import FrameOutput, OutputWriter, messages, output_typestore
 
 TS = output_typestore()
@@ -58,31 +59,40 @@ class ReferenceWriter:
             )
             self._count(topics["diagnostics"], n)
             out.append((topics["diagnostics"], cdr(msg, "ratkf_msgs/msg/FrameDiagnostics")))
-            if result.map is not None:
-                table = result.map
-                for leaf in ("map", "cloud", "ellipsoids"):
-                    topics[leaf] = f"/ratkf/{m}/{leaf}"
+            for leaf in ("retired", "cloud", "ellipsoids", "map"):
+                topics[leaf] = f"/ratkf/{m}/{leaf}"
+            if result.retired is not None and len(result.retired):
+                keep = messages.finite_landmark_mask(result.retired)
+                msg, n = messages.landmark_array(TS, stamp, world, m, result.retired, keep)
+                self._count(topics["retired"], n)
+                out.append((topics["retired"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
+            if result.cloud is not None and len(result.cloud):
+                table = result.cloud
                 keep = messages.finite_landmark_mask(table)
-                msg, n = messages.landmark_array(TS, stamp, world, m, table, keep)
-                self._count(topics["map"], n)
-                out.append((topics["map"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
-                eigenvalues = np.zeros((len(table), 3))
-                quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(table), 1))
-                sigma_max = np.zeros(len(table))
-                idx = np.flatnonzero(keep)
-                eigenvalues[idx], quat[idx], sigma_max[idx] = reference_ellipsoid_geometry(
-                    table.covariances[idx]
-                )
+                _e, _q, sigma_max = _geometry(table, keep)
                 cloud, cloud_dropped = messages.cloud(TS, stamp, world, table, keep, sigma_max)
-                self._count(topics["cloud"], n + cloud_dropped)
+                self._count(topics["cloud"], int((~keep).sum()) + cloud_dropped)
                 out.append((topics["cloud"], cdr(cloud, "sensor_msgs/msg/PointCloud2")))
+            if result.ellipsoids is not None:
+                table = result.ellipsoids
+                keep = messages.finite_landmark_mask(table)
+                self._count(topics["ellipsoids"], int((~keep).sum()))
+                eigenvalues, quat, sigma_max = _geometry(table, keep)
+                # converged: largest sigma at most 10 % of the distance from the camera
+                distance = np.linalg.norm(table.positions_xyz - frame.pose.center_w, axis=1)
+                with np.errstate(invalid="ignore"):
+                    keep &= sigma_max <= 0.1 * distance
                 markers = messages.ellipsoid_markers(
                     TS, stamp, world, m, table, keep, eigenvalues, quat
                 )
-                self._count(topics["ellipsoids"], n)
                 out.append(
                     (topics["ellipsoids"], cdr(markers, "visualization_msgs/msg/MarkerArray"))
                 )
+            if result.map is not None:
+                keep = messages.finite_landmark_mask(result.map)
+                msg, n = messages.landmark_array(TS, stamp, world, m, result.map, keep)
+                self._count(topics["map"], n)
+                out.append((topics["map"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
             total = self.landmarks_total.get(m, 0) + int(result.counts.initialized)
             if result.map is not None:
                 total = max(total, len(result.map))
@@ -90,12 +100,24 @@ class ReferenceWriter:
             self.landmarks_total[m] = total
             method_dropped = sum(
                 self.dropped.get(f"/ratkf/{m}/{leaf}", 0)
-                for leaf in ("landmarks", "diagnostics", "map", "cloud", "ellipsoids")
+                for leaf in ("landmarks", "diagnostics", "map", "retired", "cloud", "ellipsoids")
             )
             entries.append((m, result.counts, total, method_dropped))
         msg = messages.diagnostics_array(TS, stamp, frame.image_topic, entries, frame.skipped)
         out.append(("/diagnostics", cdr(msg, "diagnostic_msgs/msg/DiagnosticArray")))
         return out
+
+
+def _geometry(table: LandmarkTable, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference ellipsoid geometry of the kept rows (others: zero, identity, zero)."""
+    eigenvalues = np.zeros((len(table), 3))
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(table), 1))
+    sigma_max = np.zeros(len(table))
+    idx = np.flatnonzero(keep)
+    eigenvalues[idx], quat[idx], sigma_max[idx] = reference_ellipsoid_geometry(
+        table.covariances[idx]
+    )
+    return eigenvalues, quat, sigma_max
 
 
 def _frames(rng: np.random.Generator) -> list[FrameOutput]:

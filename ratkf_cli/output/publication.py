@@ -1,0 +1,133 @@
+"""Which landmarks go on which topic, and when: output linear in the log's length.
+
+Each landmark's final estimate is written a bounded number of times, however long the log:
+
+- ``/ratkf/<m>/retired``: at each image, the landmarks whose track ended there (each
+  landmark at most once over the run);
+- ``/ratkf/<m>/cloud``: the same landmarks' points; the last image's cloud also holds the
+  landmarks still tracked at the end, so the run's cloud messages together hold the final
+  map, each landmark once (Foxglove accumulates them with a decay time);
+- ``/ratkf/<m>/ellipsoids``: at each image, the still-tracked landmarks whose estimate has
+  converged (:func:`converged_mask`), replacing the previous image's;
+- ``/ratkf/<m>/map``: the final map after the last image, in parts of at most
+  :data:`MAP_PART_LANDMARKS` landmarks with the same log time; with ``--map-every N``
+  also a snapshot of every landmark so far every ``N`` images (split the same way).
+
+Retired landmarks leave the filter bank (:meth:`LandmarkFilterBank.retire`) and wait in a
+:class:`~ratkf_cli.output.landmark_spool.LandmarkSpool` on disk for the maps, so memory and
+per-image cost stay bounded by the landmarks being tracked.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.records import LandmarkTable
+from ratkf_cli.output.landmark_spool import LandmarkSpool
+
+__all__ = [
+    "CONVERGED_SIGMA_FRACTION",
+    "MAP_PART_LANDMARKS",
+    "MapSnapshot",
+    "MethodPublication",
+    "concat_tables",
+    "converged_mask",
+]
+
+#: Landmarks per ``/ratkf/<m>/map`` message at most (about 1.5 MB of CDR).
+MAP_PART_LANDMARKS = 10_000
+
+#: A tracked landmark gets an ellipsoid once its largest standard deviation is at most
+#: this fraction of its distance from the current camera (10 %: depth known to ±10 %).
+CONVERGED_SIGMA_FRACTION = 0.1
+
+
+def converged_mask(
+    positions_xyz: NDArray[np.float64],
+    sigma_max: NDArray[np.float64],
+    camera_center_w: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Which landmarks have converged enough to be drawn as an ellipsoid.
+
+    Args:
+        positions_xyz: ``(N, 3)`` positions, world frame, m.
+        sigma_max: ``(N,)`` largest standard deviation of each position, m.
+        camera_center_w: ``(3,)`` current camera centre, world frame, m.
+
+    Returns:
+        ``(N,)`` bool: ``sigma_max <= CONVERGED_SIGMA_FRACTION × distance`` (false for
+        non-finite values).
+    """
+    distance = np.linalg.norm(np.asarray(positions_xyz) - np.asarray(camera_center_w), axis=1)
+    with np.errstate(invalid="ignore"):
+        out: NDArray[np.bool_] = np.asarray(sigma_max) <= CONVERGED_SIGMA_FRACTION * distance
+    return out
+
+
+def concat_tables(tables: list[LandmarkTable]) -> LandmarkTable:
+    """The rows of ``tables`` one after the other (at least one table)."""
+    if len(tables) == 1:
+        return tables[0]
+    return LandmarkTable(
+        *(np.concatenate([getattr(t, f) for t in tables]) for f in LandmarkTable.__slots__)
+    )
+
+
+def _rows(table: LandmarkTable, part: slice) -> LandmarkTable:
+    return LandmarkTable(*(getattr(table, f)[part] for f in LandmarkTable.__slots__))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MapSnapshot:
+    """Every landmark of one method at one image: the first ``retired`` rows of the
+    spool, then ``active`` (the landmarks held by the bank then, a copy)."""
+
+    retired: int
+    active: LandmarkTable
+
+
+class MethodPublication:
+    """One method's retired landmarks (spooled) and the map parts built from them."""
+
+    def __init__(self, directory: Path | None = None) -> None:
+        """Args: directory: where the spool's temporary file lives (see LandmarkSpool)."""
+        self.spool = LandmarkSpool(directory)
+
+    def close(self) -> None:
+        """Delete the spool."""
+        self.spool.close()
+
+    def retire(self, retired: LandmarkTable) -> None:
+        """Keep the landmarks retired at this image for the maps to come."""
+        self.spool.append(retired)
+
+    def snapshot(self, active: LandmarkTable) -> MapSnapshot:
+        """Every landmark so far, given the bank's current landmarks."""
+        return MapSnapshot(len(self.spool), active)
+
+    def map_parts(
+        self, snapshot: MapSnapshot, rows: int = MAP_PART_LANDMARKS
+    ) -> Iterator[LandmarkTable]:
+        """The snapshot's landmarks as tables of ``rows`` rows (the last one fewer, and at
+        least one table, maybe empty): retired ones in retirement order, then the active
+        ones by id."""
+        pending: list[LandmarkTable] = []
+        held = 0
+        pieces = itertools.chain(self.spool.parts(snapshot.retired, rows), [snapshot.active])
+        for piece in pieces:
+            while len(piece):
+                take = min(rows - held, len(piece))
+                pending.append(_rows(piece, slice(0, take)))
+                piece = _rows(piece, slice(take, None))
+                held += take
+                if held == rows:
+                    yield concat_tables(pending)
+                    pending, held = [], 0
+        if pending or snapshot.retired + len(snapshot.active) == 0:
+            yield concat_tables(pending or [snapshot.active])
