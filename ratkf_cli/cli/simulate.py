@@ -13,6 +13,30 @@ from ratkf_cli.simulate.run import DEPTH_ENCODINGS
 __all__ = ["simulate"]
 
 
+_DEFAULT_WIDTH, _DEFAULT_FX = 640, 480.0
+
+
+def _parse_resolution(_ctx: click.Context, _param: click.Parameter, value: str) -> tuple[int, int]:
+    """``"WIDTHxHEIGHT"`` to ``(width, height)``; a usage error otherwise."""
+    parts = value.lower().split("x")
+    try:
+        width, height = (int(p) for p in parts)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 320x240") from None
+    if not (16 <= width <= 8192 and 16 <= height <= 8192):
+        raise click.BadParameter(f"{value!r}: width and height must be 16 to 8192 px")
+    return width, height
+
+
+def _image_size(resolution: tuple[int, int]) -> dict[str, object]:
+    """Scenario keyword arguments of an image size (none for the default, so the files of
+    a default run stay the same)."""
+    width, height = resolution
+    if (width, height) == (_DEFAULT_WIDTH, 480):
+        return {}
+    return {"width": width, "height": height, "fx": _DEFAULT_FX * width / _DEFAULT_WIDTH}
+
+
 @click.command(
     "simulate",
     epilog="""\b
@@ -20,6 +44,7 @@ Example:
   ratkf simulate corridor.mcap --seconds 10 --fps 10 --seed 0
   ratkf simulate corridor_bag --format rosbag2-mcap --raw-images
   ratkf simulate rgbd.mcap --depth --depth-encoding 32FC1
+  ratkf simulate hour.mcap --scenario loop --seconds 3600 --fps 10 --resolution 320x240
 
 \b
 Writes OUT and OUT.truth.json (scene rectangles, camera model, true
@@ -33,7 +58,8 @@ Topics: /camera/image_raw/compressed (JPEG; /camera/image_raw mono8 with
     type=click.Choice(sorted(SCENARIOS)),
     default="corridor",
     show_default=True,
-    help="Scenario to simulate.",
+    help="Scenario to simulate: corridor (a straight corridor, at most 14 s at the default "
+    "speed) or loop (laps of a ring corridor, any duration).",
 )
 @click.option(
     "--format",
@@ -56,6 +82,15 @@ Topics: /camera/image_raw/compressed (JPEG; /camera/image_raw mono8 with
     default=10.0,
     show_default=True,
     help="Camera rate, Hz (odometry runs at 50 Hz).",
+)
+@click.option(
+    "--resolution",
+    type=str,
+    default="640x480",
+    show_default=True,
+    callback=_parse_resolution,
+    help="Image size WIDTHxHEIGHT, px (the focal length scales with the width: the field "
+    "of view stays the same).",
 )
 @click.option(
     "--seed",
@@ -103,6 +138,7 @@ def simulate(
     fmt: str,
     seconds: float,
     fps: float,
+    resolution: tuple[int, int],
     seed: int,
     raw_images: bool,
     jpeg_quality: int,
@@ -117,7 +153,9 @@ def simulate(
     """
     config = SimulateConfig(
         out=out,
-        scenario=SCENARIOS[scenario](seconds=seconds, fps=fps, seed=seed, lens=camera_model),
+        scenario=SCENARIOS[scenario](
+            seconds=seconds, fps=fps, seed=seed, lens=camera_model, **_image_size(resolution)
+        ),
         format=fmt,
         raw_images=raw_images,
         jpeg_quality=jpeg_quality,

@@ -8,6 +8,7 @@ The library never prints; errors derive from :class:`ratkf_cli.errors.RatkfError
 from __future__ import annotations
 
 from ratkf_cli.simulate.errors import TruthError
+from ratkf_cli.simulate.loop import LoopScenario
 from ratkf_cli.simulate.render import Renderer, RenderSettings
 from ratkf_cli.simulate.run import SimulateConfig, SimulationSummary, Topics, simulate
 from ratkf_cli.simulate.scenario import SCENARIOS, CorridorScenario, OdometryTrack, Scenario
@@ -19,6 +20,7 @@ __all__ = [
     "FORMATS",
     "SCENARIOS",
     "CorridorScenario",
+    "LoopScenario",
     "OdometryTrack",
     "Rectangle",
     "RenderSettings",

@@ -235,11 +235,15 @@ class CorridorScenario:
             )
         if self.seed < 0:
             raise ConfigError(f"scenario {self.name}: seed must be >= 0, got {self.seed!r}")
-        # The corridor is x in [-3, 10]: the robot must stay inside with room to look ahead.
+        self._check_path()
+
+    def _check_path(self) -> None:
+        """The corridor is x in [-3, 10]: the robot must stay inside with room to look ahead."""
         if self.speed_mps * self.seconds > 7.0:
             raise ConfigError(
                 f"scenario {self.name}: {self.seconds!r} s at {self.speed_mps!r} m/s drives "
-                f"{self.speed_mps * self.seconds:.1f} m, more than the corridor allows (7 m)"
+                f"{self.speed_mps * self.seconds:.1f} m, more than the corridor allows (7 m; "
+                "--scenario loop drives a closed path for any duration)"
             )
 
     # ----------------------------------------------------------------- time
@@ -415,5 +419,5 @@ class CorridorScenario:
         return out
 
 
-#: Scenario classes by ``--scenario`` name.
+#: Scenario classes by ``--scenario`` name (``loop``: :mod:`ratkf_cli.simulate.loop`).
 SCENARIOS: dict[str, type[CorridorScenario]] = {"corridor": CorridorScenario}
