@@ -111,12 +111,11 @@ class MethodPublication:
         """Every landmark so far, given the bank's current landmarks."""
         return MapSnapshot(len(self.spool), active)
 
-    def map_parts(
-        self, snapshot: MapSnapshot, rows: int = MAP_PART_LANDMARKS
-    ) -> Iterator[LandmarkTable]:
-        """The snapshot's landmarks as tables of ``rows`` rows (the last one fewer, and at
-        least one table, maybe empty): retired ones in retirement order, then the active
-        ones by id."""
+    def map_parts(self, snapshot: MapSnapshot, rows: int | None = None) -> Iterator[LandmarkTable]:
+        """The snapshot's landmarks as tables of ``rows`` (default
+        :data:`MAP_PART_LANDMARKS`) rows, the last one fewer, and at least one table (maybe
+        empty): retired ones in retirement order, then the active ones by id."""
+        rows = MAP_PART_LANDMARKS if rows is None else rows
         pending: list[LandmarkTable] = []
         held = 0
         pieces = itertools.chain(self.spool.parts(snapshot.retired, rows), [snapshot.active])
