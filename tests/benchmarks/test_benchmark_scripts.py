@@ -94,3 +94,25 @@ def test_ratios_are_medians_of_the_same_rounds() -> None:
     # timed apart (pf): no common rounds, the best rates' ratio
     apart = bench.Timing(rate=2e6, core=nan, per_update_s=[5e-7], apart=True)
     assert apart.times_faster_than(ref) == pytest.approx(200.0)
+
+
+def test_scale_script_prints_every_figure(tmp_path: Path) -> None:
+    out = _run(
+        "benchmarks/scale.py",
+        "--minutes",
+        "0.05",
+        "0.1",
+        "--resolution",
+        "64x48",
+        "--dir",
+        str(tmp_path),
+    )
+    lines = out.splitlines()
+    assert any(line.startswith("minutes") and "last/first" in line for line in lines)
+    rows = [line.split() for line in lines if line.strip().startswith(("0.05", "0.1 "))]
+    assert [int(r[1]) for r in rows] == [15, 30]  # images of 3 s and 6 s at 5 fps
+    assert "output bytes per image" in out and "peak RSS" in out
+    assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [
+        "loop-0.05min-5fps-64x48.mcap",
+        "loop-0.1min-5fps-64x48.mcap",
+    ]  # the logs are kept for the next run, the outputs are not

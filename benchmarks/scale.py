@@ -1,0 +1,201 @@
+"""``ratkf run`` on simulated logs of 1, 10 and 30 minutes: output, memory and time per image.
+
+Usage::
+
+    python benchmarks/scale.py [--minutes 1 10 30] [--fps 5] [--resolution 320x240]
+                               [--dir /tmp/ratkf-scale] [--method rational]...
+
+The logs are ``ratkf simulate --scenario loop`` logs (laps of a ring corridor, JPEG
+images, odometry at 50 Hz), made once into ``--dir`` and reused when present (their
+names hold every parameter). For each length, ``ratkf run`` (every output) runs twice in
+a child process, with the input copied and with ``--no-copy-input``, and the script
+prints per length: images, landmarks, output bytes per image (both runs), peak RSS
+(the child's own ``ru_maxrss``, from ``os.wait4``) and the image rate over the first
+and the last tenth of the log (wall clock, from the run's progress callback; the images
+of a simulated log are evenly spaced, so a tenth of the log time is a tenth of them).
+The last lines give the ratios of the longest log to the shortest: issue 18 asks output
+bytes per image within 1.2x, peak RSS within 1.25x and a last-tenth rate of at least 0.9x
+the first tenth's. The machine's load (``os.getloadavg``) is printed with each run, as
+its timings move with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def log_path(directory: Path, minutes: float, fps: float, width: int, height: int) -> Path:
+    """Where the log of these parameters lives in ``directory``."""
+    return directory / f"loop-{minutes:g}min-{fps:g}fps-{width}x{height}.mcap"
+
+
+def make_log(path: Path, minutes: float, fps: float, width: int, height: int) -> float:
+    """Simulate the loop log (and its truth file) at ``path``; returns the seconds taken."""
+    from ratkf_cli.simulate import LoopScenario, SimulateConfig, simulate
+
+    scenario = LoopScenario(
+        seconds=60.0 * minutes, fps=fps, width=width, height=height, fx=480.0 * width / 640
+    )
+    t0 = time.perf_counter()
+    simulate(SimulateConfig(out=path, scenario=scenario, overwrite=True))
+    return time.perf_counter() - t0
+
+
+def child(log: Path, out: Path, methods: list[str], copy_input: bool) -> None:
+    """Run ``ratkf run`` in this process and print its figures as JSON (the child side)."""
+    from ratkf_cli.cli.run import build_run_config
+    from ratkf_cli.pipeline import run
+
+    config = build_run_config(
+        log,
+        out,
+        force=True,
+        methods=tuple(methods),
+        init_depth=3.0,
+        init_depth_sigma=None,
+        pixel_sigma=1.0,
+        camera_topic=None,
+        pose_topic=None,
+        extrinsics=None,
+        max_features=300,
+        map_every=None,
+        max_pose_gap=0.5,
+        no_copy_input=not copy_input,
+    )
+    marks: dict[str, float] = {}
+
+    def progress(done_ns: int, total_ns: int) -> None:
+        now = time.perf_counter()
+        marks.setdefault("start", now)
+        if done_ns >= 0.1 * total_ns:
+            marks.setdefault("first_tenth", now)
+        if done_ns < 0.9 * total_ns:
+            marks["last_tenth_start"] = now
+        marks["last_message"] = now
+
+    t0 = time.perf_counter()
+    summary = run(config, progress)
+    elapsed = time.perf_counter() - t0
+    images = summary.images_processed
+    print(
+        json.dumps(
+            {
+                "images": images,
+                "landmarks": sum(m.landmarks for m in summary.methods.values()),
+                "out_bytes": out.stat().st_size,
+                "elapsed_s": elapsed,
+                "first_rate": 0.1 * images / (marks["first_tenth"] - marks["start"]),
+                "last_rate": 0.1 * images / (marks["last_message"] - marks["last_tenth_start"]),
+                "final_s": t0 + elapsed - marks["last_message"],
+            }
+        )
+    )
+
+
+def measure(log: Path, methods: list[str], copy_input: bool) -> dict[str, Any]:
+    """Run :func:`child` in a fresh interpreter; its figures and its own peak RSS."""
+    out = log.with_name(f"{log.stem}.out{'' if copy_input else '-nocopy'}.mcap")
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(log), str(out)]
+    cmd += [f"--method={m}" for m in methods]
+    if not copy_input:
+        cmd.append("--no-copy-input")
+    load_before = os.getloadavg()[0]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(ROOT)), text=True
+    )
+    assert proc.stdout is not None
+    text = proc.stdout.read()
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"ratkf run on {log} failed (exit {proc.returncode})")
+    figures: dict[str, Any] = json.loads(text.strip().splitlines()[-1])
+    figures["maxrss_mib"] = usage.ru_maxrss / 1024
+    figures["load"] = (load_before + os.getloadavg()[0]) / 2
+    out.unlink(missing_ok=True)
+    return figures
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, nargs="+", default=[1.0, 10.0, 30.0])
+    parser.add_argument("--fps", type=float, default=5.0)
+    parser.add_argument("--resolution", default="320x240", help="WIDTHxHEIGHT")
+    parser.add_argument("--dir", type=Path, default=Path("/tmp/ratkf-scale"))
+    parser.add_argument("--method", action="append", default=None)
+    parser.add_argument("--child", nargs=2, type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--no-copy-input", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    methods = args.method or ["rational"]
+    if args.child:
+        child(args.child[0], args.child[1], methods, not args.no_copy_input)
+        return
+    width, height = (int(v) for v in args.resolution.lower().split("x"))
+    args.dir.mkdir(parents=True, exist_ok=True)
+    print(
+        f"# {platform.machine()}, {os.cpu_count()} CPUs, python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}, loop scenario {args.fps:g} fps {width}x{height} "
+        f"JPEG, methods {methods}, logs in {args.dir}"
+    )
+    rows = []
+    for minutes in sorted(args.minutes):
+        log = log_path(args.dir, minutes, args.fps, width, height)
+        if not log.exists():
+            took = make_log(log, minutes, args.fps, width, height)
+            print(f"# simulated {log.name} in {took:.0f} s ({log.stat().st_size / 1e6:.0f} MB)")
+        copied = measure(log, methods, copy_input=True)
+        bare = measure(log, methods, copy_input=False)
+        rows.append((minutes, log.stat().st_size, copied, bare))
+        print(
+            f"# {minutes:g} min: run {copied['elapsed_s']:.0f} s (load {copied['load']:.1f}), "
+            f"--no-copy-input {bare['elapsed_s']:.0f} s (load {bare['load']:.1f})",
+            flush=True,
+        )
+    head = (
+        f"{'minutes':>7}{'images':>8}{'landmarks':>10}{'in B/img':>10}{'out B/img':>10}"
+        f"{'nocopy B/img':>13}{'RSS MiB':>9}{'nocopy RSS':>11}{'first img/s':>12}"
+        f"{'last img/s':>11}{'last/first':>11}{'load':>6}"
+    )
+    print(head)
+    for minutes, in_bytes, c, b in rows:
+        n = c["images"]
+        print(
+            f"{minutes:>7g}{n:>8}{c['landmarks']:>10}{in_bytes / n:>10.0f}"
+            f"{c['out_bytes'] / n:>10.0f}{b['out_bytes'] / b['images']:>13.0f}"
+            f"{c['maxrss_mib']:>9.1f}{b['maxrss_mib']:>11.1f}{c['first_rate']:>12.1f}"
+            f"{c['last_rate']:>11.1f}{c['last_rate'] / c['first_rate']:>11.2f}{c['load']:>6.1f}"
+        )
+    if len(rows) > 1:
+        (m0, _, c0, b0), (m1, _, c1, b1) = rows[0], rows[-1]
+
+        def per_image(r: dict[str, Any]) -> float:
+            return float(r["out_bytes"]) / float(r["images"])
+
+        print(
+            f"# {m1:g} min / {m0:g} min: output bytes per image "
+            f"{per_image(c1) / per_image(c0):.3f} "
+            f"(input copied), {per_image(b1) / per_image(b0):.3f} (--no-copy-input) [<= 1.2]; "
+            f"peak RSS {c1['maxrss_mib'] / c0['maxrss_mib']:.3f} (copied), "
+            f"{b1['maxrss_mib'] / b0['maxrss_mib']:.3f} (not) [<= 1.25]"
+        )
+        for minutes, _, c, b in rows:
+            print(
+                f"# {minutes:g} min: last-tenth / first-tenth image rate "
+                f"{c['last_rate'] / c['first_rate']:.2f} (copied), "
+                f"{b['last_rate'] / b['first_rate']:.2f} (not) [>= 0.9]"
+            )
+
+
+if __name__ == "__main__":
+    main()
