@@ -714,7 +714,10 @@ class OutputWriter:
         keep = messages.finite_landmark_mask(table)
         idx = np.flatnonzero(keep)
         sigma_max = np.zeros(len(table))
-        sigma_max[idx] = messages.ellipsoid_geometry(table.covariances.take(idx, axis=0))[2]
+        if idx.size:  # the largest eigenvalue alone (no eigenvectors: a cheaper LAPACK call)
+            cov = table.covariances.take(idx, axis=0)
+            largest = np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2]
+            sigma_max[idx] = np.sqrt(np.clip(largest, 0.0, None))
         msg, dropped = messages.cloud(self._typestore, stamp, world, table, keep, sigma_max)
         self._count(topic["cloud"], int(keep.size - idx.size) + dropped)
         return topic["cloud"], _CLOUD, msg

@@ -69,7 +69,12 @@ class ReferenceWriter:
             if result.cloud is not None and len(result.cloud):
                 table = result.cloud
                 keep = messages.finite_landmark_mask(table)
-                _e, _q, sigma_max = _geometry(table, keep)
+                sigma_max = np.zeros(len(table))
+                idx = np.flatnonzero(keep)
+                cov = table.covariances[idx]
+                sigma_max[idx] = np.sqrt(
+                    np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2], 0, None)
+                )
                 cloud, cloud_dropped = messages.cloud(TS, stamp, world, table, keep, sigma_max)
                 self._count(topics["cloud"], int((~keep).sum()) + cloud_dropped)
                 out.append((topics["cloud"], cdr(cloud, "sensor_msgs/msg/PointCloud2")))
