@@ -17,7 +17,12 @@ the one-method run. Each configuration is run
 the same run. A second table times the serialisation of one large map (``--map-size``
 landmarks, default 10,000): each vectorised encoder of ``ratkf_cli.output.cdr`` beside the
 rosbags reference (build the message objects + ``serialize_cdr``), and a whole
-``OutputWriter.write_frame`` carrying that map.
+``OutputWriter.write_frame`` carrying that map as one ``/map`` message.
+
+The machine's load (``os.getloadavg``, 1-minute) is printed before and after every
+round. ``--threads`` then runs the bare loop and the one-method ``ratkf run`` once more
+each while sampling the CPU time of every thread of the process (``/proc/self/task``,
+Python threads by name, OpenCV's and other native threads together): where the time goes.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import dataclasses  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -201,8 +207,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
         tracks=TrackOverlay(table.ids[:300], raw, tails, new),
         methods=[MethodFrame("rational", _random_table(rng, 300), batch, counts, table)],
     )
-    # a fresh writer each time (a writer reuses the ellipsoid geometry of its previous
-    # map), its channels registered by a first frame with another map
+    # a fresh writer each time, its channels registered by a first frame with another map
     warm_up = dataclasses.replace(
         frame, methods=[dataclasses.replace(frame.methods[0], map=_random_table(rng, 300))]
     )
@@ -213,11 +218,77 @@ def serialisation_table(n: int, tmp: Path) -> None:
             t0 = time.perf_counter()
             writer.write_frame(frame)
             best = min(best, time.perf_counter() - t0)
-    print(f"{f'write_frame with a new {n} map':<34}{best * 1e3:>9.2f}")
+    print(f"{f'write_frame with a {n} map part':<34}{best * 1e3:>9.2f}")
     with OutputWriter(tmp / "frame.mcap", metadata={}, force=True) as writer:
         writer.write_frame(frame)
         ms = _best_ms(lambda: writer.write_frame(frame))
-    print(f"{f'write_frame, the same {n} map again':<34}{ms:>9.2f}")
+    print(f"{f'write_frame, the same {n} part again':<34}{ms:>9.2f}")
+
+
+def _task_cpu_s() -> dict[int, float]:
+    """CPU seconds (user + system) of every thread of this process, by native thread id."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the thread ended meanwhile
+        out[int(tid)] = (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def thread_profile(fn: Callable[[], object]) -> tuple[float, dict[str, float]]:
+    """``(wall s, {thread: CPU s})`` of ``fn()``: the CPU time each thread spent in it,
+    sampled every 20 ms (a thread that ends loses at most its last 20 ms)."""
+    names: dict[int, str] = {}
+    last: dict[int, float] = {}
+    before = _task_cpu_s()
+    stop = threading.Event()
+
+    def sample() -> None:
+        while True:
+            for t in threading.enumerate():
+                if t.native_id is not None:
+                    names.setdefault(t.native_id, t.name)
+            last.update(_task_cpu_s())
+            if stop.wait(0.02):
+                return
+
+    monitor = threading.Thread(target=sample, name="profile-monitor")
+    monitor.start()
+    t0 = time.perf_counter()
+    fn()
+    wall = time.perf_counter() - t0
+    stop.set()
+    monitor.join()
+    per: dict[str, float] = {}
+    for tid, cpu in last.items():
+        name = names.get(tid, "native (OpenCV, BLAS)")
+        if name == "profile-monitor":
+            continue
+        name = name.rstrip("_0123456789") if name.startswith("ratkf-") else name
+        per[name] = per.get(name, 0.0) + cpu - before.get(tid, 0.0)
+    return wall, per
+
+
+def print_thread_profiles(log: Path, out: Path, init_depth: float) -> None:
+    """The per-thread CPU time of the bare loop and of a one-method ``ratkf run``."""
+    print(f"# load {os.getloadavg()[0]:.2f}: CPU seconds per thread, one run each")
+    for name, fn in (
+        ("bare", lambda: bare_loop(log)),
+        ("rational", lambda: ratkf_run(log, out, ("rational",), init_depth)),
+    ):
+        wall, per = thread_profile(fn)
+        total = sum(per.values())
+        listed = ", ".join(
+            f"{t} {cpu:.2f}" for t, cpu in sorted(per.items(), key=lambda kv: -kv[1])
+        )
+        print(
+            f"{name:<10} wall {wall:6.2f} s, CPU {total:6.2f} s ({total / wall:.2f} cores): "
+            f"{listed}"
+        )
 
 
 def method_sets() -> list[tuple[str, ...]]:
@@ -237,6 +308,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--init-depth", type=float, default=3.0)
     parser.add_argument("--map-size", type=int, default=10_000)
+    parser.add_argument("--threads", action="store_true", help="also a CPU profile by thread")
     args = parser.parse_args()
     print(
         f"# {platform.machine()}, {os.cpu_count()} CPUs, numpy {np.__version__}, "
@@ -248,7 +320,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.mcap"
         ratkf_run(args.log, out, ("rational",), args.init_depth)  # warm caches and imports
-        for _ in range(args.repeats):
+        for k in range(args.repeats):
+            print(f"# round {k + 1}: load {os.getloadavg()[0]:.2f}", flush=True)
             for name, fn in [("bare", lambda: bare_loop(args.log))] + [
                 ("+".join(s), lambda s=s: ratkf_run(args.log, out, s, args.init_depth))
                 for s in sets
@@ -258,6 +331,9 @@ def main() -> None:
                 entry[1], entry[2] = min(entry[1], wall), min(entry[2], cpu)
                 rounds.setdefault(name, []).append(wall)
         size_mb = out.stat().st_size / 1e6
+        print(f"# after the rounds: load {os.getloadavg()[0]:.2f}")
+        if args.threads:
+            print_thread_profiles(args.log, out, args.init_depth)
         serialisation_table(args.map_size, Path(tmp))
     # CPU time (this process, every thread) is the steadier figure on a shared machine
     _, bare_wall, bare_cpu = best["bare"]

@@ -40,7 +40,12 @@ from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.logio.topics import TopicSelection, select_topics
-from ratkf_cli.output.publication import MapSnapshot, MethodPublication, concat_tables
+from ratkf_cli.output.publication import (
+    MapSnapshot,
+    MethodPublication,
+    concat_tables,
+    ellipsoids_due,
+)
 from ratkf_cli.output.writer import (
     METADATA_NAME,
     FrameOutput,
@@ -172,6 +177,7 @@ class _Run:
         ]
         self.held: FrameOutput | None = None
         self.held_snapshots: list[MapSnapshot | None] = []
+        self.ellipsoids_ns: int | None = None  # stamp of the latest ellipsoids
         # retired landmarks wait on disk next to the output for the final map
         self.publications = [MethodPublication(config.output_path.parent) for _ in config.methods]
         self.schemas: dict[str, str] = {}
@@ -362,6 +368,9 @@ class _Run:
         new_ids, new_px, new_raw = tracks.ids[new], tracks.undistorted_px[new], tracks.raw_px[new]
         frames = []
         snapshots: list[MapSnapshot | None] = []
+        draw = ellipsoids_due(pose.stamp_ns, self.ellipsoids_ns)
+        if draw:
+            self.ellipsoids_ns = pose.stamp_ns
         for bank, publication in zip(self.banks, self.publications, strict=True):
             retired = bank.retire(tracks.lost_ids)  # final: out of the bank, onto disk
             publication.retire(retired)
@@ -386,7 +395,7 @@ class _Run:
                     map=None,
                     retired=retired,
                     cloud=retired,
-                    ellipsoids=active,
+                    ellipsoids=active if draw else None,
                 )
             )
         frame = FrameOutput(
@@ -446,7 +455,7 @@ class _Run:
                 active = bank.table()
                 parts = [t for t in (mf.retired, active) if t is not None and len(t)]
                 cloud = concat_tables(parts) if parts else mf.cloud
-                methods.append(dataclasses.replace(mf, cloud=cloud))
+                methods.append(dataclasses.replace(mf, cloud=cloud, ellipsoids=active))
                 finals.append(publication.snapshot(active))
             self.held = dataclasses.replace(self.held, methods=methods)
             self.held_snapshots = finals

@@ -7,8 +7,10 @@ Each landmark's final estimate is written a bounded number of times, however lon
 - ``/ratkf/<m>/cloud``: the same landmarks' points; the last image's cloud also holds the
   landmarks still tracked at the end, so the run's cloud messages together hold the final
   map, each landmark once (Foxglove accumulates them with a decay time);
-- ``/ratkf/<m>/ellipsoids``: at each image, the still-tracked landmarks whose estimate has
-  converged (:func:`converged_mask`), replacing the previous image's;
+- ``/ratkf/<m>/ellipsoids``: the still-tracked landmarks whose estimate has converged
+  (:func:`converged_mask`), replacing the previous message's, at most
+  :data:`ELLIPSOID_RATE_HZ` times per second of log time (:func:`ellipsoids_due`) and at
+  the last image;
 - ``/ratkf/<m>/map``: the final map after the last image, in parts of at most
   :data:`MAP_PART_LANDMARKS` landmarks with the same log time; with ``--map-every N``
   also a snapshot of every landmark so far every ``N`` images (split the same way).
@@ -33,11 +35,13 @@ from ratkf_cli.output.landmark_spool import LandmarkSpool
 
 __all__ = [
     "CONVERGED_SIGMA_FRACTION",
+    "ELLIPSOID_RATE_HZ",
     "MAP_PART_LANDMARKS",
     "MapSnapshot",
     "MethodPublication",
     "concat_tables",
     "converged_mask",
+    "ellipsoids_due",
 ]
 
 #: Landmarks per ``/ratkf/<m>/map`` message at most (about 1.5 MB of CDR).
@@ -46,6 +50,19 @@ MAP_PART_LANDMARKS = 10_000
 #: A tracked landmark gets an ellipsoid once its largest standard deviation is at most
 #: this fraction of its distance from the current camera (10 %: depth known to ±10 %).
 CONVERGED_SIGMA_FRACTION = 0.1
+
+
+#: Ellipsoid messages per second of log time at most (a display rate: each message costs
+#: an eigen-decomposition per drawn landmark, and the tracked landmarks change little in
+#: 0.2 s).
+ELLIPSOID_RATE_HZ = 5.0
+
+
+def ellipsoids_due(stamp_ns: int, last_ns: int | None) -> bool:
+    """Whether the image at ``stamp_ns`` gets ellipsoids, the previous ellipsoids having
+    been written at ``last_ns`` (``None``: none yet): at least ``1 / ELLIPSOID_RATE_HZ`` s
+    later (images closer than that get none; the last image always gets them)."""
+    return last_ns is None or stamp_ns - last_ns >= round(1e9 / ELLIPSOID_RATE_HZ)
 
 
 def converged_mask(

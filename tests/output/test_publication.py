@@ -169,8 +169,10 @@ def test_output_topics_hold_each_final_estimate_a_bounded_number_of_times(
     points = [np.frombuffer(bytes(m.data), dtype=CLOUD_DTYPE) for _, m in topics["cloud"]]
     cloud_ids = np.concatenate([p["id"] for p in points])
     assert sorted(cloud_ids.tolist()) == final.ids.astype(np.uint32).tolist()
-    # ellipsoids at every image (each message replaces the previous image's)
-    assert len(topics["ellipsoids"]) == len(topics["landmarks"])
+    # ellipsoids at most 5 times per second of log time (2 fps: every image), and at the
+    # last image; each message replaces the previous one
+    stamps = [t for t, _ in topics["ellipsoids"]]
+    assert stamps == [t for t, _ in topics["landmarks"]] and stamps[-1] == last
     assert all(m.markers[0].action == 3 for _, m in topics["ellipsoids"])  # DELETEALL
     # every final estimate is the landmark's latest /landmarks row (the per-image topic)
     latest: dict[int, Any] = {}
@@ -180,3 +182,14 @@ def test_output_topics_hold_each_final_estimate_a_bounded_number_of_times(
     assert sorted(latest) == final.ids.tolist()
     expected = np.array([[*latest[i].covariance] for i in final.ids.tolist()])
     assert expected.tobytes() == final.covariances.reshape(-1, 9).tobytes()
+
+
+def test_ellipsoids_at_most_five_per_second_of_log_time() -> None:
+    ms = 1_000_000
+    stamps = [0, 33 * ms, 100 * ms, 199 * ms, 200 * ms, 450 * ms, 460 * ms, 700 * ms]
+    drawn, last = [], None
+    for t in stamps:
+        if publication.ellipsoids_due(t, last):
+            drawn.append(t)
+            last = t
+    assert drawn == [0, 200 * ms, 450 * ms, 700 * ms]
