@@ -75,14 +75,20 @@ def child(log: Path, out: Path, methods: list[str], copy_input: bool) -> None:
     )
     marks: dict[str, float] = {}
 
+    cpu: dict[str, float] = {}
+
     def progress(done_ns: int, total_ns: int) -> None:
-        now = time.perf_counter()
+        now, used = time.perf_counter(), time.process_time()  # CPU: every thread
         marks.setdefault("start", now)
+        cpu.setdefault("start", used)
         if done_ns >= 0.1 * total_ns:
             marks.setdefault("first_tenth", now)
+            cpu.setdefault("first_tenth", used)
         if done_ns < 0.9 * total_ns:
             marks["last_tenth_start"] = now
+            cpu["last_tenth_start"] = used
         marks["last_message"] = now
+        cpu["last_message"] = used
 
     t0 = time.perf_counter()
     summary = run(config, progress)
@@ -98,6 +104,11 @@ def child(log: Path, out: Path, methods: list[str], copy_input: bool) -> None:
                 "first_rate": 0.1 * images / (marks["first_tenth"] - marks["start"]),
                 "last_rate": 0.1 * images / (marks["last_message"] - marks["last_tenth_start"]),
                 "final_s": t0 + elapsed - marks["last_message"],
+                # CPU ms per image: steadier than the rate on a shared machine
+                "first_cpu_ms": 1e3 * (cpu["first_tenth"] - cpu["start"]) / (0.1 * images),
+                "last_cpu_ms": 1e3
+                * (cpu["last_message"] - cpu["last_tenth_start"])
+                / (0.1 * images),
             }
         )
     )
@@ -134,6 +145,12 @@ def main() -> None:
     parser.add_argument("--resolution", default="320x240", help="WIDTHxHEIGHT")
     parser.add_argument("--dir", type=Path, default=Path("/tmp/ratkf-scale"))
     parser.add_argument("--method", action="append", default=None)
+    parser.add_argument(
+        "--input",
+        choices=("both", "copied", "not"),
+        default="both",
+        help="runs per log: with the input copied, with --no-copy-input, or both",
+    )
     parser.add_argument("--child", nargs=2, type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--no-copy-input", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -154,12 +171,17 @@ def main() -> None:
         if not log.exists():
             took = make_log(log, minutes, args.fps, width, height)
             print(f"# simulated {log.name} in {took:.0f} s ({log.stat().st_size / 1e6:.0f} MB)")
-        copied = measure(log, methods, copy_input=True)
-        bare = measure(log, methods, copy_input=False)
+        copied = measure(log, methods, True) if args.input != "not" else None
+        bare = measure(log, methods, False) if args.input != "copied" else None
+        copied, bare = copied or bare, bare or copied  # one run: it stands for both
+        assert copied is not None and bare is not None
         rows.append((minutes, log.stat().st_size, copied, bare))
         print(
             f"# {minutes:g} min: run {copied['elapsed_s']:.0f} s (load {copied['load']:.1f}), "
-            f"--no-copy-input {bare['elapsed_s']:.0f} s (load {bare['load']:.1f})",
+            f"--no-copy-input {bare['elapsed_s']:.0f} s (load {bare['load']:.1f}); CPU ms "
+            f"per image, first / last tenth: {copied['first_cpu_ms']:.1f} / "
+            f"{copied['last_cpu_ms']:.1f}, --no-copy-input {bare['first_cpu_ms']:.1f} / "
+            f"{bare['last_cpu_ms']:.1f}",
             flush=True,
         )
     head = (
@@ -193,7 +215,9 @@ def main() -> None:
             print(
                 f"# {minutes:g} min: last-tenth / first-tenth image rate "
                 f"{c['last_rate'] / c['first_rate']:.2f} (copied), "
-                f"{b['last_rate'] / b['first_rate']:.2f} (not) [>= 0.9]"
+                f"{b['last_rate'] / b['first_rate']:.2f} (not) [>= 0.9]; by CPU time per "
+                f"image {c['first_cpu_ms'] / c['last_cpu_ms']:.2f} (copied), "
+                f"{b['first_cpu_ms'] / b['last_cpu_ms']:.2f} (not)"
             )
 
 

@@ -11,9 +11,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _run(*args: str) -> str:
+def _run(*args: str, timeout: float = 120) -> str:
     res = subprocess.run(
-        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=120, check=False
+        [sys.executable, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
     )
     assert res.returncode == 0, res.stderr
     return res.stdout
@@ -106,12 +111,15 @@ def test_scale_script_prints_every_figure(tmp_path: Path) -> None:
         "64x48",
         "--dir",
         str(tmp_path),
+        "--input",
+        "not",
+        timeout=300,  # two simulations and two runs, each in a fresh interpreter
     )
     lines = out.splitlines()
     assert any(line.startswith("minutes") and "last/first" in line for line in lines)
     rows = [line.split() for line in lines if line.strip().startswith(("0.05", "0.1 "))]
     assert [int(r[1]) for r in rows] == [15, 30]  # images of 3 s and 6 s at 5 fps
-    assert "output bytes per image" in out and "peak RSS" in out
+    assert "output bytes per image" in out and "peak RSS" in out and "CPU time per" in out
     assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [
         "loop-0.05min-5fps-64x48.mcap",
         "loop-0.1min-5fps-64x48.mcap",
