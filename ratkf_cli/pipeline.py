@@ -41,6 +41,12 @@ from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.logio.reader import Log, open_log
 from ratkf_cli.logio.records import RawMessage, StaticTransform
 from ratkf_cli.logio.topics import TopicSelection, dynamic_tf_topics, select_topics
+from ratkf_cli.output.publication import (
+    MapSnapshot,
+    MethodPublication,
+    concat_tables,
+    ellipsoids_due,
+)
 from ratkf_cli.output.writer import (
     METADATA_NAME,
     FrameOutput,
@@ -203,6 +209,10 @@ class _Run:
             make_filter(m, config.filter) for m in config.methods
         ]
         self.held: FrameOutput | None = None
+        self.held_snapshots: list[MapSnapshot | None] = []
+        self.ellipsoids_ns: int | None = None  # stamp of the latest ellipsoids
+        # retired landmarks wait on disk next to the output for the final map
+        self.publications = [MethodPublication(config.output_path.parent) for _ in config.methods]
         self.schemas: dict[str, str] = {}
         # decoding and tracking, one image ahead of the filters (see the module docstring)
         self.decoding = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-decoder")
@@ -440,7 +450,8 @@ class _Run:
             self.on_tracks(pose, tracks)
         K = camera.K
         self.summary.images_processed += 1
-        map_due = self.summary.images_processed % self.config.map_every == 0
+        every = self.config.map_every
+        map_due = every is not None and self.summary.images_processed % every == 0
         # the same sightings go to every method
         old = ~tracks.is_new
         old_ids, old_px = tracks.ids[old], tracks.undistorted_px[old]
@@ -449,8 +460,13 @@ class _Run:
         frames = []
         self.track_stats.add(tracks.ids)
         focal_px = 0.5 * float(K[0, 0] + K[1, 1])
-        for bank in self.banks:
-            bank.mark_lost(tracks.lost_ids)
+        snapshots: list[MapSnapshot | None] = []
+        draw = ellipsoids_due(pose.stamp_ns, self.ellipsoids_ns)
+        if draw:
+            self.ellipsoids_ns = pose.stamp_ns
+        for bank, publication in zip(self.banks, self.publications, strict=True):
+            retired = bank.retire(tracks.lost_ids)  # final: out of the bank, onto disk
+            publication.retire(retired)
             batch = bank.update(old_ids, old_px, K, pose)
             self.health_stats[bank.method].add(batch, pose, focal_px)
             n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)
@@ -462,13 +478,18 @@ class _Run:
             totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
             totals.rejected += int((~applied).sum())
             totals.r_sum += float(batch.r[applied].sum())
+            active = bank.table()
+            snapshots.append(publication.snapshot(active) if map_due else None)
             frames.append(
                 MethodFrame(
                     method=bank.method,
                     updated=bank.table(np.sort(changed)),
                     batch=batch,
                     counts=counts,
-                    map=bank.table() if map_due else None,
+                    map=None,
+                    retired=retired,
+                    cloud=retired,
+                    ellipsoids=active if draw else None,
                 )
             )
         frame = FrameOutput(
@@ -487,18 +508,33 @@ class _Run:
             skipped=dict(self.summary.skipped),
             tf=image.tf,
         )
-        self._hold(frame)
+        self._hold(frame, snapshots)
 
-    def _hold(self, frame: FrameOutput) -> None:
+    def _hold(self, frame: FrameOutput, snapshots: list[MapSnapshot | None]) -> None:
         """Write frames one behind, so the last one can carry the final map."""
         if self.held is not None:
-            self.writer.write_frame(self.held)
-        self.held = frame
+            self._write_held()
+        self.held, self.held_snapshots = frame, snapshots
+
+    def _write_held(self) -> None:
+        """Write the held frame and the map snapshots due with it."""
+        held = self.held
+        assert held is not None
+        self.writer.write_frame(held)
+        for mf, publication, snapshot in zip(
+            held.methods, self.publications, self.held_snapshots, strict=True
+        ):
+            if snapshot is not None:
+                for part in publication.map_parts(snapshot):
+                    self.writer.write_map(held.stamp_ns, held.world_frame, mf.method, part)
 
     def stop_tracking(self) -> None:
-        """End the decoding and tracking threads (a running image is waited for)."""
+        """End the decoding and tracking threads (a running image is waited for) and
+        delete the spools of retired landmarks."""
         self.decoding.shutdown(wait=True, cancel_futures=True)
         self.tracking.shutdown(wait=True, cancel_futures=True)
+        for publication in self.publications:
+            publication.close()
 
     def finish(self) -> None:
         self.drain(final=True)
@@ -506,16 +542,25 @@ class _Run:
             self.estimate(self.in_flight.popleft())
         for bank in self.banks:
             totals = self.summary.methods[bank.method]
-            totals.landmarks = len(bank)
+            totals.landmarks = bank.created_total
             totals.diverged = bank.diverged_total
         self.judge_health()
         if self.held is not None:
-            methods = [
-                dataclasses.replace(mf, map=bank.table())
-                for mf, bank in zip(self.held.methods, self.banks, strict=True)
-            ]
+            # the last image: its cloud adds the landmarks still tracked (so the clouds of
+            # the run hold the final map once), and the final map follows in parts
+            methods, finals = [], []
+            for mf, bank, publication in zip(
+                self.held.methods, self.banks, self.publications, strict=True
+            ):
+                active = bank.table()
+                parts = [t for t in (mf.retired, active) if t is not None and len(t)]
+                cloud = concat_tables(parts) if parts else mf.cloud
+                methods.append(dataclasses.replace(mf, cloud=cloud, ellipsoids=active))
+                finals.append(publication.snapshot(active))
             health = {m: s.health for m, s in self.summary.methods.items()}
-            self.writer.write_frame(dataclasses.replace(self.held, methods=methods, health=health))
+            self.held = dataclasses.replace(self.held, methods=methods, health=health)
+            self.held_snapshots = finals
+            self._write_held()
             self.held = None
         self.summary.warnings.extend(self.tf_out.conflicts)
         if self.tf_out.problem is not None:

@@ -153,7 +153,7 @@ class OfflineBank(LandmarkFilterBank):
         self._n_obs = need
         self._dirty[rows] = True
 
-    def _compact(self) -> None:
+    def _compact_sightings(self) -> None:
         """Drop the sightings of solved tracks and the cameras nothing refers to any more."""
         n = self._n_obs
         live = np.flatnonzero(self._obs_live[:n])
@@ -307,7 +307,27 @@ class OfflineBank(LandmarkFilterBank):
         self._pending.append(_solved_batch(self._ids.take(solved), sol))
         n = self._n_obs
         self._obs_live[:n] &= ~np.isin(self._obs_row[:n], solved)
-        self._compact()
+        self._compact_sightings()
+
+    def retire(self, ids: NDArray[np.uint64]) -> LandmarkTable:
+        """As :meth:`LandmarkFilterBank.retire`, each track solved from all its sightings
+        first (:meth:`mark_lost`; its diagnostics come with the next :meth:`update`)."""
+        self.mark_lost(ids)
+        return super().retire(ids)
+
+    def _compact_rows(self, kept: NDArray[np.intp]) -> None:
+        """Move this bank's rows like the base storage; sightings follow their landmark
+        (a retired landmark has none left: :meth:`retire` solved it first)."""
+        k = kept.shape[0]
+        self._x0[:k] = self._x0.take(kept, axis=0)
+        self._P0[:k] = self._P0.take(kept, axis=0)
+        self._dirty[:k] = self._dirty.take(kept, axis=0)
+        new_row = np.full(self._n, -1, dtype=np.intp)
+        new_row[kept] = np.arange(k)
+        n = self._n_obs
+        self._obs_live[:n] &= new_row[self._obs_row[:n]] >= 0
+        self._obs_row[:n] = np.where(self._obs_live[:n], new_row[self._obs_row[:n]], 0)
+        self._compact_sightings()
 
     def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
         """As :meth:`LandmarkFilterBank.table`; the tracked landmarks asked for are solved
