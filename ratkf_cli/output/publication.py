@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.landmark_spool import LandmarkSpool

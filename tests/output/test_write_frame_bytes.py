@@ -12,8 +12,8 @@ import numpy as np
 from mcap.reader import make_reader
 from output_helpers import STAMP_NS, make_frame, reference_ellipsoid_geometry
 
-from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.estimation.records import LandmarkTable
+from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import FrameOutput, OutputWriter, messages, output_typestore
 from ratkf_cli.output.tf_message import tf_links_message
 
