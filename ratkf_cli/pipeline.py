@@ -472,14 +472,18 @@ class _Run:
             n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)
             applied = batch.r > 0.0  # gated or too close to the camera: not applied
             changed = np.concatenate([batch.landmark_ids[applied], new_ids])
+            if len(retired):  # batch solves a track as it retires: on /retired, not here
+                changed = changed[~np.isin(changed, retired.ids)]
             counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
             totals = self.summary.methods[bank.method]
             totals.updates += int(applied.sum())
             totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
             totals.rejected += int((~applied).sum())
             totals.r_sum += float(batch.r[applied].sum())
-            active = bank.table()
-            snapshots.append(publication.snapshot(active) if map_due else None)
+            active = bank.table() if map_due or draw else None
+            snapshots.append(
+                publication.snapshot(active) if active is not None and map_due else None
+            )
             frames.append(
                 MethodFrame(
                     method=bank.method,

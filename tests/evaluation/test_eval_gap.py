@@ -49,8 +49,8 @@ def _decoded(path: Path) -> dict[str, Any]:
             parts = ch.topic.split("/")
             if len(parts) == 4 and parts[3] == "map":
                 maps[parts[2]] = msg  # the last one wins
-            elif len(parts) == 4 and parts[3] == "landmarks":
-                landmarks.setdefault(parts[2], []).extend(msg.landmarks)
+            elif len(parts) == 4 and parts[3] in ("landmarks", "retired"):
+                landmarks.setdefault(f"{parts[2]}/{parts[3]}", []).extend(msg.landmarks)
             elif ch.topic == "/ratkf/batch/diagnostics":
                 updates.extend(msg.updates)
     return {"maps": maps, "landmarks": landmarks, "updates": updates}
@@ -80,8 +80,9 @@ def test_batch_output_follows_the_contract(out: Path) -> None:
         assert n_upd == n_seen and np.isfinite(X).all()
         np.testing.assert_allclose(C, C.T, atol=1e-15)
         assert np.linalg.eigvalsh(C).min() > 0
-    # tracks that ended were published when they ended, as LOST, and got diagnostics
-    lost = {int(lm.id) for lm in d["landmarks"]["batch"] if lm.status == 1}
+    # tracks that ended were published when they ended (retired), as LOST, solved from
+    # all their sightings, and got diagnostics
+    lost = {int(lm.id) for lm in d["landmarks"]["batch/retired"] if lm.status == 1}
     assert lost and lost <= {int(u.landmark_id) for u in d["updates"]}
     flags = np.array([u.flags for u in d["updates"]])
     assert ((flags & ~np.uint8(FLAG_NOT_CONVERGED | 8)) == 0).all()

@@ -587,8 +587,8 @@ def _converged(table: LandmarkTable, frame: FrameOutput) -> LandmarkTable:
 
 def test_ellipsoids_only_for_converged_landmarks(tmp_path: Path, rng: np.random.Generator) -> None:
     table = random_table(rng, 3)
-    table.covariances[:] = np.diag([0.01, 0.01, 1.0])  # sigma max 1 m
-    table.positions_xyz[:] = [[0.0, 0.0, 9.0], [0.0, 0.0, 11.0], [0.0, 0.0, 30.0]]
+    table.covariances[:] = np.diag([0.0001, 0.0001, 0.01])  # sigma max 0.1 m
+    table.positions_xyz[:] = [[0.0, 0.0, 4.5], [0.0, 0.0, 5.5], [0.0, 0.0, 30.0]]
     frame = make_frame(rng, methods=("ekf",), n_updated=0)
     frame.pose.center_w[:] = 0.0
     result = frame.methods[0]
@@ -600,5 +600,5 @@ def test_ellipsoids_only_for_converged_landmarks(tmp_path: Path, rng: np.random.
         writer.write_frame(frame)
     first, *spheres = read_all(path)["/ratkf/ekf/ellipsoids"][0][3].markers
     assert first.action == 3  # DELETEALL: the previous image's ellipsoids go
-    # 1 m at 9 m is 11 % of the distance: not converged; at 11 m and 30 m it is
+    # 0.1 m at 4.5 m is 2.2 % of the distance: not converged (2 %); at 5.5 m and 30 m it is
     assert [m.id for m in spheres] == table.ids[1:].astype(int).tolist()
