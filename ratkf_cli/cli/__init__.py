@@ -37,16 +37,19 @@ def _raise_stopped(signum: int, frame: object) -> None:
     raise _Stopped(signum)
 
 
-#: command name -> (module, attribute): a command's module is imported when it is used, so
-#: ``ratkf run`` does not pay for importing ``eval`` (scipy.stats), ``paper`` or ``batch``
+#: The commands: name -> ("module:attribute" under ratkf_cli.cli, one-line help). A
+#: command's module is imported only when that command runs (or its own ``--help`` is
+#: asked for): ``ratkf --help`` lists the commands from this table, and ``ratkf run``
+#: does not pay for ``eval`` (scipy.stats), ``paper`` or ``batch``. Registering a
+#: command is this one line, nothing else.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "batch": ("ratkf_cli.cli.batch", "batch"),
-    "convert": ("ratkf_cli.cli.convert", "convert"),
-    "eval": ("ratkf_cli.cli.eval", "eval_command"),
-    "info": ("ratkf_cli.cli.info", "info"),
-    "paper": ("ratkf_cli.cli.paper", "paper"),
-    "run": ("ratkf_cli.cli.run", "run"),
-    "simulate": ("ratkf_cli.cli.simulate", "simulate"),
+    "batch": ("batch:batch", "Run ratkf on every INPUT (files, bag directories or globs)."),
+    "convert": ("convert:convert", "Copy LOG (any log ratkf reads) into an MCAP, losslessly."),
+    "eval": ("eval:eval_command", "Score a ratkf run OUTPUT against ground truth."),
+    "info": ("info:info", "Describe LOG: topics, rates, CameraInfo, tf, what run would use."),
+    "paper": ("paper:paper", "Reproduce the paper's figures and compare every method."),
+    "run": ("run:run", "Track features in LOG, estimate their 3-D positions, write an MCAP."),
+    "simulate": ("simulate:simulate", "Simulate a robot log (images, odometry) with truth."),
 }
 
 
@@ -61,10 +64,26 @@ class RatkfGroup(click.Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
 
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list of ``ratkf --help``, without importing any command's module."""
+        rows = []
+        for name in self.list_commands(ctx):
+            if name in self.commands:
+                command = self.commands[name]
+                if command.hidden:
+                    continue
+                rows.append((name, command.get_short_help_str(formatter.width)))
+            else:
+                rows.append((name, COMMANDS[name][1]))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands and cmd_name in COMMANDS:
-            module_name, attribute = COMMANDS[cmd_name]
-            command = getattr(importlib.import_module(module_name), attribute)
+            module_name, attribute = COMMANDS[cmd_name][0].split(":")
+            module = importlib.import_module(f"ratkf_cli.cli.{module_name}")
+            command = getattr(module, attribute)
             self.add_command(command, cmd_name)
         return super().get_command(ctx, cmd_name)
 

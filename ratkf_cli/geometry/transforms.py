@@ -1,12 +1,19 @@
-"""Rigid transforms on top of :mod:`scipy.spatial.transform`."""
+"""Rigid transforms on top of :mod:`scipy.spatial.transform`.
+
+scipy is imported on first use, not with this module: it costs about 0.3 s, and the
+command line must start (``--help``, a missing file) without it.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = ["RigidTransform", "skew"]
 
@@ -26,11 +33,15 @@ class RigidTransform:
     @staticmethod
     def identity() -> RigidTransform:
         """The identity transform."""
+        from scipy.spatial.transform import Rotation
+
         return RigidTransform(Rotation.identity(), np.zeros(3))
 
     @staticmethod
     def from_xyz_quat(xyz: NDArray[np.float64], quat_xyzw: NDArray[np.float64]) -> RigidTransform:
         """Build from a ``(3,)`` translation (m) and a ``(4,)`` quaternion ``x y z w``."""
+        from scipy.spatial.transform import Rotation
+
         return RigidTransform(
             Rotation.from_quat(np.asarray(quat_xyzw, dtype=np.float64)),
             np.asarray(xyz, dtype=np.float64).reshape(3),

@@ -24,7 +24,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ratkf_cli.estimation.records import (
     STATUS_DIVERGED,
@@ -527,6 +526,8 @@ def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
         valid = bool(np.abs(grams).max(initial=0.0) <= _ORTHONORMAL_TOL) and bool(
             (_det3(stack) > 0.0).all()
         )
+    from scipy.spatial.transform import Rotation  # on first use: start-up time
+
     quat: NDArray[np.float64] = Rotation.from_matrix(m, assume_valid=valid).as_quat()
     return quat
 

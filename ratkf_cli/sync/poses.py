@@ -6,13 +6,16 @@ import enum
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio.records import PoseSample
+
+if TYPE_CHECKING:  # scipy is imported on first use (start-up time)
+    from scipy.spatial.transform import Rotation
 
 __all__ = ["LookupStatus", "PoseBuffer", "PoseLookup"]
 
@@ -118,6 +121,8 @@ def _slerp(
     scalar arithmetic on the two unit quaternions (one image needs one interpolation; a
     ``Slerp`` object costs about 0.2 ms to build).
     """
+    from scipy.spatial.transform import Rotation
+
     qa = [float(v) for v in quat_a_xyzw]
     qb = [float(v) for v in quat_b_xyzw]
     cos_angle = sum(x * y for x, y in zip(qa, qb, strict=True))
