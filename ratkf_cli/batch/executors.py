@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol, TypeVar
 
@@ -44,10 +46,47 @@ class ProcessPoolExecutor:
             return
         context = multiprocessing.get_context("spawn")
         workers = min(self.workers, len(jobs))
-        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+        pool = concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_worker_signals
+        )
+        try:
+            # the workers start with SIGINT blocked (a Ctrl-C reaches them too, while they
+            # import, before the initializer runs); this process gets it once submitted
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
             for future in concurrent.futures.as_completed(futures):
                 yield futures[future], future.result()
+        except BaseException:
+            # interrupted (or the consumer stopped): drop the queued jobs and stop the
+            # running ones, whose writers then remove their partial outputs
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                with contextlib.suppress(OSError, ValueError):
+                    process.terminate()
+            pool.shutdown(wait=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+class _WorkerStopped(SystemExit):
+    """SIGTERM in a batch worker: unwinds the job so that its writer removes its output
+    (a SystemExit, so that a worker stopped between jobs exits without a traceback)."""
+
+
+def _raise_worker_stopped(signum: int, frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise _WorkerStopped(128 + signum)
+
+
+def _worker_signals() -> None:
+    """Pool initializer: SIGTERM (sent by the parent when interrupted) unwinds the job;
+    SIGINT (Ctrl-C reaches the whole process group) is left to the parent."""
+    signal.signal(signal.SIGTERM, _raise_worker_stopped)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class DaskExecutor:

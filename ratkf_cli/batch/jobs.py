@@ -16,6 +16,7 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from ratkf_cli import partials
 from ratkf_cli.batch.executors import Executor
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import ConfigError, LogWriteError, RatkfError
@@ -226,6 +227,9 @@ def run_job(job: BatchJob) -> JobResult:
             error=f"internal error {type(err).__name__}: {err}",
             traceback=traceback.format_exc(),
         )
+    except BaseException:  # stopped by a signal: also a partial no with-block covered
+        partials.remove_all()
+        raise
     return dataclasses.replace(
         base,
         status="ok",
@@ -285,9 +289,12 @@ def run_batch(
 
 def _write_json_atomically(path: Path, data: dict[str, object]) -> None:
     partial = path.with_name(path.name + ".partial")
+    partials.track(partial)
     try:
         partial.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         os.replace(partial, path)
     except OSError as err:
         partial.unlink(missing_ok=True)
         raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
+    finally:
+        partials.untrack(partial)

@@ -16,7 +16,7 @@ from typing import Any
 
 import click
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.errors import RatkfError
 
 __all__ = ["main"]
@@ -100,9 +100,12 @@ class RatkfGroup(click.Group):
         except RatkfError as err:
             raise click.ClickException(" ".join(str(err).split())) from err
         except (_Stopped, KeyboardInterrupt) as err:
+            # the writers' with-blocks removed their partial files; this removes those a
+            # signal caught outside any with-block (being created, being renamed)
+            partials.remove_all()
             signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
             name = signal.Signals(signum).name
-            click.echo(f"Error: interrupted ({name}); no output written", err=True)
+            click.echo(f"Error: interrupted ({name}); unfinished outputs removed", err=True)
             ctx.exit(128 + signum)
         finally:
             for s, handler in previous.items():

@@ -24,7 +24,7 @@ from mcap.exceptions import McapError
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.errors import ConfigError, LogWriteError
 from ratkf_cli.logio.reader import ON_CORRUPT, Loss, open_log
 from ratkf_cli.logio.records import ChannelInfo
@@ -182,9 +182,11 @@ def convert(config: ConvertConfig) -> ConvertSummary:
         lo = None if config.start_s is None else start + round(config.start_s * _NS)
         hi = None if config.end_s is None else start + round(config.end_s * _NS)
         counts: dict[str, list[int]] = {c.topic: [0, 0] for c in channels}
+        partials.track(partial)  # removed by an interrupt from here on
         try:
             stream: IO[bytes] = partial.open("wb")
         except OSError as err:
+            partials.untrack(partial)
             raise LogWriteError(f"{out}: cannot create {partial.name}: {err.strerror}") from err
         try:
             with stream:
@@ -230,9 +232,11 @@ def convert(config: ConvertConfig) -> ConvertSummary:
                     summary.messages += 1
                 writer.finish()  # type: ignore[no-untyped-call]
             os.replace(partial, out)
+            partials.untrack(partial)
         except BaseException as err:
             with contextlib.suppress(OSError):
                 partial.unlink()
+            partials.untrack(partial)
             if isinstance(err, (OSError, McapError)):
                 raise LogWriteError(f"{out}: writing failed: {err}") from err
             raise

@@ -30,7 +30,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
@@ -231,21 +231,30 @@ class OutputWriter:
             raise LogWriteError(f"{self._path}: output directory {str(parent)!r} does not exist")
         if not parent.is_dir():
             raise LogWriteError(f"{self._path}: {str(parent)!r} is not a directory")
+        partials.track(self._partial)  # removed by an interrupt from here on
         try:
             self._file = open(self._partial, "wb")  # noqa: SIM115 (closed in close/abort)
         except OSError as err:
+            partials.untrack(self._partial)
             raise LogWriteError(
                 f"{self._path}: cannot create {self._partial.name!r}: {_reason(err)}"
             ) from err
-        self._mcap = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
-        with self._writing("header"):
-            self._mcap.start(
-                profile="ros2", library=f"ratkf {__version__} (mcap-python {mcap.__version__})"
+        try:
+            self._mcap = Writer(
+                self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD
             )
-            self._mcap.add_metadata(METADATA_NAME, record)
-        # From here on only this thread touches the mcap Writer and the file: chunk
-        # compression and file writes overlap the next image's tracking.
-        self._thread = WriterThread(name="ratkf-mcap-writer")
+            with self._writing("header"):
+                self._mcap.start(
+                    profile="ros2",
+                    library=f"ratkf {__version__} (mcap-python {mcap.__version__})",
+                )
+                self._mcap.add_metadata(METADATA_NAME, record)
+            # From here on only this thread touches the mcap Writer and the file: chunk
+            # compression and file writes overlap the next image's tracking.
+            self._thread = WriterThread(name="ratkf-mcap-writer")
+        except BaseException:  # a signal while creating: no caller's with-block yet
+            self._discard()
+            raise
 
     # -- context manager -------------------------------------------------------------
 
@@ -439,16 +448,21 @@ class OutputWriter:
         if self._closed:
             return
         writer, file = self._open_parts()
-        with self._writing("finishing"):
-            self._worker().call(writer.finish)
-            self._stop_thread()
-            file.flush()
-            os.fsync(file.fileno())
-            file.close()
-            if not self._force and os.path.lexists(self._path):
-                self._discard()
-                raise LogWriteError(f"{self._path}: output exists (use --force to overwrite)")
-            os.replace(self._partial, self._path)
+        try:
+            with self._writing("finishing"):
+                self._worker().call(writer.finish)
+                self._stop_thread()
+                file.flush()
+                os.fsync(file.fileno())
+                file.close()
+                if not self._force and os.path.lexists(self._path):
+                    self._discard()
+                    raise LogWriteError(f"{self._path}: output exists (use --force to overwrite)")
+                os.replace(self._partial, self._path)
+        except BaseException:  # a signal while finishing: __exit__ does not abort then
+            self._discard()
+            raise
+        partials.untrack(self._partial)
         self._closed = True
         self._file = None
         self._mcap = None
@@ -518,9 +532,10 @@ class OutputWriter:
         try:
             self._partial.unlink()
         except FileNotFoundError:
-            return None
+            pass
         except OSError as err:
             return err
+        partials.untrack(self._partial)
         return None
 
     def _own_schema(self, msgtype: str) -> str:

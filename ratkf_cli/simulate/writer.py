@@ -47,7 +47,7 @@ from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.simulate.messages import TYPESTORE
 from ratkf_cli.simulate.protobuf_sink import ProtobufMcapSink
@@ -319,25 +319,31 @@ def open_log_writer(
     else:
         staging = path.with_name(f"{path.name}.partial")
         tmp = staging
+    partials.track(staging)  # removed by an interrupt from here on
     try:
         _remove(staging)
         if spec.is_directory:
             staging.mkdir()
         sink = spec.open(tmp, metadata or {})
-    except (OSError, WriterError, McapError) as err:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             _remove(staging)
-        raise LogWriteError(f"{path}: cannot create {spec.name} log: {err}") from err
+        partials.untrack(staging)
+        if isinstance(err, (OSError, WriterError, McapError)):
+            raise LogWriteError(f"{path}: cannot create {spec.name} log: {err}") from err
+        raise
     try:
         yield sink
         sink.close()
         _replace(tmp, path)
         if spec.is_directory:
             staging.rmdir()
+        partials.untrack(staging)
     except BaseException as err:
         sink.abort()
         with contextlib.suppress(OSError):
             _remove(staging)
+        partials.untrack(staging)
         if isinstance(err, (OSError, WriterError, McapError)):
             raise LogWriteError(f"{path}: writing the {spec.name} log failed: {err}") from err
         raise
@@ -352,6 +358,7 @@ def write_text_atomically(path: Path, text: str, *, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise LogWriteError(f"{path}: already exists (use --force to overwrite)")
     tmp = path.with_name(f"{path.name}.partial")
+    partials.track(tmp)
     try:
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, path)
@@ -359,3 +366,5 @@ def write_text_atomically(path: Path, text: str, *, overwrite: bool) -> None:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise LogWriteError(f"{path}: cannot write: {err}") from err
+    finally:
+        partials.untrack(tmp)
