@@ -475,7 +475,7 @@ def _decode_gray(camera: CameraModel, msg: Any) -> NDArray[np.uint8]:
         adapters.MessageError: the image does not decode, or its size is not the
             CameraInfo's.
     """
-    gray = adapters.gray_from_image(msg)
+    gray = adapters.gray_from_image(msg, (camera.width, camera.height))
     if gray.shape != (camera.height, camera.width):
         raise adapters.MessageError(
             "image_size_mismatch",

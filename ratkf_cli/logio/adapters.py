@@ -24,6 +24,7 @@ from rosbags.image.image import to_cvtype
 
 from ratkf_cli.errors import RatkfError
 from ratkf_cli.geometry.camera import CameraModel
+from ratkf_cli.logio.image_header import encoded_image_size
 from ratkf_cli.logio.records import PoseSample, StaticTransform
 
 __all__ = [
@@ -126,20 +127,36 @@ def _bytes(data: Any) -> bytes:
     return bytes(data)
 
 
-def _ros_like_image(msg: Any) -> Any:
+def _check_size(width: int, height: int, expected: tuple[int, int] | None, what: str) -> None:
+    """``image_size_mismatch`` unless ``width x height`` is ``expected`` (or it is None)."""
+    if expected is not None and (width, height) != tuple(expected):
+        raise MessageError(
+            "image_size_mismatch",
+            f"{what} {width}x{height} but CameraInfo {expected[0]}x{expected[1]} (not decoded)",
+        )
+
+
+def _ros_like_image(msg: Any, expected_size: tuple[int, int] | None = None) -> Any:
     """A ``sensor_msgs`` shaped image (what rosbags-image reads) with unpadded rows.
 
     Foxglove images are mapped field by field; an ``Image`` whose ``step`` is larger
-    than ``width`` x bytes per pixel has its row padding removed.
+    than ``width`` x bytes per pixel has its row padding removed. With ``expected_size``
+    (width, height), an image that claims another size, in its fields or in its PNG or
+    JPEG header, is rejected before anything is decoded or copied.
 
     Raises:
-        MessageError: unknown encoding or data length other than ``height * step``.
+        MessageError: unknown encoding, data length other than ``height * step``, or a
+            size other than ``expected_size``.
     """
     mtype = message_type(msg)
     if hasattr(msg, "format"):  # sensor_msgs/CompressedImage, foxglove.CompressedImage
         data = np.frombuffer(_bytes(msg.data), dtype=np.uint8)
+        claimed = encoded_image_size(data) if expected_size is not None else None
+        if claimed is not None:
+            _check_size(*claimed, expected_size, f"{msg.format} header claims")
         return SimpleNamespace(format=str(msg.format), data=data)
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    _check_size(width, height, expected_size, "image")
     encoding = str(msg.encoding)
     data = _bytes(msg.data)
     expected = height * step
@@ -166,7 +183,7 @@ def _ros_like_image(msg: Any) -> Any:
     )
 
 
-def gray_from_image(msg: Any) -> NDArray[np.uint8]:
+def gray_from_image(msg: Any, expected_size: tuple[int, int] | None = None) -> NDArray[np.uint8]:
     """Decode an image message to an 8-bit grey ``(H, W)`` array.
 
     Accepts ``sensor_msgs/Image`` (every rosbags-image encoding: mono8/16, 8UC1/3,
@@ -175,11 +192,16 @@ def gray_from_image(msg: Any) -> NDArray[np.uint8]:
     ``RawImage`` / ``CompressedImage``. Colour is converted to grey; 16-bit and float
     images are scaled to 8 bits.
 
+    Args:
+        msg: the image message.
+        expected_size: ``(width, height)`` of the CameraInfo: an image of another size
+            (by its fields, or its PNG/JPEG header) is rejected without being decoded.
+
     Raises:
-        MessageError: unknown encoding, wrong data length, undecodable JPEG/PNG, or a
-            JPEG cut short (no end-of-image marker).
+        MessageError: unknown encoding, wrong data length, undecodable JPEG/PNG, a
+            JPEG cut short (no end-of-image marker), or ``image_size_mismatch``.
     """
-    msg = _ros_like_image(msg)
+    msg = _ros_like_image(msg, expected_size)
     compressed = hasattr(msg, "format")
     if compressed:
         _check_jpeg_end(msg.data)
