@@ -20,6 +20,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -129,15 +130,21 @@ def _duration(name: str, log: Path, out: Path) -> float:
     return time.perf_counter() - started
 
 
-def stress(name: str, log: Path, tmp: Path, count: int, seed: int) -> dict[str, int]:
-    """Signal ``name`` at ``count`` random moments of its whole life; outcome counts."""
+def stress(name: str, log: Path, tmp: Path, count: int, seed: int) -> dict[str, Any]:
+    """Signal ``name`` at ``count`` random moments of its whole life: outcome counts and
+    the failures (each an assertion message)."""
     total = _duration(name, log, tmp / "clean")
     rng = random.Random(seed)
-    outcomes = {"completed": 0, "interrupted": 0}
+    outcomes: dict[str, Any] = {"clean_s": round(total, 2), "completed": 0, "interrupted": 0}
+    failures: list[str] = []
     for i in range(count):
         delay = rng.uniform(0.0, 1.1 * total)
         sig = rng.choice((signal.SIGINT, signal.SIGTERM))
-        outcomes[signal_once(name, log, tmp / f"try{i}", delay, sig)] += 1
+        try:
+            outcomes[signal_once(name, log, tmp / f"try{i}", delay, sig)] += 1
+        except AssertionError as err:
+            failures.append(str(err))
+    outcomes["failures"] = failures
     return outcomes
 
 
@@ -157,4 +164,6 @@ def test_signals_at_random_moments_leave_no_partial(
     name: str, small_log: Path, tmp_path: Path
 ) -> None:
     outcomes = stress(name, small_log, tmp_path, FULL_COUNT, seed=23)
-    print(f"{name}: {FULL_COUNT} signals: {outcomes}")
+    failures = outcomes.pop("failures")
+    print(f"\n{name}: {FULL_COUNT} signals: {outcomes}, {len(failures)} failed")
+    assert not failures, "\n\n".join(failures[:5])
