@@ -73,7 +73,10 @@ def info_text(d: LogInfo) -> str:
         "",
         format_table(
             ("topic", "type", "count", "rate Hz"),
-            [(t.topic, t.msgtype, t.count, t.rate_hz) for t in d.topics],
+            [
+                (t.topic, t.msgtype, t.count, "-" if t.rate_hz is None else t.rate_hz)
+                for t in d.topics
+            ],
         ),
         "",
     ]

@@ -193,6 +193,31 @@ def _updates(
     )
 
 
+#: the metadata record every ``ratkf run`` output holds (``output.writer.METADATA_NAME``)
+_RATKF_METADATA = "ratkf"
+
+_INPUT_MAGIC = {
+    b"#ROSBAG V2.0\n": "a ROS 1 bag",
+    b"SQLite format 3\x00": "a rosbag2 sqlite3 storage file",
+}
+
+
+def input_log_kind(path: Path) -> str | None:
+    """What input log ``path`` is (``"a ROS 1 bag"``, ``"a rosbag2 bag"``, ...), or
+    ``None`` when it may be an output: a ratkf output is always a bare MCAP."""
+    if path.is_dir():
+        return "a rosbag2 bag" if (path / "metadata.yaml").is_file() else "a directory"
+    try:
+        with path.open("rb") as f:
+            head = f.read(16)
+    except OSError:
+        return None
+    for magic, kind in _INPUT_MAGIC.items():
+        if head.startswith(magic):
+            return kind
+    return None
+
+
 def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
     """Stream a ``ratkf run`` output MCAP once and collect maps, updates and camera poses.
 
@@ -207,14 +232,28 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
         EvalError: missing or unreadable file, not a ratkf output, no map, an unknown method.
     """
     p = Path(path)
+    if not p.exists():
+        raise EvalError(f"{p}: output log not found")
+    kind = input_log_kind(p)
+    if kind is not None:
+        raise EvalError(
+            f"{p}: this is {kind}, not a ratkf output (run `ratkf run {p} -o OUT.mcap` "
+            "first, then give it OUT.mcap)"
+        )
     if not p.is_file():
-        raise EvalError(f"{p}: output log not found" if not p.exists() else f"{p}: not a file")
+        raise EvalError(f"{p}: not a file")
     try:
         with p.open("rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             summary = reader.get_summary()
             if summary is None:
                 raise EvalError(f"{p}: MCAP has no summary section (truncated?)")
+            if not any(m.name == _RATKF_METADATA for m in summary.metadata_indexes):
+                raise EvalError(
+                    f"{p}: this is an MCAP log without the {_RATKF_METADATA!r} metadata "
+                    f"record, not a ratkf output (run `ratkf run {p} -o OUT.mcap` first, "
+                    "then give it OUT.mcap)"
+                )
             channels = {
                 ch.topic: summary.schemas.get(ch.schema_id) for ch in summary.channels.values()
             }

@@ -29,12 +29,13 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True)
 class TopicSummary:
-    """One topic: type, count, mean rate over the log's duration (Hz), message encoding."""
+    """One topic: type, count, mean rate over the log's duration (Hz; ``None`` for fewer
+    than two messages, which have no rate), message encoding."""
 
     topic: str
     msgtype: str
     count: int
-    rate_hz: float
+    rate_hz: float | None
     serialization: str = ""
 
 
@@ -233,7 +234,7 @@ def describe_log(
                 t.topic,
                 t.msgtype,
                 t.count,
-                t.count / duration if duration > 0 else 0.0,
+                t.count / duration if duration > 0 and t.count >= 2 else None,
                 t.serialization,
             )
             for t in topics

@@ -49,6 +49,11 @@ def _check_path(path: Path) -> None:
                 f"{path}: not a rosbag2 directory (no metadata.yaml){missing_metadata_hint(path)}"
             )
         return
+    if path.name == "metadata.yaml":
+        raise LogReadError(
+            f"{path}: is the metadata file of a rosbag2 bag; give the bag's directory "
+            f"instead: {path.parent}"
+        )
     if path.stat().st_size == 0:
         raise LogReadError(f"{path}: empty file")
     try:

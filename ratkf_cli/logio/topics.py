@@ -89,6 +89,13 @@ def _pick(
             if t.topic == requested:
                 return t
         present = [t for t in all_topics if t.topic == requested]
+        if present and kind == "pose" and _unstamped(present[0].msgtype):
+            raise MissingInputError(
+                f"{path}: {flag} {requested!r} has type {present[0].msgtype}, which has no "
+                "header and so no timestamp to match the images with; record a stamped pose "
+                "(Odometry, PoseStamped, PoseWithCovarianceStamped, TransformStamped, "
+                "foxglove.PoseInFrame) or give the pose on /tf with --pose-tf PARENT:CHILD"
+            )
         if present:
             raise MissingInputError(
                 f"{path}: {flag} {requested!r} has type {present[0].msgtype}, not a {kind} "
@@ -106,6 +113,23 @@ def _pick(
             f"{path}: several {kind} topics ({_names(candidates)}); choose one with {flag}"
         )
     return candidates[0]
+
+
+#: pose-like types without a header (no stamp): named in the error when one is chosen
+_UNSTAMPED_POSES = frozenset(
+    {
+        "geometry_msgs/Pose",
+        "geometry_msgs/PoseWithCovariance",
+        "geometry_msgs/Transform",
+        "geometry_msgs/Point",
+        "geometry_msgs/Quaternion",
+        "foxglove.Pose",
+    }
+)
+
+
+def _unstamped(msgtype: str) -> bool:
+    return msgtype.replace("/msg/", "/") in _UNSTAMPED_POSES
 
 
 def _camera_info_for(image_topic: str, infos: list[TopicInfo]) -> TopicInfo | None:
