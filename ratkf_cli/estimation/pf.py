@@ -39,6 +39,11 @@ from ratkf_cli.geometry.pose import CameraPose
 __all__ = ["PfFilterBank"]
 
 
+#: a particle cloud whose narrowest variance is below this fraction of the pixel noise's
+#: lateral variance (a spread 30x narrower in std) has collapsed
+_COLLAPSE_FRACTION = 1e-3
+
+
 def _weighted_moments(
     X: NDArray[np.float64], w: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -212,7 +217,16 @@ class PfFilterBank(LandmarkFilterBank):
         P_out = np.where(store[:, None, None], C, P)
         depth_after = (x_out - t) @ a
         behind = store & ~(depth_after > 0.0)
-        diverged = ~ok | (ok & ~gated & ~alive) | (applied & ~finite) | behind
+        # particle collapse (sample impoverishment): a prior that misses the landmark
+        # leaves the weight on one particle, resampling copies it, and the cloud, its
+        # covariance (eigenvalues of 1e-25 m^2 seen) and every later weight stay
+        # degenerate: the pf has lost the landmark. Detected as a narrowest spread far
+        # below what the pixel noise allows: (depth * sigma_px / f)^2 / sightings
+        f = min(float(Kc[0, 0]), float(Kc[1, 1]))
+        floor = (depth_after / f) ** 2 * var / np.maximum(self._sightings[rows], 1)
+        narrowest = np.linalg.eigvalsh(np.where(store[:, None, None], C, np.eye(3)))[:, 0]
+        collapsed = store & (narrowest < _COLLAPSE_FRACTION * floor)
+        diverged = ~ok | (ok & ~gated & ~alive) | (applied & ~finite) | behind | collapsed
         anchor_depth = ((x_out - self._anchor_center[rows]) * self._anchor_axis[rows]).sum(axis=1)
         diverged |= store & ~(anchor_depth > 0.0)
         flags = gated.view(np.uint8) * np.uint8(FLAG_GATED) | (
