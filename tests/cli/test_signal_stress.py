@@ -144,6 +144,9 @@ def stress(name: str, log: Path, tmp: Path, count: int, seed: int) -> dict[str, 
             outcomes[signal_once(name, log, tmp / f"try{i}", delay, sig)] += 1
         except AssertionError as err:
             failures.append(str(err))
+            print(f"\nFAILED {err}", flush=True)
+        if (i + 1) % 20 == 0:
+            print(f"\n{name}: {i + 1}/{count} {outcomes} {len(failures)} failed", flush=True)
     outcomes["failures"] = failures
     return outcomes
 
