@@ -40,7 +40,7 @@ PLOT_FILES = (
 )
 _STATUS_COLOURS = {
     STATUS_TRACKED: ("tracked", "#1a9e1a"),
-    STATUS_LOST: ("lost", "#7f7f7f"),
+    STATUS_LOST: ("lost", "#e69f00"),  # orange: the true points are grey
     STATUS_DIVERGED: ("diverged", "#d62020"),
 }
 _DPI = 110
@@ -80,7 +80,7 @@ def build_figures(
         _error_cdf(plt, scores, colours, config.gross_error_threshold),
         _depth_vs_update(plt, run, truth, scores),
         _r_histogram(plt, run, colours),
-        _map_topdown(plt, run, truth, scores),
+        _map_topdown(plt, run, truth, scores, config.min_sightings),
         _nees_over_time(plt, run, truth, colours, config),
     ]
     return list(zip(PLOT_FILES, figs, strict=True))
@@ -260,7 +260,11 @@ def _ellipses(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
 
 
 def _map_topdown(
-    plt: Any, run: RunOutput, truth: TruthPoints, scores: dict[str, LandmarkScores]
+    plt: Any,
+    run: RunOutput,
+    truth: TruthPoints,
+    scores: dict[str, LandmarkScores],
+    min_sightings: int,
 ) -> Any:
     from matplotlib.collections import EllipseCollection
     from matplotlib.lines import Line2D
@@ -303,10 +307,14 @@ def _map_topdown(
         ax.plot(cam[:, 0], cam[:, 1], "b-", lw=2)
         outside = int(((xy < lo) | (xy > hi)).any(axis=1).sum())
         n_div = int((t.status[show] == STATUS_DIVERGED).sum())
+        n_div_all = int((t.status == STATUS_DIVERGED).sum())
+        # the eval table counts every landmark of the map; this panel only those shown
         ax.set_title(
-            f"{m}: {int(show.sum())} landmarks, {n_div} diverged, {outside} off the plot; "
-            f"ellipses drawn where 3σ < {_MAX_ELLIPSE_M:g} m ({int(small.sum())})",
-            fontsize=10,
+            f"{m}: {int(show.sum())} of {t.ids.size} landmarks shown (≥ {min_sightings} "
+            f"sightings), {n_div} of them diverged ({n_div_all} of all {t.ids.size}); "
+            f"{outside} off the plot; ellipses where 3σ < {_MAX_ELLIPSE_M:g} m "
+            f"({int(small.sum())})",
+            fontsize=9,
         )
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -319,7 +327,7 @@ def _map_topdown(
         for n, c in _STATUS_COLOURS.values()
     ]
     handles += [
-        Line2D([], [], color="k", marker=".", ls="", alpha=0.5, label="true points"),
+        Line2D([], [], color="k", marker=".", ls="", alpha=0.4, label="true points (grey)"),
         Line2D([], [], color="b", lw=2, label="camera path"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=9)
@@ -367,8 +375,8 @@ def _nees_over_time(
     ax.set_title(f"Consistency over time (landmarks with ≥ {config.min_sightings} sightings)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, ncol=2)
-    ax2.axhline(p, color="k", ls=":", lw=1, label=f"{p:.1f} % target")
-    ax2.set_ylim(0, 100)
+    ax2.axhline(p, color="#d62020", ls="--", lw=1.2, label=f"{p:.1f} % target", zorder=3)
+    ax2.set_ylim(0, 105)  # a target of 99.7 % on an axis ending at 100 hid in the frame
     ax2.set_ylabel("NEES ≤ bound (%)")
     ax2.set_xlabel("time since the first image (s)")
     ax2.grid(True, alpha=0.3)
