@@ -8,6 +8,7 @@ and keeps its traceback.
 from __future__ import annotations
 
 __all__ = [
+    "PLOT_INSTALL_HINT",
     "ConfigError",
     "LogReadError",
     "LogWriteError",
@@ -15,6 +16,11 @@ __all__ = [
     "RatkfError",
     "SyncError",
 ]
+
+
+#: How to get matplotlib (the ``plot`` extra), in the words of an error message: the
+#: command works from a clone, where ratkf is installed from.
+PLOT_INSTALL_HINT = "install the plot extra: python -m pip install '.[plot]' in the ratkf clone"
 
 
 class RatkfError(Exception):

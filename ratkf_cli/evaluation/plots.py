@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.errors import ConfigError, LogWriteError
+from ratkf_cli.errors import PLOT_INSTALL_HINT, ConfigError, LogWriteError
 from ratkf_cli.estimation.records import STATUS_DIVERGED, STATUS_LOST, STATUS_TRACKED
 from ratkf_cli.evaluation.metrics import LandmarkScores, nees, nees_threshold
 
@@ -55,7 +55,7 @@ def require_matplotlib() -> Any:
         import matplotlib
     except ImportError as err:
         raise ConfigError(
-            "--plot needs matplotlib: install ratkf[plot] (pip install 'ratkf[plot]')"
+            f"--plot needs matplotlib, which is not installed: {PLOT_INSTALL_HINT}"
         ) from err
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.errors import ConfigError
+from ratkf_cli.errors import PLOT_INSTALL_HINT, ConfigError
 from ratkf_cli.paper.example2d import Example2D
 from ratkf_cli.paper.montecarlo import MonteCarloResult
 from ratkf_cli.paper.sweep import Sweep
@@ -25,7 +25,7 @@ def _pyplot() -> Any:
     except ImportError as err:
         raise ConfigError(
             f"ratkf paper draws figures with matplotlib, which is not installed ({err}): "
-            "install ratkf[plot]"
+            f"{PLOT_INSTALL_HINT}, or pass --no-figures"
         ) from err
     return plt
 

@@ -231,7 +231,8 @@ def test_plot_without_matplotlib_is_a_config_error(
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 1
     assert result.output.strip() == (
-        "Error: --plot needs matplotlib: install ratkf[plot] (pip install 'ratkf[plot]')"
+        "Error: --plot needs matplotlib, which is not installed: install the plot extra: "
+        "python -m pip install '.[plot]' in the ratkf clone"
     )
 
 
