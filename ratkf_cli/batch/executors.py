@@ -52,11 +52,13 @@ class ProcessPoolExecutor:
         try:
             # the workers start with SIGINT blocked (a Ctrl-C reaches them too, while they
             # import, before the initializer runs); this process gets it once submitted
-            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            masking = hasattr(signal, "pthread_sigmask")  # POSIX
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masking else ()
             try:
                 futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
             finally:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+                if masking:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
             for future in concurrent.futures.as_completed(futures):
                 yield futures[future], future.result()
         except BaseException:
