@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import hashlib
@@ -293,8 +294,11 @@ def _write_json_atomically(path: Path, data: dict[str, object]) -> None:
     try:
         partial.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         os.replace(partial, path)
-    except OSError as err:
-        partial.unlink(missing_ok=True)
-        raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
-    finally:
+    except BaseException as err:  # also an interrupt: no partial file outlives it
+        with contextlib.suppress(OSError):
+            partial.unlink()
         partials.untrack(partial)
+        if isinstance(err, OSError):
+            raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
+        raise
+    partials.untrack(partial)

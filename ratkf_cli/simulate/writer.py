@@ -362,9 +362,11 @@ def write_text_atomically(path: Path, text: str, *, overwrite: bool) -> None:
     try:
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, path)
-    except OSError as err:
+    except BaseException as err:  # also an interrupt: no tmp file outlives it
         with contextlib.suppress(OSError):
             tmp.unlink()
-        raise LogWriteError(f"{path}: cannot write: {err}") from err
-    finally:
         partials.untrack(tmp)
+        if isinstance(err, OSError):
+            raise LogWriteError(f"{path}: cannot write: {err}") from err
+        raise
+    partials.untrack(tmp)
