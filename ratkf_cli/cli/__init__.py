@@ -41,7 +41,10 @@ def _raise_stopped(signum: int, frame: object) -> None:
 #: command's module is imported only when that command runs (or its own ``--help`` is
 #: asked for): ``ratkf --help`` lists the commands from this table, and ``ratkf run``
 #: does not pay for ``eval`` (scipy.stats), ``paper`` or ``batch``. Registering a
-#: command is this one line, nothing else.
+#: command is this one line, nothing else: ``"report": ("report:report", "Help.")`` for
+#: the click command ``report`` of ``ratkf_cli/cli/report.py``. (An entry of the earlier
+#: form, ``("ratkf_cli.cli.report", "report")``, still works, but ``ratkf --help`` then
+#: imports that module for its help.)
 COMMANDS: dict[str, tuple[str, str]] = {
     "batch": ("batch:batch", "Run ratkf on every INPUT (files, bag directories or globs)."),
     "convert": ("convert:convert", "Copy LOG (any log ratkf reads) into an MCAP, losslessly."),
@@ -73,17 +76,25 @@ class RatkfGroup(click.Group):
                 if command.hidden:
                     continue
                 rows.append((name, command.get_short_help_str(formatter.width)))
-            else:
+            elif ":" in COMMANDS[name][0]:
                 rows.append((name, COMMANDS[name][1]))
+            else:  # an old-style ("ratkf_cli.cli.x", "attr") entry: its help needs the import
+                command = self.get_command(ctx, name)
+                if command is not None and not command.hidden:
+                    rows.append((name, command.get_short_help_str(formatter.width)))
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands and cmd_name in COMMANDS:
-            module_name, attribute = COMMANDS[cmd_name][0].split(":")
-            module = importlib.import_module(f"ratkf_cli.cli.{module_name}")
-            command = getattr(module, attribute)
+            where, second = COMMANDS[cmd_name]
+            if ":" in where:
+                module_name, attribute = where.split(":")
+                module_name = f"ratkf_cli.cli.{module_name}"
+            else:  # ("ratkf_cli.cli.x", "attr"), the table's earlier form
+                module_name, attribute = where, second
+            command = getattr(importlib.import_module(module_name), attribute)
             self.add_command(command, cmd_name)
         return super().get_command(ctx, cmd_name)
 
