@@ -131,13 +131,15 @@ def _duration(name: str, log: Path, out: Path) -> float:
 
 
 def stress(name: str, log: Path, tmp: Path, count: int, seed: int) -> dict[str, Any]:
-    """Signal ``name`` at ``count`` random moments of its whole life: outcome counts and
-    the failures (each an assertion message)."""
-    total = _duration(name, log, tmp / "clean")
+    """Signal ``name`` at ``count`` random moments of its whole life (up to 1.1 times an
+    unsignalled run, measured every 10 signals): outcome counts and the failures."""
     rng = random.Random(seed)
-    outcomes: dict[str, Any] = {"clean_s": round(total, 2), "completed": 0, "interrupted": 0}
+    outcomes: dict[str, Any] = {"clean_s": [], "completed": 0, "interrupted": 0}
     failures: list[str] = []
     for i in range(count):
+        if i % 10 == 0:  # the load of a shared machine changes: measure again
+            total = _duration(name, log, tmp / f"clean{i}")
+            outcomes["clean_s"].append(round(total, 1))
         delay = rng.uniform(0.0, 1.1 * total)
         sig = rng.choice((signal.SIGINT, signal.SIGTERM))
         try:
