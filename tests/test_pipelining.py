@@ -62,9 +62,9 @@ def test_images_are_tracked_on_the_tracking_thread(
     decoders: set[str] = set()
     decode = adapters.gray_from_image
 
-    def decode_spy(msg: object) -> object:
+    def decode_spy(msg: object, *size: object) -> object:
         decoders.add(threading.current_thread().name)
-        return decode(msg)
+        return decode(msg, *size)  # type: ignore[arg-type]
 
     monkeypatch.setattr(FeatureTracker, "track", spy)
     monkeypatch.setattr(adapters, "gray_from_image", decode_spy)
@@ -101,11 +101,11 @@ def test_a_decoding_failure_stops_the_run_and_leaves_no_output(
     calls = []
     decode = adapters.gray_from_image
 
-    def failing(msg: object) -> object:
+    def failing(msg: object, *size: object) -> object:
         calls.append(1)
         if len(calls) == 7:
             raise RuntimeError("decoder bug")
-        return decode(msg)
+        return decode(msg, *size)  # type: ignore[arg-type]
 
     monkeypatch.setattr(adapters, "gray_from_image", failing)
     with pytest.raises(RuntimeError, match="decoder bug"):

@@ -5,7 +5,9 @@ Whenever SIGINT (to the process group, as Ctrl-C does) or SIGTERM (to the proces
 ``.partial`` file or directory is left, no traceback is printed, the exit status is 0,
 130 or 143 (or death by the signal itself when it lands before the interpreter has run
 any of ratkf, or after the command, as the interpreter shuts down), an exit 0 has its
-complete output, and any output present is complete.
+complete output, and any output present is complete. One exception is CPython's: a SIGINT
+while the interpreter imports ``site`` is its "Fatal Python error: init_import_site"
+(exit 1, a traceback of site), before any ratkf code runs; nothing is written then.
 
 The default suite signals ``run`` and ``batch`` at two moments each; ``RATKF_STRESS_COUNT=200``
 signals each at that many random moments (slow: about 200 x 4 runs of 1-3 s).
@@ -88,6 +90,11 @@ def signal_once(name: str, log: Path, out: Path, delay_s: float, sig: signal.Sig
         os.killpg(proc.pid, signal.SIGKILL)
         raise AssertionError(f"{name} did not stop within 120 s of {sig.name}") from None
     where = f"{name} {sig.name} after {delay_s:.3f} s: exit {proc.returncode}"
+    if proc.returncode == 1 and "init_import_site" in stderr:
+        # SIGINT while the interpreter imports site, before any of ratkf: CPython's own
+        # "Fatal Python error" (nothing ratkf can catch), and nothing written
+        assert not any(out.rglob("*")), f"{where}: files written before ratkf started"
+        return "killed_at_startup"
     assert "Traceback" not in stderr, f"{where}\n{stderr}"
     # -2/-15: killed by the signal itself, before the interpreter ran any ratkf code or
     # while it shuts down after the command (the shell shows 130/143 too)
@@ -134,7 +141,12 @@ def stress(name: str, log: Path, tmp: Path, count: int, seed: int) -> dict[str, 
     """Signal ``name`` at ``count`` random moments of its whole life (up to 1.1 times an
     unsignalled run, measured every 10 signals): outcome counts and the failures."""
     rng = random.Random(seed)
-    outcomes: dict[str, Any] = {"clean_s": [], "completed": 0, "interrupted": 0}
+    outcomes: dict[str, Any] = {
+        "clean_s": [],
+        "completed": 0,
+        "interrupted": 0,
+        "killed_at_startup": 0,
+    }
     failures: list[str] = []
     for i in range(count):
         if i % 10 == 0:  # the load of a shared machine changes: measure again
