@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import click
@@ -35,6 +36,45 @@ def _raise_stopped(signum: int, frame: object) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise _Stopped(signum)
+
+
+class _RedeliverStops:
+    """An ``sys.unraisablehook`` that delivers a swallowed stop again.
+
+    A signal handler's exception raised inside a weakref callback, a ``__del__`` or the
+    garbage collector cannot propagate: Python prints it ("Exception ignored in ...")
+    and goes on, so the run would finish as if never interrupted. The stop is raised
+    again 10 ms later by SIGALRM, in the code then running (not in this hook, where it
+    would be swallowed too).
+
+    Args:
+        hook: the hook for every other unraisable exception.
+    """
+
+    def __init__(self, hook: Callable[[Any], Any]) -> None:
+        self.hook = hook
+        self.alarm_handler: Any = None  # SIGALRM's handler before a stop was re-armed
+
+    def __call__(self, args: Any) -> None:
+        if not isinstance(args.exc_value, _Stopped) or not hasattr(signal, "setitimer"):
+            self.hook(args)
+            return
+        signum = args.exc_value.signum
+
+        def raise_again(alarm: int, frame: object) -> None:
+            raise _Stopped(signum)
+
+        previous = signal.signal(signal.SIGALRM, raise_again)
+        if self.alarm_handler is None:
+            self.alarm_handler = previous
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
+
+    def disarm(self) -> None:
+        """Cancel a stop still on its way and give SIGALRM its handler back."""
+        if self.alarm_handler is not None:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self.alarm_handler)
+            self.alarm_handler = None
 
 
 #: The commands: name -> ("module:attribute" under ratkf_cli.cli, one-line help). A
@@ -104,6 +144,10 @@ class RatkfGroup(click.Group):
         previous = {s: signal.getsignal(s) for s in handled} if in_main_thread else {}
         for s in previous:
             signal.signal(s, _raise_stopped)
+        unraisable_hook = sys.unraisablehook
+        redeliver = _RedeliverStops(unraisable_hook)
+        if in_main_thread:
+            sys.unraisablehook = redeliver
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -121,6 +165,9 @@ class RatkfGroup(click.Group):
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+            if in_main_thread:
+                sys.unraisablehook = unraisable_hook
+                redeliver.disarm()
 
 
 @click.group(cls=RatkfGroup, context_settings={"help_option_names": ["-h", "--help"]})
