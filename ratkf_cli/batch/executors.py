@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import multiprocessing
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol, TypeVar
 
@@ -52,22 +54,49 @@ class ProcessPoolExecutor:
             return
         context = multiprocessing.get_context("spawn")
         workers = min(self.workers, len(jobs))
-        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context)
+        pool = concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_worker_signals
+        )
         try:
-            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            # the workers start with SIGINT blocked (a Ctrl-C reaches them too, while they
+            # import, before the initializer runs); this process gets it once submitted
+            masking = hasattr(signal, "pthread_sigmask")  # POSIX
+            old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if masking else ()
+            try:
+                futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            finally:
+                if masking:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
             for future in concurrent.futures.as_completed(futures):
                 yield futures[future], future.result()
         except BaseException:
-            # interrupted (Ctrl-C, SIGTERM) or abandoned: queued jobs must not start and
-            # running ones must not go on writing once the batch has stopped
+            # interrupted (or the consumer stopped): drop the queued jobs and stop the
+            # running ones, whose writers then remove their partial outputs
             processes = list((getattr(pool, "_processes", None) or {}).values())
             pool.shutdown(wait=False, cancel_futures=True)
             for process in processes:
-                process.terminate()
-            for process in processes:
-                process.join(timeout=10)
+                with contextlib.suppress(OSError, ValueError):
+                    process.terminate()
+            pool.shutdown(wait=True)
             raise
         pool.shutdown(wait=True)
+
+
+class _WorkerStopped(SystemExit):
+    """SIGTERM in a batch worker: unwinds the job so that its writer removes its output
+    (a SystemExit, so that a worker stopped between jobs exits without a traceback)."""
+
+
+def _raise_worker_stopped(signum: int, frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise _WorkerStopped(128 + signum)
+
+
+def _worker_signals() -> None:
+    """Pool initializer: SIGTERM (sent by the parent when interrupted) unwinds the job;
+    SIGINT (Ctrl-C reaches the whole process group) is left to the parent."""
+    signal.signal(signal.SIGTERM, _raise_worker_stopped)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 class DaskExecutor:

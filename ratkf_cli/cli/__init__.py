@@ -12,11 +12,12 @@ import signal
 import sys
 import threading
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import click
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.errors import RatkfError
 
 __all__ = ["main"]
@@ -37,18 +38,63 @@ def _raise_stopped(signum: int, frame: object) -> None:
     raise _Stopped(signum)
 
 
-#: command name -> (module, attribute): a command's module is imported when it is used, so
-#: ``ratkf run`` does not pay for importing ``eval`` (scipy.stats), ``paper`` or ``batch``
+class _RedeliverStops:
+    """An ``sys.unraisablehook`` that delivers a swallowed stop again.
+
+    A signal handler's exception raised inside a weakref callback, a ``__del__`` or the
+    garbage collector cannot propagate: Python prints it ("Exception ignored in ...")
+    and goes on, so the run would finish as if never interrupted. The stop is raised
+    again 10 ms later by SIGALRM, in the code then running (not in this hook, where it
+    would be swallowed too).
+
+    Args:
+        hook: the hook for every other unraisable exception.
+    """
+
+    def __init__(self, hook: Callable[[Any], Any]) -> None:
+        self.hook = hook
+        self.alarm_handler: Any = None  # SIGALRM's handler before a stop was re-armed
+
+    def __call__(self, args: Any) -> None:
+        if not isinstance(args.exc_value, _Stopped) or not hasattr(signal, "setitimer"):
+            self.hook(args)
+            return
+        signum = args.exc_value.signum
+
+        def raise_again(alarm: int, frame: object) -> None:
+            raise _Stopped(signum)
+
+        previous = signal.signal(signal.SIGALRM, raise_again)
+        if self.alarm_handler is None:
+            self.alarm_handler = previous
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
+
+    def disarm(self) -> None:
+        """Cancel a stop still on its way and give SIGALRM its handler back."""
+        if self.alarm_handler is not None:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self.alarm_handler)
+            self.alarm_handler = None
+
+
+#: The commands: name -> ("module:attribute" under ratkf_cli.cli, one-line help). A
+#: command's module is imported only when that command runs (or its own ``--help`` is
+#: asked for): ``ratkf --help`` lists the commands from this table, and ``ratkf run``
+#: does not pay for ``eval`` (scipy.stats), ``paper`` or ``batch``. Registering a
+#: command is this one line, nothing else: ``"report": ("report:report", "Help.")`` for
+#: the click command ``report`` of ``ratkf_cli/cli/report.py``. (An entry of the earlier
+#: form, ``("ratkf_cli.cli.report", "report")``, still works, but ``ratkf --help`` then
+#: imports that module for its help.)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "batch": ("ratkf_cli.cli.batch", "batch"),
-    "convert": ("ratkf_cli.cli.convert", "convert"),
-    "eval": ("ratkf_cli.cli.eval", "eval_command"),
-    "info": ("ratkf_cli.cli.info", "info"),
-    "layout": ("ratkf_cli.cli.layout", "layout"),
-    "paper": ("ratkf_cli.cli.paper", "paper"),
-    "report": ("ratkf_cli.cli.report", "report"),
-    "run": ("ratkf_cli.cli.run", "run"),
-    "simulate": ("ratkf_cli.cli.simulate", "simulate"),
+    "batch": ("batch:batch", "Run ratkf on every INPUT (files, bag directories or globs)."),
+    "convert": ("convert:convert", "Copy LOG (any log ratkf reads) into an MCAP, losslessly."),
+    "eval": ("eval:eval_command", "Score a ratkf run OUTPUT against ground truth."),
+    "info": ("info:info", "Describe LOG: topics, rates, CameraInfo, tf, what run would use."),
+    "layout": ("layout:layout", "Write a Foxglove layout JSON for a ratkf run OUTPUT."),
+    "paper": ("paper:paper", "Reproduce the paper's figures and compare every method."),
+    "report": ("report:report", "Write plots and an HTML report of a ratkf run OUTPUT."),
+    "run": ("run:run", "Track features in LOG, estimate their 3-D positions, write an MCAP."),
+    "simulate": ("simulate:simulate", "Simulate a robot log (images, odometry) with truth."),
 }
 
 
@@ -63,9 +109,33 @@ class RatkfGroup(click.Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
 
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list of ``ratkf --help``, without importing any command's module."""
+        rows = []
+        for name in self.list_commands(ctx):
+            if name in self.commands:
+                command = self.commands[name]
+                if command.hidden:
+                    continue
+                rows.append((name, command.get_short_help_str(formatter.width)))
+            elif ":" in COMMANDS[name][0]:
+                rows.append((name, COMMANDS[name][1]))
+            else:  # an old-style ("ratkf_cli.cli.x", "attr") entry: its help needs the import
+                command = self.get_command(ctx, name)
+                if command is not None and not command.hidden:
+                    rows.append((name, command.get_short_help_str(formatter.width)))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if cmd_name not in self.commands and cmd_name in COMMANDS:
-            module_name, attribute = COMMANDS[cmd_name]
+            where, second = COMMANDS[cmd_name]
+            if ":" in where:
+                module_name, attribute = where.split(":")
+                module_name = f"ratkf_cli.cli.{module_name}"
+            else:  # ("ratkf_cli.cli.x", "attr"), the table's earlier form
+                module_name, attribute = where, second
             command = getattr(importlib.import_module(module_name), attribute)
             self.add_command(command, cmd_name)
         return super().get_command(ctx, cmd_name)
@@ -76,6 +146,10 @@ class RatkfGroup(click.Group):
         previous = {s: signal.getsignal(s) for s in handled} if in_main_thread else {}
         for s in previous:
             signal.signal(s, _raise_stopped)
+        unraisable_hook = sys.unraisablehook
+        redeliver = _RedeliverStops(unraisable_hook)
+        if in_main_thread:
+            sys.unraisablehook = redeliver
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -83,13 +157,19 @@ class RatkfGroup(click.Group):
         except RatkfError as err:
             raise click.ClickException(" ".join(str(err).split())) from err
         except (_Stopped, KeyboardInterrupt) as err:
+            # the writers' with-blocks removed their partial files; this removes those a
+            # signal caught outside any with-block (being created, being renamed)
+            partials.remove_all()
             signum = err.signum if isinstance(err, _Stopped) else signal.SIGINT
             name = signal.Signals(signum).name
-            click.echo(f"Error: interrupted ({name}); no output written", err=True)
+            click.echo(f"Error: interrupted ({name}); unfinished outputs removed", err=True)
             ctx.exit(128 + signum)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+            if in_main_thread:
+                sys.unraisablehook = unraisable_hook
+                redeliver.disarm()
 
 
 @click.group(cls=RatkfGroup, context_settings={"help_option_names": ["-h", "--help"]})
