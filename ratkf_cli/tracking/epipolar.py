@@ -25,7 +25,6 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from ratkf_cli.geometry.pose import CameraPose
 
@@ -165,6 +164,8 @@ def _pose_variance(
     ``steps`` ``(G, 6, 6)``: pose *b* moved along each column, the distance taken at the
     point of the track's epipolar line nearest to its pixel (0 before the move)."""
     delta = np.swapaxes(steps, 1, 2)  # (G, 6 directions, 6 components)
+    from scipy.spatial.transform import Rotation  # on first use: keeps it off start-up
+
     turn = Rotation.from_rotvec(delta[..., 3:].reshape(-1, 3)).as_matrix().reshape(-1, 6, 3, 3)
     rot_b = turn @ b.rotation_wc
     c_b = b.pivot_w + np.einsum("gkij,j->gki", turn, b.center_w - b.pivot_w) + delta[..., :3]

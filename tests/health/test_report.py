@@ -94,7 +94,7 @@ def test_report_errors_are_one_line(tmp_path: Path, sample_log: Path) -> None:
     assert missing.output.startswith("Error: ") and "not found" in missing.output
     not_output = runner.invoke(main, ["report", str(sample_log), str(tmp_path / "r")])
     assert not_output.exit_code == 1
-    assert "not a ratkf run output" in not_output.output
+    assert "not a ratkf output" in not_output.output
     assert not (tmp_path / "r" / "index.html").exists()
 
 
