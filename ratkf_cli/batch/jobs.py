@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import hashlib
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ratkf_cli import __version__
+from ratkf_cli import __version__, partials
 from ratkf_cli.batch.executors import Executor
 from ratkf_cli.batch.freshness import is_complete_output, output_state
 from ratkf_cli.config import RunConfig
@@ -302,6 +303,9 @@ def run_job(job: BatchJob) -> JobResult:
             error=f"internal error {type(err).__name__}: {err}",
             traceback=traceback.format_exc(),
         )
+    except BaseException:  # stopped by a signal: also a partial no with-block covered
+        partials.remove_all()
+        raise
     methods = {m: s.to_dict() for m, s in summary.methods.items()}
     return dataclasses.replace(
         base,
@@ -483,9 +487,15 @@ class _SummaryFile:
 
 def _write_json_atomically(path: Path, data: dict[str, object]) -> None:
     partial = path.with_name(path.name + ".partial")
+    partials.track(partial)
     try:
         partial.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         os.replace(partial, path)
-    except OSError as err:
-        partial.unlink(missing_ok=True)
-        raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
+    except BaseException as err:  # also an interrupt: no partial file outlives it
+        with contextlib.suppress(OSError):
+            partial.unlink()
+        partials.untrack(partial)
+        if isinstance(err, OSError):
+            raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
+        raise
+    partials.untrack(partial)
