@@ -191,6 +191,7 @@ class PfFilterBank(LandmarkFilterBank):
         # degenerate: the pf has lost the landmark. Detected as a narrowest spread far
         # below what the pixel noise allows: (depth * sigma_px / f)^2 / sightings
         f = min(float(Kc[0, 0]), float(Kc[1, 1]))
+        var = self._pixel_var(rows)
         floor = (depth_after / f) ** 2 * var / np.maximum(self._sightings[rows], 1)
         narrowest = np.linalg.eigvalsh(np.where(store[:, None, None], C, np.eye(3)))[:, 0]
         collapsed = store & (narrowest < _COLLAPSE_FRACTION * floor)
@@ -251,6 +252,11 @@ class PfFilterBank(LandmarkFilterBank):
         mean_r, C_r = _weighted_moments(Xr, np.full((idx.size, self._np), 1.0 / self._np))
         mean[idx], C[idx] = mean_r, C_r
 
+    def _pixel_var(self, rows: NDArray[np.intp]) -> Any:
+        """Pixel variance, px²: a float, or ``(M,)`` with a tracker drift."""
+        pv = pixel_variance(self.params, self._sightings[rows] - 1)
+        return float(self.params.pixel_sigma_px) ** 2 if pv is None else pv
+
     def _pixel_noise(
         self,
         rows: NDArray[np.intp],
@@ -263,12 +269,8 @@ class PfFilterBank(LandmarkFilterBank):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``Rz`` ``(M, 2, 2)`` px² (pixel noise and the pose covariance through ``H`` at the
         means ``x`` ``(M, 3)``, where ``ok``) and its inverse."""
-        p = self.params
         M = rows.shape[0]
-        var: Any = float(p.pixel_sigma_px) ** 2
-        pv = pixel_variance(p, self._sightings[rows] - 1)
-        if pv is not None:
-            var = pv
+        var = self._pixel_var(rows)
         Rz = np.zeros((M, 2, 2))
         Rz[:, 0, 0] = var
         Rz[:, 1, 1] = var
