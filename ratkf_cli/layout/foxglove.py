@@ -25,14 +25,31 @@ from typing import Any
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.layout.channels import OutputChannels
 
-__all__ = ["METHOD_3D_TOPICS", "PLOTTED_FIELDS", "build_layout", "write_layout"]
+__all__ = [
+    "CLOUD_DECAY_TIME_S",
+    "METHOD_3D_TOPICS",
+    "PLOTTED_FIELDS",
+    "build_layout",
+    "write_layout",
+]
+
+#: Seconds a cloud message stays drawn in the 3-D panel: the map accumulates.
+CLOUD_DECAY_TIME_S = 1e9
 
 #: 3-D panel settings of each ``/ratkf/<m>/<leaf>`` topic, by leaf; ``visible`` is set per
 #: method. A new per-method topic to draw needs one entry here (other PointCloud2 and
 #: MarkerArray leaves get :data:`_DEFAULT_3D` settings anyway).
 METHOD_3D_TOPICS: dict[str, dict[str, Any]] = {
-    # colours packed in the cloud (status colour, faded until converged)
-    "cloud": {"pointSize": 4, "pointShape": "circle", "colorMode": "rgba", "colorField": "rgba"},
+    # colours packed in the cloud (status colour, faded until converged); each cloud
+    # message holds the landmarks retired at its image (and the last one those still
+    # tracked), so the panel keeps them all: a decay time longer than any log, in s
+    "cloud": {
+        "pointSize": 4,
+        "pointShape": "circle",
+        "colorMode": "rgba",
+        "colorField": "rgba",
+        "decayTime": CLOUD_DECAY_TIME_S,
+    },
     "ellipsoids": {},
 }
 

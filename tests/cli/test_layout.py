@@ -81,6 +81,8 @@ def test_run_layout_refers_only_to_topics_of_the_output(output: tuple[Path, Path
         assert three_d["topics"][f"/ratkf/ekf/{leaf}"]["visible"] is True
         assert three_d["topics"][f"/ratkf/rational/{leaf}"]["visible"] is False
     assert three_d["topics"]["/ratkf/ekf/cloud"]["colorField"] == "rgba"
+    # each cloud message holds the landmarks retired at its image: the panel accumulates
+    assert three_d["topics"]["/ratkf/ekf/cloud"]["decayTime"] >= 1e6
     assert "/camera/camera_info" in three_d["topics"]  # the camera frustum
     image = layout["configById"]["ImageViewPanel!ratkf-image"]
     assert image["cameraTopic"] == "/camera/image_raw/compressed"
