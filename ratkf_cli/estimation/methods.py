@@ -8,6 +8,7 @@ from ratkf_cli.estimation.idp import IdpFilterBank
 from ratkf_cli.estimation.offline_bank import OfflineBank
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.pf import PfFilterBank
+from ratkf_cli.estimation.refine import RefinedBank
 from ratkf_cli.estimation.ukf import UkfFilterBank
 
 __all__ = ["FILTER_METHODS", "METHODS", "make_filter"]
@@ -20,6 +21,7 @@ _BANKS: dict[str, type[LandmarkFilterBank]] = {
     "idp-rational": IdpFilterBank,
     "pf": PfFilterBank,
     "batch": OfflineBank,
+    "refined": RefinedBank,
 }
 
 #: Estimation methods known to :func:`make_filter` (``--method`` choices):
@@ -27,10 +29,12 @@ _BANKS: dict[str, type[LandmarkFilterBank]] = {
 #: ``ukf`` (unscented), ``idp`` / ``idp-rational`` (anchored inverse depth, plain and
 #: corrected), ``pf`` (a particle filter per landmark, slow, for comparison) and ``batch``
 #: (the offline reference: each track's multi-view least-squares optimum over all its
-#: sightings, solved when the track ends; it uses the future, so it is not a filter).
+#: sightings, solved when the track ends; it uses the future, so it is not a filter) and
+#: ``refined`` (``batch`` with outlier rejection by reprojection error and triangulation
+#: angle: the refined final map, :mod:`ratkf_cli.estimation.refine`).
 METHODS: tuple[str, ...] = tuple(_BANKS)
-#: The methods that are filters (every method but the offline reference ``batch``).
-FILTER_METHODS: tuple[str, ...] = tuple(m for m in _BANKS if m != "batch")
+#: The methods that are filters (every method but the offline ones ``batch``, ``refined``).
+FILTER_METHODS: tuple[str, ...] = tuple(m for m in _BANKS if m not in ("batch", "refined"))
 
 
 def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:

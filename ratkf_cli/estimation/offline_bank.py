@@ -182,6 +182,20 @@ class OfflineBank(LandmarkFilterBank):
 
     # -- solving ----------------------------------------------------------------------
 
+    @staticmethod
+    def _solver(
+        n: int,
+        sightings: Sightings,
+        cameras: Cameras,
+        fallback_xyz: NDArray[np.float64],
+        fallback_cov: NDArray[np.float64],
+        min_depth_m: float,
+    ) -> Solution:
+        """The solve of :meth:`_solve` (a subclass may add to it: ``refined``)."""
+        return solve_landmarks(
+            n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
+        )
+
     def _pixel_var(self, age: NDArray[np.float64]) -> NDArray[np.float64]:
         """The filters' pixel variance ``σpx² + (δ k)²`` of sightings of age ``k``."""
         var = pixel_variance(self.params, age)
@@ -196,7 +210,7 @@ class OfflineBank(LandmarkFilterBank):
         n = self._n_obs
         sel = np.flatnonzero(self._obs_live[:n] & np.isin(self._obs_row[:n], rows))
         c = self._n_cam
-        sol = solve_landmarks(
+        sol = self._solver(
             rows.shape[0],
             Sightings(
                 landmark=np.searchsorted(rows, self._obs_row[sel]),
@@ -212,7 +226,7 @@ class OfflineBank(LandmarkFilterBank):
             ),
             self._x0[rows],
             self._P0[rows],
-            min_depth_m=float(self.params.min_depth_m),
+            float(self.params.min_depth_m),
         )
         conv = sol.converged
         self._x[rows] = sol.positions_xyz

@@ -70,7 +70,7 @@ class MonteCarloConfig:
     images: int = 10
     pixel_sigma_px: float = 1.0
     seed: int = 0
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = tuple(m for m in METHODS if m != "refined")  # batch's variant
     settings: tuple[str, ...] = ("far", "near")
     timing_landmarks: int = 10_000
     pf_particles: int = 500

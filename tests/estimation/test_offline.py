@@ -231,7 +231,7 @@ def test_a_point_behind_the_cameras_never_comes_out_behind() -> None:
 
 def test_batch_is_a_method_but_not_a_filter() -> None:
     assert "batch" in METHODS and "batch" not in FILTER_METHODS
-    assert set(FILTER_METHODS) | {"batch"} == set(METHODS)
+    assert set(FILTER_METHODS) | {"batch", "refined"} == set(METHODS)
     assert make_filter("batch", FilterParams()).method == "batch"
 
 

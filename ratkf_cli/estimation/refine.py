@@ -1,0 +1,204 @@
+"""``--method refined``: the offline optimum with outlier rejection (issue 25).
+
+The same multi-view least-squares solve as ``batch``
+(:func:`~ratkf_cli.estimation.offline.solve_landmarks`), then the two checks COLMAP's
+point triangulator makes on a point with known poses, with its default thresholds:
+
+1. **Reprojection error.** A sighting whose reprojection error at the estimate is above
+   :data:`MAX_REPROJECTION_PX` (px, ideal pinhole image of ``K``) is an outlier: a tracker
+   that jumped to another corner, a drifted window. The outliers are dropped and the
+   landmark is solved again from the rest (at most :data:`REJECTION_PASSES` rounds); a
+   landmark left with fewer than two sightings is not solved (``few_sightings``).
+2. **Triangulation angle.** A landmark whose largest angle between the rays of two of its
+   sightings at the estimate is below :data:`MIN_TRIANGULATION_DEG` is not determined by
+   its sightings (its depth is a guess along the ray) and is not solved (``low_angle``).
+   The angle is taken between each ray and the first and the last ray of the track (the
+   pair that spans the track), so it is at most the largest pairwise angle and never above.
+
+A landmark that fails either check keeps its undelayed initial state with ``updates = 0``
+(as a ``batch`` solve that did not converge), so the final map of ``refined`` holds the
+refined points where ``updates > 0``. ``refined`` is an added map beside the filters',
+which are unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.offline import (
+    REASON_CONVERGED,
+    REASON_FEW_SIGHTINGS,
+    Cameras,
+    Sightings,
+    Solution,
+    solve_landmarks,
+)
+from ratkf_cli.estimation.offline_bank import OfflineBank
+
+__all__ = [
+    "MAX_REPROJECTION_PX",
+    "MIN_TRIANGULATION_DEG",
+    "REASON_LOW_ANGLE",
+    "RefinedBank",
+    "refine_landmarks",
+    "reprojection_px",
+    "triangulation_angle_deg",
+]
+
+#: Largest reprojection error (px) of a sighting kept (COLMAP's ``filter_max_reproj_error``).
+MAX_REPROJECTION_PX = 4.0
+#: Smallest triangulation angle (degrees) of a landmark kept (COLMAP's ``min_angle``).
+MIN_TRIANGULATION_DEG = 1.5
+#: Rounds of drop-the-outliers-and-solve-again at most.
+REJECTION_PASSES = 4
+#: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
+REASON_LOW_ANGLE = 5
+
+
+def reprojection_px(
+    X: NDArray[np.float64], sightings: Sightings, cameras: Cameras
+) -> NDArray[np.float64]:
+    """``(S,)`` reprojection error (px) of every sighting at its landmark's ``(M, 3)`` point
+    ``X`` (world, m); inf for a point at or behind the camera."""
+    lm, cam = np.asarray(sightings.landmark), np.asarray(sightings.camera)
+    nd = np.einsum("sij,sj->si", cameras.KR[cam], X[lm] - cameras.center_w[cam])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.linalg.norm(sightings.z_px - nd[:, :2] / nd[:, 2:3], axis=1)
+    return np.where((nd[:, 2] > 0) & np.isfinite(err), err, np.inf)
+
+
+def triangulation_angle_deg(
+    X: NDArray[np.float64], sightings: Sightings, cameras: Cameras
+) -> NDArray[np.float64]:
+    """``(M,)`` largest angle (degrees) at the ``(M, 3)`` points ``X`` between the ray of a
+    sighting and the ray of the first or the last sighting of the same landmark (in the
+    sightings' order); 0 for a landmark with one sighting."""
+    m = X.shape[0]
+    lm = np.asarray(sightings.landmark, dtype=np.intp)
+    rays = X[lm] - cameras.center_w[np.asarray(sightings.camera)]
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-300)
+    idx = np.arange(lm.shape[0])
+    first = np.full(m, lm.shape[0], dtype=np.intp)
+    np.minimum.at(first, lm, idx)
+    last = np.full(m, -1, dtype=np.intp)
+    np.maximum.at(last, lm, idx)
+    out = np.zeros(m)
+    if lm.shape[0] == 0:
+        return out
+    for ref in (first, last):
+        cos = np.einsum("si,si->s", rays, rays[ref[lm]])
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        np.maximum.at(out, lm, ang)
+    return out
+
+
+def _worst_outliers(
+    err: NDArray[np.float64], landmark: NDArray[np.intp], m: int, max_px: float
+) -> NDArray[np.bool_]:
+    """``(S,)`` the worst sighting of each landmark, where it is above ``max_px``."""
+    worst = np.full(m, -np.inf)
+    np.maximum.at(worst, landmark, np.where(np.isfinite(err), err, 1e300))
+    e = np.where(np.isfinite(err), err, 1e300)
+    first = np.full(m, landmark.shape[0], dtype=np.intp)
+    hit = np.flatnonzero((e == worst[landmark]) & (e > max_px))
+    np.minimum.at(first, landmark[hit], hit)  # one sighting per landmark, if tied
+    out = np.zeros(landmark.shape[0], dtype=bool)
+    out[first[first < landmark.shape[0]]] = True
+    return out
+
+
+def _resolve(
+    rows: NDArray[np.intp],
+    s: Sightings,
+    cameras: Cameras,
+    fallback_xyz: NDArray[np.float64],
+    fallback_cov: NDArray[np.float64],
+    min_depth_m: float,
+) -> Solution:
+    """Solve the landmarks ``rows`` (sorted) alone from their sightings in ``s``."""
+    sel = np.flatnonzero(np.isin(s.landmark, rows))
+    sub = Sightings(
+        landmark=np.searchsorted(rows, s.landmark[sel]),
+        camera=s.camera[sel],
+        z_px=s.z_px[sel],
+        pixel_var=s.pixel_var[sel],
+        age=None if s.age is None else s.age[sel],
+    )
+    return solve_landmarks(
+        rows.shape[0], sub, cameras, fallback_xyz[rows], fallback_cov[rows],
+        min_depth_m=min_depth_m,
+    )  # fmt: skip
+
+
+def refine_landmarks(
+    n_landmarks: int,
+    sightings: Sightings,
+    cameras: Cameras,
+    fallback_xyz: NDArray[np.float64],
+    fallback_cov: NDArray[np.float64],
+    *,
+    max_reprojection_px: float = MAX_REPROJECTION_PX,
+    min_triangulation_deg: float = MIN_TRIANGULATION_DEG,
+    min_depth_m: float = 1e-3,
+) -> Solution:
+    """:func:`~ratkf_cli.estimation.offline.solve_landmarks` with outlier rejection by
+    reprojection error and triangulation angle (see the module); arguments as there.
+
+    Returns:
+        A :class:`~ratkf_cli.estimation.offline.Solution`; ``sightings`` counts the inliers
+        used, ``reason`` is :data:`REASON_LOW_ANGLE` for a landmark rejected by its angle.
+    """
+    m = int(n_landmarks)
+    s = sightings
+    fb, fcov = np.asarray(fallback_xyz, np.float64), np.asarray(fallback_cov, np.float64)
+    sol = solve_landmarks(m, s, cameras, fb, fcov, min_depth_m=min_depth_m)
+    X, C, reason = sol.positions_xyz.copy(), sol.covariances.copy(), sol.reason.copy()
+    cost, used = sol.cost.copy(), sol.sightings.copy()
+    for _ in range(REJECTION_PASSES):
+        err = reprojection_px(X, s, cameras)
+        drop = _worst_outliers(err, s.landmark, m, max_reprojection_px)
+        drop &= reason[s.landmark] == REASON_CONVERGED
+        if not drop.any():
+            break
+        keep = ~drop
+        s = Sightings(s.landmark[keep], s.camera[keep], s.z_px[keep], s.pixel_var[keep],
+                      None if s.age is None else s.age[keep])  # fmt: skip
+        rows = np.flatnonzero(np.bincount(np.asarray(s.landmark), minlength=m) < used)
+        part = _resolve(rows, s, cameras, fb, fcov, min_depth_m)
+        X[rows], C[rows], reason[rows] = part.positions_xyz, part.covariances, part.reason
+        cost[rows], used[rows] = part.cost, part.sightings
+    angle = triangulation_angle_deg(X, s, cameras)
+    reason[(reason == REASON_CONVERGED) & (angle < min_triangulation_deg)] = REASON_LOW_ANGLE
+    reason[(used < 2) & (reason == REASON_CONVERGED)] = REASON_FEW_SIGHTINGS
+    bad = reason != REASON_CONVERGED
+    return Solution(
+        positions_xyz=np.where(bad[:, None], fb, X),
+        covariances=np.where(bad[:, None, None], fcov, C),
+        reason=reason,
+        cost=np.where(bad, 0.0, cost),
+        sightings=used,
+        last_residual_px=sol.last_residual_px,
+        depth_last=sol.depth_last,
+        sigma_depth_last=sol.sigma_depth_last,
+        iterations=sol.iterations,
+    )
+
+
+class RefinedBank(OfflineBank):
+    """``batch`` with outlier rejection: the refined final map (see the module)."""
+
+    METHODS = ("refined",)
+
+    @staticmethod
+    def _solver(
+        n: int,
+        sightings: Sightings,
+        cameras: Cameras,
+        fallback_xyz: NDArray[np.float64],
+        fallback_cov: NDArray[np.float64],
+        min_depth_m: float,
+    ) -> Solution:
+        return refine_landmarks(
+            n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
+        )
