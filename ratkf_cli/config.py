@@ -18,6 +18,26 @@ from ratkf_cli.tracking.klt import TrackerParams
 __all__ = ["RunConfig", "parse_extrinsics", "parse_pose_sigma", "parse_pose_tf"]
 
 
+#: ``--max-features`` at and below which the tracker keeps its default corner spacing.
+DEFAULT_FEATURE_BUDGET = 300
+
+
+def tracker_for_budget(max_features: int) -> TrackerParams:
+    """Tracker settings for a ``--max-features`` budget (the detection policy, issue 25).
+
+    Each track keeps new corners out of the ``3 d × 3 d`` pixel block around it (``d`` =
+    ``min_distance_px``, 10 px by default), which caps a VGA image at about a thousand
+    tracks whatever the budget. Above :data:`DEFAULT_FEATURE_BUDGET` the spacing shrinks
+    with the budget so the same area can hold it: ``d = 10 √(300 / N)`` px, at least 3 px
+    (``N`` = 1000: 5 px; 2000: 4 px). At or below 300 the defaults are unchanged.
+    """
+    base = TrackerParams(max_features=max_features)
+    if max_features <= DEFAULT_FEATURE_BUDGET:
+        return base
+    spacing = base.min_distance_px * math.sqrt(DEFAULT_FEATURE_BUDGET / max_features)
+    return TrackerParams(max_features=max_features, min_distance_px=max(3, round(spacing)))
+
+
 def parse_pose_sigma(text: str) -> tuple[float, float]:
     """Parse ``"POS_M ROT_DEG"`` (position std dev in metres, rotation std dev in degrees).
 

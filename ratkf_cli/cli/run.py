@@ -11,12 +11,17 @@ import click
 
 from ratkf_cli.cli.options import POSITIVE, load_config_file, on_corrupt_option
 from ratkf_cli.cli.table import format_table
-from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
+from ratkf_cli.config import (
+    RunConfig,
+    parse_extrinsics,
+    parse_pose_sigma,
+    parse_pose_tf,
+    tracker_for_budget,
+)
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
-from ratkf_cli.tracking.klt import TrackerParams
 
 __all__ = ["JOB_OPTION_NAMES", "build_run_config", "run", "summary_text"]
 
@@ -284,7 +289,7 @@ def build_run_config(
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
         ),
-        tracker=TrackerParams(max_features=max_features),
+        tracker=tracker_for_budget(max_features),
         camera_topic=camera_topic,
         pose_topic=pose_topic,
         extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,

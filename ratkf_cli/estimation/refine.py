@@ -14,6 +14,11 @@ point triangulator makes on a point with known poses, with its default threshold
    its sightings (its depth is a guess along the ray) and is not solved (``low_angle``).
    The angle is taken between each ray and the first and the last ray of the track (the
    pair that spans the track), so it is at most the largest pairwise angle and never above.
+3. **Precision.** A landmark whose depth standard deviation along the ray of its first
+   sighting is above :data:`MAX_RELATIVE_DEPTH_SIGMA` of that depth is not in the map
+   (``short_baseline``): 2 %, the output's own "converged" line
+   (``CONVERGED_SIGMA_FRACTION``, the ellipsoid drawn as a converged landmark), so the
+   refined map holds the points its own covariance calls converged.
 
 A landmark that fails either check keeps its undelayed initial state with ``updates = 0``
 (as a ``batch`` solve that did not converge), so the final map of ``refined`` holds the
@@ -29,6 +34,7 @@ from numpy.typing import NDArray
 from ratkf_cli.estimation.offline import (
     REASON_CONVERGED,
     REASON_FEW_SIGHTINGS,
+    REASON_SHORT_BASELINE,
     Cameras,
     Sightings,
     Solution,
@@ -37,11 +43,13 @@ from ratkf_cli.estimation.offline import (
 from ratkf_cli.estimation.offline_bank import OfflineBank
 
 __all__ = [
+    "MAX_RELATIVE_DEPTH_SIGMA",
     "MAX_REPROJECTION_PX",
     "MIN_TRIANGULATION_DEG",
     "REASON_LOW_ANGLE",
     "RefinedBank",
     "refine_landmarks",
+    "relative_depth_sigma",
     "reprojection_px",
     "triangulation_angle_deg",
 ]
@@ -50,6 +58,9 @@ __all__ = [
 MAX_REPROJECTION_PX = 4.0
 #: Smallest triangulation angle (degrees) of a landmark kept (COLMAP's ``min_angle``).
 MIN_TRIANGULATION_DEG = 1.5
+#: Largest depth σ / depth (first sighting's ray) of a landmark kept: the output's
+#: ``CONVERGED_SIGMA_FRACTION`` (:mod:`ratkf_cli.output.messages`).
+MAX_RELATIVE_DEPTH_SIGMA = 0.02
 #: Rounds of drop-the-outliers-and-solve-again at most.
 REJECTION_PASSES = 4
 #: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
@@ -90,6 +101,28 @@ def triangulation_angle_deg(
         cos = np.einsum("si,si->s", rays, rays[ref[lm]])
         ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         np.maximum.at(out, lm, ang)
+    return out
+
+
+def relative_depth_sigma(
+    X: NDArray[np.float64], C: NDArray[np.float64], sightings: Sightings, cameras: Cameras
+) -> NDArray[np.float64]:
+    """``(M,)`` standard deviation of the ``(M, 3)`` points ``X`` (covariances ``C``,
+    ``(M, 3, 3)``) along the ray of each landmark's first sighting, over the distance from
+    that camera; inf for a landmark without sightings or a non-finite covariance."""
+    m = X.shape[0]
+    lm = np.asarray(sightings.landmark, dtype=np.intp)
+    idx = np.full(m, lm.shape[0], dtype=np.intp)
+    np.minimum.at(idx, lm, np.arange(lm.shape[0]))  # each landmark's first sighting
+    out = np.full(m, np.inf)
+    has = idx < lm.shape[0]
+    ray = X[has] - cameras.center_w[np.asarray(sightings.camera, dtype=np.intp)[idx[has]]]
+    dist = np.linalg.norm(ray, axis=1)
+    a = ray / np.maximum(dist, 1e-300)[:, None]
+    with np.errstate(invalid="ignore"):
+        var = np.einsum("mi,mij,mj->m", a, C[has], a)
+        rel = np.sqrt(np.maximum(var, 0.0)) / dist
+    out[has] = np.where(np.isfinite(rel), rel, np.inf)
     return out
 
 
@@ -140,6 +173,7 @@ def refine_landmarks(
     *,
     max_reprojection_px: float = MAX_REPROJECTION_PX,
     min_triangulation_deg: float = MIN_TRIANGULATION_DEG,
+    max_relative_depth_sigma: float = MAX_RELATIVE_DEPTH_SIGMA,
     min_depth_m: float = 1e-3,
 ) -> Solution:
     """:func:`~ratkf_cli.estimation.offline.solve_landmarks` with outlier rejection by
@@ -171,6 +205,8 @@ def refine_landmarks(
     angle = triangulation_angle_deg(X, s, cameras)
     reason[(reason == REASON_CONVERGED) & (angle < min_triangulation_deg)] = REASON_LOW_ANGLE
     reason[(used < 2) & (reason == REASON_CONVERGED)] = REASON_FEW_SIGHTINGS
+    vague = relative_depth_sigma(X, C, s, cameras) > max_relative_depth_sigma
+    reason[vague & (reason == REASON_CONVERGED)] = REASON_SHORT_BASELINE
     bad = reason != REASON_CONVERGED
     return Solution(
         positions_xyz=np.where(bad[:, None], fb, X),

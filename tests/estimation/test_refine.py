@@ -10,16 +10,25 @@ from click.testing import CliRunner
 from estimation_helpers import K_VGA
 
 from ratkf_cli.cli import main
+from ratkf_cli.config import tracker_for_budget
 from ratkf_cli.estimation import FilterParams, make_filter
-from ratkf_cli.estimation.offline import REASON_CONVERGED, Cameras, Sightings, solve_landmarks
+from ratkf_cli.estimation.offline import (
+    REASON_CONVERGED,
+    REASON_SHORT_BASELINE,
+    Cameras,
+    Sightings,
+    solve_landmarks,
+)
 from ratkf_cli.estimation.refine import (
     MAX_REPROJECTION_PX,
     REASON_LOW_ANGLE,
     refine_landmarks,
+    relative_depth_sigma,
     reprojection_px,
     triangulation_angle_deg,
 )
 from ratkf_cli.evaluation import read_run_output
+from ratkf_cli.tracking.klt import TrackerParams
 
 
 def _scene(m: int, n_cam: int, baseline: float, seed: int = 0):
@@ -58,7 +67,7 @@ def test_an_outlier_sighting_is_dropped_and_the_point_solved_again() -> None:
     z[bad] += [25.0, -10.0]
     s_bad = Sightings(s.landmark, s.camera, z, s.pixel_var)
     plain = solve_landmarks(30, s_bad, cams, fb, fcov)
-    robust = refine_landmarks(30, s_bad, cams, fb, fcov)
+    robust = refine_landmarks(30, s_bad, cams, fb, fcov, max_relative_depth_sigma=1.0)
     assert (robust.reason == REASON_CONVERGED).all()
     assert (robust.sightings == 7).all()  # the outlier left out
     e_plain = np.linalg.norm(plain.positions_xyz - X, axis=1)
@@ -78,6 +87,26 @@ def test_a_small_triangulation_angle_is_rejected() -> None:
     # the same points with the check off are kept where the solver converged
     loose = refine_landmarks(10, s, cams, fb, fcov, min_triangulation_deg=0.0)
     assert not (loose.reason == REASON_LOW_ANGLE).any()
+
+
+def test_an_imprecise_point_is_left_out_of_the_map() -> None:
+    X, s, cams, fb, fcov = _scene(40, 6, 0.25, seed=3)
+    loose = refine_landmarks(40, s, cams, fb, fcov, max_relative_depth_sigma=1.0)
+    rel = relative_depth_sigma(loose.positions_xyz, loose.covariances, s, cams)
+    ok = loose.reason == REASON_CONVERGED
+    assert ok.all() and rel.min() < 0.02 < rel.max()  # the scene straddles the line
+    tight = refine_landmarks(40, s, cams, fb, fcov, max_relative_depth_sigma=0.02)
+    np.testing.assert_array_equal(tight.reason == REASON_CONVERGED, rel <= 0.02)
+    far = tight.reason == REASON_SHORT_BASELINE
+    np.testing.assert_array_equal(tight.positions_xyz[far], fb[far])
+
+
+def test_the_feature_budget_sets_the_corner_spacing() -> None:
+    assert tracker_for_budget(300) == TrackerParams(max_features=300)
+    assert tracker_for_budget(50).min_distance_px == 10
+    assert tracker_for_budget(1000).min_distance_px == 5
+    assert tracker_for_budget(2000).min_distance_px == 4
+    assert tracker_for_budget(100_000).min_distance_px == 3
 
 
 def test_refined_is_a_method_with_the_batch_interface() -> None:
