@@ -101,3 +101,46 @@ def test_offline_script_prints_its_figures() -> None:
     for name in ("solve ", "solve+pose-cov ", "bank "):
         assert f"\n{name}" in out
     assert "converged 1.0000" in out
+
+
+def _colmap_bench():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import colmap as bench
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    return bench
+
+
+def test_colmap_benchmark_camera_and_ratkf_figures(tmp_path: Path) -> None:
+    """COLMAP's camera gets the (0.5, 0.5) pixel centre; ratkf's side is scored from a run."""
+    import numpy as np
+
+    from ratkf_cli.geometry.camera import CameraModel
+    from ratkf_cli.simulate.truth import SceneTruth
+
+    bench = _colmap_bench()
+    K = np.array([[480.0, 0, 319.5], [0, 470.0, 239.5], [0, 0, 1]])
+    model, params = bench.colmap_camera(CameraModel(640, 480, K, [-0.25, 0.08, 1e-3, 0, 0.01]))
+    assert model == "FULL_OPENCV" and params[:4] == [480.0, 470.0, 320.0, 240.0]
+    assert params[4:] == [-0.25, 0.08, 1e-3, 0.0, 0.01, 0.0, 0.0, 0.0]
+    fish = CameraModel(640, 480, K, [0.1, 0.01, 0.0, 0.0], distortion_model="equidistant")
+    assert bench.colmap_camera(fish)[0] == "OPENCV_FISHEYE"
+    log = ROOT / "sample_logs" / "corridor.mcap"
+    out = tmp_path / "out.mcap"
+    wall = bench.run_ratkf(log, out, ["--method", "rational", "--method", "refined"], 1)
+    figs = bench.ratkf_figures(out, SceneTruth.load(Path(f"{log}.truth.json")), "x", wall)
+    by = {f.tool: f for f in figs}
+    assert set(by) == {"ratkf x: rational", "ratkf x: refined"}
+    assert 0 < by["ratkf x: refined"].landmarks < by["ratkf x: rational"].landmarks
+    assert 0 < by["ratkf x: refined"].median_rel < 0.05
+    assert "| 0.50 |" in by["ratkf x: refined"].row(
+        bench.MapFigures("COLMAP", 2 * by["ratkf x: refined"].landmarks, 0.01, 0.02, wall)
+    )
+
+
+def test_colmap_benchmark_says_how_to_install_pycolmap(monkeypatch: pytest.MonkeyPatch) -> None:
+    bench = _colmap_bench()
+    monkeypatch.setitem(sys.modules, "pycolmap", None)  # import fails as when absent
+    with pytest.raises(SystemExit, match=r"pip install 'ratkf\[bench\]'"):
+        bench.run_colmap(Path("log.mcap"), Path("out.mcap"), Path("."))
