@@ -51,8 +51,9 @@ Examples:
     multiple=True,
     type=click.Choice(METHODS),
     help="Filter method; repeat to run several side by side. batch is the offline "
-    "reference (each track's multi-view least-squares optimum; it uses the future). "
-    "[default: rational]",
+    "reference (each track's multi-view least-squares optimum; it uses the future); "
+    "refined is batch with outlier rejection (reprojection > 4 px, angle < 1.5 deg, "
+    "depth sigma > 2 %): its final map's landmarks with updates > 0. [default: rational]",
 )
 @click.option(
     "--init-depth",
