@@ -48,7 +48,7 @@ def test_defaults() -> None:
         18.42, abs=0.01
     )
     assert p.gate_min_updates == 3 and p.min_depth_m == 1e-3
-    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch")
+    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch", "refined")
     assert isinstance(METHODS, tuple)
 
 

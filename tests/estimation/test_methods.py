@@ -23,7 +23,7 @@ K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 
 
 def test_methods_list_and_unknown_method() -> None:
-    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch")
+    assert METHODS == ("ekf", "rational", "ukf", "idp", "idp-rational", "pf", "batch", "refined")
     with pytest.raises(ConfigError, match="unknown method 'foo'.*idp-rational"):
         make_filter("foo", FilterParams())
 
