@@ -1,7 +1,8 @@
 """Landmark estimation: batched Kalman filters, rational-corrected and others (numpy/scipy only).
 
 Methods (:data:`METHODS`): ``ekf``, ``rational``, ``ukf``, ``idp``, ``idp-rational``, ``pf``,
-and ``batch`` (the offline reference: multi-view least squares, it uses the future).
+``batch`` (the offline reference: multi-view least squares, it uses the future) and
+``refined`` (``batch`` with outlier rejection: the refined final map, :mod:`.refine`).
 
 The rational correction is Féraud, Chapuis, Aufrère and Checchin, "Improving results of
 rational non-linear observation functions using a Kalman filter correction" (FUSION 2011).
