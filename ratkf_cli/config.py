@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,6 +41,26 @@ def pose_sigma_covariance(sigma: tuple[float, float]) -> NDArray[np.float64]:
     """``(position m, rotation deg)`` std devs as a ``(6, 6)`` diagonal covariance (m², rad²)."""
     pos, rot = sigma[0], math.radians(sigma[1])
     return np.diag([pos * pos] * 3 + [rot * rot] * 3)
+
+
+#: ``--max-features`` at and below which the tracker keeps its default corner spacing.
+DEFAULT_FEATURE_BUDGET = 300
+
+
+def tracker_for_budget(max_features: int, kind: str = "auto") -> TrackerParams:
+    """Tracker settings for a ``--max-features`` budget (the detection policy, issue 25).
+
+    Each track keeps new corners out of the ``3 d × 3 d`` pixel block around it (``d`` =
+    ``min_distance_px``, 10 px by default), which caps a VGA image at about a thousand
+    tracks whatever the budget. Above :data:`DEFAULT_FEATURE_BUDGET` the spacing shrinks
+    with the budget so the same area can hold it: ``d = 10 √(300 / N)`` px, at least 3 px
+    (``N`` = 1000: 5 px; 2000: 4 px). At or below 300 the defaults are unchanged.
+    """
+    base = TrackerParams(max_features=max_features, kind=kind)
+    if max_features <= DEFAULT_FEATURE_BUDGET:
+        return base
+    spacing = base.min_distance_px * math.sqrt(DEFAULT_FEATURE_BUDGET / max_features)
+    return dataclasses.replace(base, min_distance_px=max(3, round(spacing)))
 
 
 def parse_pose_sigma(text: str) -> tuple[float, float]:

@@ -11,13 +11,19 @@ import click
 
 from ratkf_cli.cli.options import POSITIVE, load_config_file, on_corrupt_option
 from ratkf_cli.cli.table import format_table
-from ratkf_cli.config import RunConfig, parse_extrinsics, parse_pose_sigma, parse_pose_tf
+from ratkf_cli.config import (
+    RunConfig,
+    parse_extrinsics,
+    parse_pose_sigma,
+    parse_pose_tf,
+    tracker_for_budget,
+)
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation import METHODS, FilterParams
 from ratkf_cli.health.verdict import LEVELS
 from ratkf_cli.pipeline import RunSummary
 from ratkf_cli.pipeline import run as run_pipeline
-from ratkf_cli.tracking.klt import TRACKER_KINDS, TrackerParams
+from ratkf_cli.tracking.klt import TRACKER_KINDS
 
 __all__ = [
     "FAIL_ON_EXIT_CODE",
@@ -75,8 +81,9 @@ Examples:
     multiple=True,
     type=click.Choice(METHODS),
     help="Filter method; repeat to run several side by side. batch is the offline "
-    "reference (each track's multi-view least-squares optimum; it uses the future). "
-    "[default: rational]",
+    "reference (each track's multi-view least-squares optimum; it uses the future); "
+    "refined is batch with outlier rejection (reprojection > 4 px, angle < 1.5 deg, "
+    "depth sigma > 2 %): its final map's landmarks with updates > 0. [default: rational]",
 )
 @click.option(
     "--init-depth",
@@ -338,7 +345,7 @@ def build_run_config(
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
         ),
-        tracker=TrackerParams(max_features=max_features, kind=tracker),
+        tracker=tracker_for_budget(max_features, kind=tracker),
         camera_topic=camera_topic,
         pose_topic=pose_topic,
         extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,
