@@ -210,6 +210,7 @@ class _Run:
         ]
         self.held: FrameOutput | None = None
         self.held_snapshots: list[MapSnapshot | None] = []
+        self.held_displays: list[MapSnapshot | None] = []  # for /ratkf/<m>/map_cloud
         self.ellipsoids_ns: int | None = None  # stamp of the latest ellipsoids
         # retired landmarks wait on disk next to the output for the final map
         self.publications = [MethodPublication(config.output_path.parent) for _ in config.methods]
@@ -452,6 +453,7 @@ class _Run:
         self.summary.images_processed += 1
         every = self.config.map_every
         map_due = every is not None and self.summary.images_processed % every == 0
+        display_due = _display_due(self.summary.images_processed)
         # the same sightings go to every method
         old = ~tracks.is_new
         old_ids, old_px = tracks.ids[old], tracks.undistorted_px[old]
@@ -461,6 +463,7 @@ class _Run:
         self.track_stats.add(tracks.ids)
         focal_px = 0.5 * float(K[0, 0] + K[1, 1])
         snapshots: list[MapSnapshot | None] = []
+        displays: list[MapSnapshot | None] = []
         draw = ellipsoids_due(pose.stamp_ns, self.ellipsoids_ns)
         if draw:
             self.ellipsoids_ns = pose.stamp_ns
@@ -480,10 +483,10 @@ class _Run:
             totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
             totals.rejected += int((~applied).sum())
             totals.r_sum += float(batch.r[applied].sum())
-            active = bank.table() if map_due or draw else None
-            snapshots.append(
-                publication.snapshot(active) if active is not None and map_due else None
-            )
+            active = bank.table() if map_due or draw or display_due else None
+            snapshot = publication.snapshot(active) if active is not None else None
+            snapshots.append(snapshot if map_due else None)
+            displays.append(snapshot if display_due else None)
             frames.append(
                 MethodFrame(
                     method=bank.method,
@@ -512,13 +515,18 @@ class _Run:
             skipped=dict(self.summary.skipped),
             tf=image.tf,
         )
-        self._hold(frame, snapshots)
+        self._hold(frame, snapshots, displays)
 
-    def _hold(self, frame: FrameOutput, snapshots: list[MapSnapshot | None]) -> None:
+    def _hold(
+        self,
+        frame: FrameOutput,
+        snapshots: list[MapSnapshot | None],
+        displays: list[MapSnapshot | None],
+    ) -> None:
         """Write frames one behind, so the last one can carry the final map."""
         if self.held is not None:
             self._write_held()
-        self.held, self.held_snapshots = frame, snapshots
+        self.held, self.held_snapshots, self.held_displays = frame, snapshots, displays
 
     def _write_held(self) -> None:
         """Write the held frame and the map snapshots due with it."""
@@ -531,6 +539,15 @@ class _Run:
             if snapshot is not None:
                 for part in publication.map_parts(snapshot):
                     self.writer.write_map(held.stamp_ns, held.world_frame, mf.method, part)
+        for mf, publication, display in zip(
+            held.methods, self.publications, self.held_displays, strict=True
+        ):
+            if display is not None:
+                parts = publication.map_parts(display)
+                centre = held.pose.center_w
+                self.writer.write_map_cloud(
+                    held.stamp_ns, held.world_frame, mf.method, parts, centre
+                )
 
     def stop_tracking(self) -> None:
         """End the decoding and tracking threads (a running image is waited for) and
@@ -563,7 +580,7 @@ class _Run:
                 finals.append(publication.snapshot(active))
             health = {m: s.health for m, s in self.summary.methods.items()}
             self.held = dataclasses.replace(self.held, methods=methods, health=health)
-            self.held_snapshots = finals
+            self.held_snapshots = self.held_displays = finals
             self._write_held()
             self.held = None
         self.summary.warnings.extend(self.tf_out.conflicts)
@@ -630,6 +647,14 @@ class _Run:
             raw.topic, raw.msgtype, schema, self.log.to_cdr(raw), raw.log_time_ns
         )
         self.summary.messages_copied += 1
+
+
+def _display_due(images: int) -> bool:
+    """Whether the ``images``-th image gets a ``/ratkf/<m>/map_cloud`` of every landmark so
+    far: images 1, 2, 4, 8, … (and the last, see ``finish``), so those clouds together
+    hold at most about twice the final map, however long the log, and a viewer that seeks
+    to any time finds a map of at least the first half of the log up to there."""
+    return images > 0 and images & (images - 1) == 0
 
 
 def _decode_gray(camera: CameraModel, msg: Any) -> NDArray[np.uint8]:

@@ -50,6 +50,15 @@ METHOD_3D_TOPICS: dict[str, dict[str, Any]] = {
         "colorField": "rgba",
         "decayTime": CLOUD_DECAY_TIME_S,
     },
+    # every landmark so far, at images 1, 2, 4, 8, ... and the last: what a seek shows
+    # (Foxglove does not replay the accumulated clouds before the time it seeks to)
+    "map_cloud": {
+        "pointSize": 3,
+        "pointShape": "circle",
+        "colorMode": "rgba",
+        "colorField": "rgba",
+        "decayTime": 0,
+    },
     "ellipsoids": {},
 }
 

@@ -18,8 +18,9 @@ raised by the next call of this writer, and aborts it like any other write error
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -490,6 +491,56 @@ class OutputWriter:
         with self._writing(what):
             channel_id = self._channel(topic, _LANDMARKS, self._own_schema(_LANDMARKS))
             self._add(channel_id, stamp, data, stamp, what)
+
+    def write_map_cloud(
+        self,
+        stamp_ns: int,
+        world_frame: str,
+        method: str,
+        parts: Iterable[LandmarkTable],
+        camera_center_w: NDArray[np.float64],
+    ) -> None:
+        """Write one ``/ratkf/<m>/map_cloud`` message: every landmark of ``parts`` in one
+        PointCloud2 (layout as ``/ratkf/<m>/cloud``), built part by part so that only the
+        points (28 bytes each) are held at once.
+
+        Args:
+            stamp_ns: the image stamp, ns (header stamp and log time).
+            world_frame: frame of the positions.
+            method: method name.
+            parts: the map's landmarks, in tables.
+            camera_center_w: ``(3,)`` camera centre at the image, world frame, m (for the
+                converged colours).
+
+        Raises:
+            LogWriteError: the stamp does not fit, or the write fails.
+            ValueError: an invalid method name or an empty frame id.
+        """
+        self._check_open()
+        if not world_frame:
+            raise ValueError("empty world frame id")
+        topic = {"cloud": method_topic(method, "map_cloud")}
+        stamp = int(stamp_ns)
+        try:
+            messages.split_stamp_ns(stamp)
+        except messages.StampRangeError as err:
+            raise LogWriteError(f"{self._path}: map cloud at {stamp} ns: {err}") from err
+        first: Any = None
+        data: list[NDArray[np.uint8]] = []
+        for part in parts:
+            _, _, msg = self._build_cloud(stamp, world_frame, part, topic, camera_center_w)
+            first = msg if first is None else first
+            data.append(msg.data)
+        if first is None:
+            return
+        points = np.concatenate(data) if len(data) > 1 else data[0]
+        width = points.size // first.point_step
+        msg = dataclasses.replace(first, width=width, row_step=points.size, data=points)
+        what = f"map cloud at {stamp} ns"
+        with self._writing(what):
+            payload = bytes(self._typestore.serialize_cdr(msg, _CLOUD))
+            channel_id = self._channel(topic["cloud"], _CLOUD, self._own_schema(_CLOUD))
+            self._add(channel_id, stamp, payload, stamp, what)
 
     def close(self) -> None:
         """Finish the MCAP (summary, footer), fsync it and rename it to :attr:`path`.
