@@ -24,12 +24,14 @@ EXPECTED_TYPES = {
     "/ratkf/ekf/retired": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/ekf/diagnostics": "ratkf_msgs/msg/FrameDiagnostics",
     "/ratkf/ekf/cloud": "sensor_msgs/msg/PointCloud2",
+    "/ratkf/ekf/map_cloud": "sensor_msgs/msg/PointCloud2",
     "/ratkf/ekf/ellipsoids": "visualization_msgs/msg/MarkerArray",
     "/ratkf/rational/landmarks": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/rational/map": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/rational/retired": "ratkf_msgs/msg/LandmarkArray",
     "/ratkf/rational/diagnostics": "ratkf_msgs/msg/FrameDiagnostics",
     "/ratkf/rational/cloud": "sensor_msgs/msg/PointCloud2",
+    "/ratkf/rational/map_cloud": "sensor_msgs/msg/PointCloud2",
     "/ratkf/rational/ellipsoids": "visualization_msgs/msg/MarkerArray",
     "/ratkf/tracks": "foxglove_msgs/msg/ImageAnnotations",
     "/ratkf/camera_pose": "geometry_msgs/msg/PoseStamped",
@@ -112,6 +114,37 @@ def _final_map(topics: dict[str, list[object]], method: str) -> dict[str, np.nda
         ),
         "first_uv": np.array([[lm.first_u, lm.first_v] for lm in L], dtype=np.float64),
     }
+
+
+def test_map_cloud_grows_at_doubling_images_and_ends_with_the_final_map(
+    corridor_run: Path,
+) -> None:
+    """What a viewer shows after a seek: every landmark so far at images 1, 2, 4, ... 64
+    and at the last (100th) one."""
+    topics = _decoded(corridor_run)
+    stamps = [
+        c.header.stamp.sec * 10**9 + c.header.stamp.nanosec  # type: ignore[attr-defined]
+        for c in topics["/ratkf/camera_pose"]
+    ]
+    for method in ("ekf", "rational"):
+        clouds = topics[f"/ratkf/{method}/map_cloud"]
+        got = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in clouds]  # type: ignore[attr-defined]
+        assert got == [stamps[i - 1] for i in (1, 2, 4, 8, 16, 32, 64, 100)]
+        ids = [
+            np.frombuffer(bytes(c.data), dtype=np.uint8)
+            .reshape(-1, 28)[:, 12:16]  # type: ignore[attr-defined]
+            .copy()
+            .view(np.uint32)
+            .ravel()
+            for c in clouds
+        ]
+        assert all(len(np.unique(i)) == len(i) for i in ids)  # every landmark once
+        assert all(set(a) <= set(b) for a, b in zip(ids, ids[1:], strict=False))  # growing
+        final = topics[f"/ratkf/{method}/map"][-1].landmarks  # type: ignore[attr-defined]
+        finite = [lm.id for lm in final if np.isfinite(lm.position.x)]
+        assert sorted(ids[-1].tolist()) == sorted(int(i) & 0xFFFFFFFF for i in finite)
+        # about twice the final map, plus the first image's tracks (300) per doubling
+        assert sum(len(i) for i in ids) <= 2 * len(ids[-1]) + 300 * len(ids)
 
 
 def _camera_poses(topics: dict[str, list[object]]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
