@@ -651,9 +651,10 @@ class _Run:
 
 def _display_due(images: int) -> bool:
     """Whether the ``images``-th image gets a ``/ratkf/<m>/map_cloud`` of every landmark so
-    far: images 1, 2, 4, 8, … (and the last, see ``finish``), so those clouds together
-    hold about twice the final map (plus the first image's tracks once per doubling), and a viewer that seeks
-    to any time finds a map of at least the first half of the log up to there."""
+    far: images 1, 2, 4, 8, … (and the last, see ``finish``). Those clouds together hold
+    about twice the final map (plus the first image's tracks once per doubling), and a
+    viewer that seeks to any time finds the map of at least the first half of the log up
+    to there."""
     return images > 0 and images & (images - 1) == 0
 
 
