@@ -42,7 +42,8 @@ def test_quick_start_says_virtualenv_and_how_long_the_tests_take() -> None:
 
 
 def test_every_command_the_readme_shows_exists() -> None:
-    blocks = "\n".join(re.findall(r"```(?:sh)?\n(.*?)\n```", README, re.S))
+    # fenced blocks, opening and closing fences paired (a toml block is one too)
+    blocks = "\n".join(re.findall(r"^```[a-z]*\n(.*?)^```", README, re.S | re.M))
     shown = set(re.findall(r"^ratkf ([a-z]+) ", blocks, re.M))
     shown |= set(re.findall(r"`ratkf ([a-z]+)[ `]", README))
     assert shown and shown <= set(COMMANDS), shown - set(COMMANDS)
