@@ -170,7 +170,7 @@ class EvalReport:
         def num(v: float | None) -> object:
             return "-" if v is None else (f"{v:.3g}" if abs(v) < 1e5 else f"{v:.2e}")
 
-        header = (
+        header: tuple[str, ...] = (
             "method",
             "landmarks",
             "scored",
@@ -186,7 +186,7 @@ class EvalReport:
             "corr %",
             "mean r",
         )
-        rows = [
+        rows: list[tuple[object, ...]] = [
             (
                 m.method,
                 m.landmarks,

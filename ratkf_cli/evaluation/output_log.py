@@ -279,7 +279,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
             channels = {
                 ch.topic: summary.schemas.get(ch.schema_id) for ch in summary.channels.values()
             }
-            found = [m.group("m") for t in channels if (m := _MAP_RE.match(t))]
+            found = [hit.group("m") for t in channels if (hit := _MAP_RE.match(t))]
             if not found:
                 raise EvalError(f"{p}: no /ratkf/<method>/map topic: not a ratkf run output")
             for m in methods:
