@@ -57,9 +57,9 @@ class DescriptorTracker:
         self._norm, self._max_distance, self._base_size = DESCRIPTORS[p.kind]
         n_detect = max(1000, KEYPOINTS_PER_TRACK * p.max_features)
         self._detector = (
-            cv2.ORB_create(nfeatures=n_detect, scaleFactor=1.25, nlevels=4, edgeThreshold=15)
+            cv2.ORB.create(nfeatures=n_detect, scaleFactor=1.25, nlevels=4, edgeThreshold=15)
             if p.kind == "orb"
-            else cv2.SIFT_create(nfeatures=n_detect)
+            else cv2.SIFT.create(nfeatures=n_detect)
         )
         self._matcher = cv2.BFMatcher(self._norm)
         self._frame = -1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -11,6 +12,9 @@ from numpy.typing import NDArray
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike
 
 __all__ = ["TRACKER_KINDS", "FeatureTracker", "TrackFrame", "TrackerParams"]
 
@@ -123,11 +127,9 @@ class FeatureTracker:
         self.camera = camera
         self.params = params or TrackerParams()
         p = self.params
-        self._lk = {
-            "winSize": (p.win_size_px, p.win_size_px),
-            "maxLevel": p.pyramid_levels,
-            "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
-        }
+        self._lk_win = (p.win_size_px, p.win_size_px)
+        self._lk_levels = p.pyramid_levels
+        self._lk_criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
         self._prev: NDArray[np.uint8] | None = None
         self._ids = np.zeros(0, dtype=np.uint64)
         self._pts = np.zeros((0, 2), dtype=np.float32)
@@ -166,14 +168,26 @@ class FeatureTracker:
             lost_ids=lost,
         )
 
+    def _lk(self, a: MatLike, b: MatLike, pts: MatLike) -> tuple[MatLike, MatLike, MatLike]:
+        """Pyramidal Lucas-Kanade of ``(N, 1, 2)`` float32 pixels ``pts`` from image a to b."""
+        return cv2.calcOpticalFlowPyrLK(
+            a,
+            b,
+            pts,
+            None,
+            winSize=self._lk_win,
+            maxLevel=self._lk_levels,
+            criteria=self._lk_criteria,
+        )
+
     def _flow(
         self, prev: NDArray[np.uint8], cur: NDArray[np.uint8], pts: NDArray[np.float32]
     ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
         p0 = pts.reshape(-1, 1, 2)
-        p1, st1, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, None, **self._lk)
+        p1, st1, _ = self._lk(prev, cur, p0)
         if p1 is None:
             return np.zeros(pts.shape[0], dtype=bool), pts
-        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(cur, prev, p1, None, **self._lk)
+        p0b, st2, _ = self._lk(cur, prev, p1)
         if p0b is None:
             return np.zeros(pts.shape[0], dtype=bool), pts
         fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
