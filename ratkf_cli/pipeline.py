@@ -552,7 +552,8 @@ class _Run:
         if self.held is not None:
             # the last image: its cloud adds the landmarks still tracked (so the clouds of
             # the run hold the final map once), and the final map follows in parts
-            methods, finals = [], []
+            methods = []
+            finals: list[MapSnapshot | None] = []
             for mf, bank, publication in zip(
                 self.held.methods, self.banks, self.publications, strict=True
             ):

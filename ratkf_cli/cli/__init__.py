@@ -121,9 +121,9 @@ class RatkfGroup(click.Group):
             elif ":" in COMMANDS[name][0]:
                 rows.append((name, COMMANDS[name][1]))
             else:  # an old-style ("ratkf_cli.cli.x", "attr") entry: its help needs the import
-                command = self.get_command(ctx, name)
-                if command is not None and not command.hidden:
-                    rows.append((name, command.get_short_help_str(formatter.width)))
+                imported = self.get_command(ctx, name)
+                if imported is not None and not imported.hidden:
+                    rows.append((name, imported.get_short_help_str(formatter.width)))
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)

@@ -46,7 +46,7 @@ def paper(outdir: Path, quick: bool, landmarks: int | None, seed: int, no_figure
     results.md / results.json with the numbers behind them.
     """
     mc = QUICK if quick else MonteCarloConfig()
-    mc = replace(mc, seed=seed, **({"landmarks": landmarks} if landmarks else {}))
+    mc = replace(mc, seed=seed, landmarks=landmarks or mc.landmarks)
     res = run_paper(PaperConfig(outdir=outdir, monte_carlo=mc, figures=not no_figures))
     for s in res.monte_carlo.scores:
         click.echo(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TypedDict
 
 import click
 
@@ -28,7 +29,15 @@ def _parse_resolution(_ctx: click.Context, _param: click.Parameter, value: str) 
     return width, height
 
 
-def _image_size(resolution: tuple[int, int]) -> dict[str, object]:
+class _ImageSize(TypedDict, total=False):
+    """Scenario keywords of an image size: ``width``, ``height`` and ``fx``, all px."""
+
+    width: int
+    height: int
+    fx: float
+
+
+def _image_size(resolution: tuple[int, int]) -> _ImageSize:
     """Scenario keyword arguments of an image size (none for the default, so the files of
     a default run stay the same)."""
     width, height = resolution

@@ -8,6 +8,7 @@ same order as the filter bank itself).
 from __future__ import annotations
 
 import math
+from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,12 +28,15 @@ __all__ = ["MethodStats", "TrackStats", "explained_shift_variance"]
 _NIS_EDGES = np.logspace(-6.0, 6.0, 1201)
 
 
-class _GrowingArray:
+_ScalarT = TypeVar("_ScalarT", bound=np.generic)
+
+
+class _GrowingArray(Generic[_ScalarT]):
     """A 1-D array indexed by track id that grows as ids grow (track ids are dense)."""
 
-    def __init__(self, dtype: type, fill: float) -> None:
+    def __init__(self, dtype: type[_ScalarT], fill: float) -> None:
         self.fill = fill
-        self.values: NDArray[np.generic] = np.full(1024, fill, dtype=dtype)
+        self.values: NDArray[_ScalarT] = np.full(1024, fill, dtype=dtype)
 
     def ensure(self, max_id: int) -> None:
         if max_id < self.values.size:

@@ -10,7 +10,7 @@ nanoseconds), so the bag holds the same data as the ROS 2 formats.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from rosbags.rosbag1 import Writer as Rosbag1Writer
@@ -43,7 +43,8 @@ def to_ros1(message: Any, seq: int = 0) -> Any:
         raise LogWriteError(f"type {msgtype!r} has no ROS 1 definition")
     ros2_fields = {name.lower(): name for name in message.__dataclass_fields__}
     values: dict[str, Any] = {}
-    for name in cls.__dataclass_fields__:
+    # rosbags' message classes are dataclasses; its MsgType protocol does not say so
+    for name in cast(Any, cls).__dataclass_fields__:
         if name == "__msgtype__":
             continue
         source = ros2_fields.get(name.lower())
