@@ -150,11 +150,11 @@ def _ros_like_image(msg: Any, expected_size: tuple[int, int] | None = None) -> A
     """
     mtype = message_type(msg)
     if hasattr(msg, "format"):  # sensor_msgs/CompressedImage, foxglove.CompressedImage
-        data = np.frombuffer(_bytes(msg.data), dtype=np.uint8)
-        claimed = encoded_image_size(data) if expected_size is not None else None
+        encoded = np.frombuffer(_bytes(msg.data), dtype=np.uint8)
+        claimed = encoded_image_size(encoded) if expected_size is not None else None
         if claimed is not None:
             _check_size(*claimed, expected_size, f"{msg.format} header claims")
-        return SimpleNamespace(format=str(msg.format), data=data)
+        return SimpleNamespace(format=str(msg.format), data=encoded)
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     _check_size(width, height, expected_size, "image")
     encoding = str(msg.encoding)
@@ -254,7 +254,8 @@ def _check_jpeg_end(data: Any) -> None:
 def _to_uint8(img: NDArray[Any]) -> NDArray[np.uint8]:
     """Scale a 16-bit or float image to 8 bits (finite range stretched to 0..255)."""
     if img.dtype == np.uint16:
-        return (img >> 8).astype(np.uint8)
+        high: NDArray[np.uint16] = img >> 8
+        return high.astype(np.uint8)
     data = img.astype(np.float64)
     finite = np.isfinite(data)
     if not finite.any():

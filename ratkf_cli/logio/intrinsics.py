@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ruamel.yaml import YAML, YAMLError
+from ruamel.yaml import YAML
+from ruamel.yaml.error import YAMLError
 
 from ratkf_cli.errors import ConfigError, RatkfError
 from ratkf_cli.geometry.camera import CameraModel

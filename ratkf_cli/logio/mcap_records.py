@@ -139,7 +139,9 @@ def _indexed(f: IO[bytes], kind: type[_R]) -> tuple[SeekingReader, Summary] | No
     """The reader and summary of ``f`` when its indexes hold every record of ``kind``
     that its statistics count (with no statistics: when there is an index at all)."""
     reader = make_reader(f)
-    summary = reader.get_summary() if isinstance(reader, SeekingReader) else None
+    if not isinstance(reader, SeekingReader):
+        return None
+    summary = reader.get_summary()
     if summary is None:
         return None
     indexes = summary.metadata_indexes if kind is Metadata else summary.attachment_indexes

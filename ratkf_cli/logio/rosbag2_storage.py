@@ -37,7 +37,8 @@ def read_storage(directory: Path) -> Rosbag2Storage:
     Raises:
         LogReadError: the file is missing or does not parse as rosbag2 metadata.
     """
-    from ruamel.yaml import YAML, YAMLError
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
 
     try:
         info = YAML(typ="safe").load((directory / "metadata.yaml").read_text())

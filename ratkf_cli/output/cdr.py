@@ -712,11 +712,13 @@ def _tail_segments(current: NDArray[np.float64], tails: NDArray[np.float64]) -> 
     ext = np.concatenate([packed, current[:, None]], axis=1)
 
     def point(j: NDArray[np.int64]) -> NDArray[np.float64]:
-        return ext[rows, np.where(j < length - 1, j, k)]
+        picked: NDArray[np.float64] = ext[rows, np.where(j < length - 1, j, k)]
+        return picked
 
     p0, p1, p2 = point(np.zeros(c, dtype=np.int64)), point((length - 1) // 2), current
     segs = np.stack([np.stack([p0, p1], axis=1), np.stack([p1, p2], axis=1)], axis=1)
-    return segs[np.stack([length >= 3, length >= 2], axis=1)]
+    kept: NDArray[np.float64] = segs[np.stack([length >= 3, length >= 2], axis=1)]
+    return kept
 
 
 def _status_lut() -> NDArray[np.float64]:

@@ -498,7 +498,8 @@ def _det3(m: NDArray[np.float64]) -> NDArray[np.float64]:
     cross[:, 0] = c1[:, 1] * c2[:, 2] - c1[:, 2] * c2[:, 1]
     cross[:, 1] = c1[:, 2] * c2[:, 0] - c1[:, 0] * c2[:, 2]
     cross[:, 2] = c1[:, 0] * c2[:, 1] - c1[:, 1] * c2[:, 0]
-    return np.einsum("ni,ni->n", c0, cross)
+    det: NDArray[np.float64] = np.einsum("ni,ni->n", c0, cross)
+    return det
 
 
 def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
