@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from ratkf_cli.cli import main
 from ratkf_cli.evaluation import EvalConfig, evaluate
-from ratkf_cli.evaluation.truth import _depth_metres, _sample
+from ratkf_cli.evaluation.truth.depth import _depth_metres, _sample
 from ratkf_cli.simulate import CorridorScenario, SceneTruth, SimulateConfig, simulate
 from ratkf_cli.simulate.messages import TYPESTORE, depth_image
 
