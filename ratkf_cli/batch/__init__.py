@@ -4,17 +4,8 @@ from __future__ import annotations
 
 from ratkf_cli.batch.executors import DaskExecutor, Executor, ProcessPoolExecutor, make_executor
 from ratkf_cli.batch.freshness import OutputState, output_state
-from ratkf_cli.batch.jobs import (
-    BatchJob,
-    BatchSummary,
-    JobEntry,
-    JobResult,
-    is_complete_output,
-    plan_entries,
-    plan_jobs,
-    run_batch,
-    run_job,
-)
+from ratkf_cli.batch.jobs import BatchSummary, JobResult, is_complete_output, run_batch, run_job
+from ratkf_cli.batch.plan import BatchJob, JobEntry, plan_entries, plan_jobs
 
 __all__ = [
     "BatchJob",

@@ -10,7 +10,8 @@ import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
 
-from ratkf_cli.batch.jobs import _output_names, is_complete_output
+from ratkf_cli.batch.jobs import is_complete_output
+from ratkf_cli.batch.plan import _output_names
 from ratkf_cli.cli import main
 
 RUN_FLAGS = ["--max-features", "80", "--method", "ekf", "--method", "rational"]
