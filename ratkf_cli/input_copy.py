@@ -4,7 +4,7 @@
 converted to CDR), and the input's MCAP metadata records and attachments. What cannot
 be copied is counted as skipped in the run summary: ``/ratkf/...`` topics and a
 ``"ratkf"`` metadata record of an earlier ratkf output, protobuf and JSON channels
-(``not_copied_<encoding>``). See ``formats/README.md``.
+(``not_copied_<encoding>``, :func:`ratkf_cli.skips.not_copied`). See ``formats/README.md``.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 from ratkf_cli.logio.reader import Log
 from ratkf_cli.logio.records import RawMessage
 from ratkf_cli.output.writer import METADATA_NAME, OutputWriter, is_output_topic
+from ratkf_cli.skips import SkipReason, not_copied
 from ratkf_cli.summary import RunSummary
 
 __all__ = ["InputCopier"]
@@ -33,7 +34,7 @@ class InputCopier:
                 # an earlier ratkf output as input: a second record would clash with this
                 # run's own (readers take the "ratkf" record as this run's configuration)
                 self.summary.skip(
-                    "not_copied_ratkf_metadata",
+                    SkipReason.NOT_COPIED_RATKF_METADATA,
                     f"metadata record {record.name!r}: input holds ratkf output",
                 )
                 continue
@@ -53,12 +54,14 @@ class InputCopier:
         """Copy one input message (ROS 1 as CDR), or count why it is not copied."""
         if is_output_topic(raw.topic):
             # an earlier ratkf output as input: its results would mix with this run's
-            self.summary.skip("not_copied_ratkf_topic", f"{raw.topic}: input holds ratkf output")
+            self.summary.skip(
+                SkipReason.NOT_COPIED_RATKF_TOPIC, f"{raw.topic}: input holds ratkf output"
+            )
             return
         if raw.serialization not in ("cdr", "ros1"):
             # protobuf/JSON channels have no CDR form; the output stays a pure ROS 2 MCAP
             self.summary.skip(
-                f"not_copied_{raw.serialization or 'unknown'}",
+                not_copied(raw.serialization),
                 f"{raw.topic}: {raw.msgtype or 'schemaless'} messages are "
                 f"{raw.serialization or 'of no encoding'}, not ROS (use ratkf convert to "
                 "keep them)",

@@ -56,6 +56,7 @@ from ratkf_cli.output.publication import (
 )
 from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, TrackOverlay
 from ratkf_cli.provenance import PROVENANCE_KEY, provenance
+from ratkf_cli.skips import SkipReason
 from ratkf_cli.summary import MethodSummary, RunSummary
 from ratkf_cli.sync.images import ImageSync, SyncedImage
 from ratkf_cli.tracking import Tracker, TrackFrame, choose_tracker, make_tracker
@@ -325,7 +326,7 @@ def _decode_gray(camera: CameraModel, msg: Any) -> NDArray[np.uint8]:
     gray = adapters.gray_from_image(msg, (camera.width, camera.height))
     if gray.shape != (camera.height, camera.width):
         raise adapters.MessageError(
-            "image_size_mismatch",
+            SkipReason.IMAGE_SIZE_MISMATCH,
             f"image {gray.shape[1]}x{gray.shape[0]} but CameraInfo {camera.width}x{camera.height}",
         )
     return gray

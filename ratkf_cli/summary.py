@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from ratkf_cli.health import Health
 from ratkf_cli.logio.topics import TopicSelection
+from ratkf_cli.skips import SkipReason
 
 __all__ = ["MethodSummary", "RunSummary"]
 
@@ -72,11 +73,12 @@ class RunSummary:
     tracker: str = ""
     tracker_reason: str = ""
 
-    def skip(self, reason: str, detail: str) -> None:
+    def skip(self, reason: SkipReason, detail: str) -> None:
         """Count one skipped message (or input record); the first of each reason keeps
-        its detail."""
-        self.skipped[reason] += 1
-        self.first_skip.setdefault(reason, detail)
+        its detail. The counters are keyed by the reason's value (the JSON key)."""
+        key = reason.value
+        self.skipped[key] += 1
+        self.first_skip.setdefault(key, detail)
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready summary (stable keys)."""

@@ -12,24 +12,9 @@ from collections.abc import Iterable, Mapping
 
 from ratkf_cli.health.stats import MethodStats, TrackStats
 from ratkf_cli.health.verdict import Health, RunFacts, judge
+from ratkf_cli.skips import IMAGE_SKIP_REASONS
 
-__all__ = ["IMAGE_SKIP_REASONS", "RunHealth"]
-
-#: Skip reasons that cost an image (reported by the ``images_skipped`` health finding).
-IMAGE_SKIP_REASONS = frozenset(
-    {
-        "bad_image",
-        "before_camera_info",
-        "after_pose_range",
-        "before_pose_range",
-        "pose_gap",
-        "no_extrinsic",
-        "image_duplicate",
-        "image_out_of_order",
-        "image_size_mismatch",
-        "bad_image_encoding",
-    }
-)
+__all__ = ["RunHealth"]
 
 
 class RunHealth:

@@ -37,6 +37,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+from ratkf_cli.skips import SkipReason
+
 __all__ = [
     "CHI2_2_MEDIAN",
     "CHI2_2_Q99",
@@ -197,12 +199,12 @@ _MOUNT_POSE_PIXEL_TIME = (
 )
 
 #: image skip reasons and what addresses them
-_SKIP_HINTS = {
-    "pose_gap": "--max-pose-gap",
-    "before_pose_range": "poses start after the images",
-    "after_pose_range": "poses end before the images",
-    "before_camera_info": "--intrinsics",
-    "no_extrinsic": "--extrinsics",
+_SKIP_HINTS: dict[str, str] = {
+    SkipReason.POSE_GAP: "--max-pose-gap",
+    SkipReason.BEFORE_POSE_RANGE: "poses start after the images",
+    SkipReason.AFTER_POSE_RANGE: "poses end before the images",
+    SkipReason.BEFORE_CAMERA_INFO: "--intrinsics",
+    SkipReason.NO_EXTRINSIC: "--extrinsics",
 }
 
 

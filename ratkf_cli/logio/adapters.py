@@ -26,6 +26,7 @@ from ratkf_cli.errors import RatkfError
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.logio.image_header import encoded_image_size
 from ratkf_cli.logio.records import PoseSample, StaticTransform
+from ratkf_cli.skips import SkipReason
 
 __all__ = [
     "CAMERA_INFO_TYPES",
@@ -69,9 +70,9 @@ _NS = 1_000_000_000
 
 
 class MessageError(RatkfError):
-    """One message that cannot be used; ``reason`` is a short key for the skip counters."""
+    """One message that cannot be used; ``reason`` says why (the skip counter to add to)."""
 
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: SkipReason, detail: str) -> None:
         super().__init__(detail)
         self.reason = reason
 
@@ -121,7 +122,7 @@ def _bytes(data: Any) -> bytes:
         try:
             return base64.b64decode(data, validate=True)
         except (binascii.Error, ValueError) as err:
-            raise MessageError("bad_image", f"image data is not base64: {err}") from err
+            raise MessageError(SkipReason.BAD_IMAGE, f"image data is not base64: {err}") from err
     if isinstance(data, np.ndarray):
         return data.tobytes()
     return bytes(data)
@@ -131,7 +132,7 @@ def _check_size(width: int, height: int, expected: tuple[int, int] | None, what:
     """``image_size_mismatch`` unless ``width x height`` is ``expected`` (or it is None)."""
     if expected is not None and (width, height) != tuple(expected):
         raise MessageError(
-            "image_size_mismatch",
+            SkipReason.IMAGE_SIZE_MISMATCH,
             f"{what} {width}x{height} but CameraInfo {expected[0]}x{expected[1]} (not decoded)",
         )
 
@@ -163,11 +164,13 @@ def _ros_like_image(msg: Any, expected_size: tuple[int, int] | None = None) -> A
     try:
         _, _, typestr, nchan = to_cvtype(encoding)
     except ImageError as err:
-        raise MessageError("bad_image_encoding", f"cannot decode {mtype} image: {err}") from err
+        raise MessageError(
+            SkipReason.BAD_IMAGE_ENCODING, f"cannot decode {mtype} image: {err}"
+        ) from err
     row = width * np.dtype(typestr).itemsize * nchan
     if len(data) != expected or step < row:
         raise MessageError(
-            "bad_image_size",
+            SkipReason.BAD_IMAGE_SIZE,
             f"image data has {len(data)} bytes, expected height*step = "
             f"{height}*{step} = {expected} ({width}x{height} {encoding})",
         )
@@ -217,14 +220,16 @@ def gray_from_image(msg: Any, expected_size: tuple[int, int] | None = None) -> N
                 # generic encodings (8UC3, 8UC4) have no colour space: decode as stored
                 img = message_to_cvimage(msg)
     except ImageFormatError as err:
-        raise MessageError("bad_image_encoding", f"cannot decode image: {err}") from err
+        raise MessageError(SkipReason.BAD_IMAGE_ENCODING, f"cannot decode image: {err}") from err
     except ImageError as err:
-        raise MessageError("bad_image", f"cannot decode image: {err}") from err
+        raise MessageError(SkipReason.BAD_IMAGE, f"cannot decode image: {err}") from err
     except (ValueError, AssertionError, cv2.error) as err:
         # rosbags-image asserts when cv2.imdecode returns None (corrupt JPEG/PNG)
-        raise MessageError("bad_image", f"cannot decode image: {err or 'corrupt data'}") from err
+        raise MessageError(
+            SkipReason.BAD_IMAGE, f"cannot decode image: {err or 'corrupt data'}"
+        ) from err
     if img is None or img.size == 0:
-        raise MessageError("bad_image", "image did not decode")
+        raise MessageError(SkipReason.BAD_IMAGE, "image did not decode")
     img = np.asarray(img)
     if img.ndim == 3:
         img = img[:, :, 0] if img.shape[2] == 1 else cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2GRAY)
@@ -246,7 +251,7 @@ def _check_jpeg_end(data: Any) -> None:
         return
     if not bytes(data[-64:]).rstrip(b"\x00").endswith(b"\xff\xd9"):
         raise MessageError(
-            "bad_image",
+            SkipReason.BAD_IMAGE,
             f"JPEG of {len(data)} bytes ends without its end-of-image marker (cut short)",
         )
 
@@ -259,7 +264,7 @@ def _to_uint8(img: NDArray[Any]) -> NDArray[np.uint8]:
     data = img.astype(np.float64)
     finite = np.isfinite(data)
     if not finite.any():
-        raise MessageError("bad_image", "image has no finite pixel")
+        raise MessageError(SkipReason.BAD_IMAGE, "image has no finite pixel")
     lo, hi = float(data[finite].min()), float(data[finite].max())
     scale = 255.0 / (hi - lo) if hi > lo else 0.0
     out = np.where(finite, (data - lo) * scale, 0.0)
@@ -270,7 +275,7 @@ def _field(msg: Any, *names: str) -> Any:
     for name in names:
         if hasattr(msg, name):
             return getattr(msg, name)
-    raise MessageError("bad_camera_info", f"message has none of the fields {names!r}")
+    raise MessageError(SkipReason.BAD_CAMERA_INFO, f"message has none of the fields {names!r}")
 
 
 def camera_model_from_info(msg: Any) -> CameraModel:
@@ -283,7 +288,9 @@ def camera_model_from_info(msg: Any) -> CameraModel:
     k = np.asarray(list(_field(msg, "k", "K")), dtype=np.float64)
     d = np.asarray(list(_field(msg, "d", "D")), dtype=np.float64)
     if k.size != 9:
-        raise MessageError("bad_camera_info", f"CameraInfo k has {k.size} values, expected 9")
+        raise MessageError(
+            SkipReason.BAD_CAMERA_INFO, f"CameraInfo k has {k.size} values, expected 9"
+        )
     try:
         return CameraModel(
             width=int(msg.width),
@@ -294,7 +301,7 @@ def camera_model_from_info(msg: Any) -> CameraModel:
             frame_id=frame_id(msg),
         )
     except RatkfError as err:
-        raise MessageError("bad_camera_info", str(err)) from err
+        raise MessageError(SkipReason.BAD_CAMERA_INFO, str(err)) from err
 
 
 def _xyz(v: Any) -> NDArray[np.float64]:
@@ -325,10 +332,10 @@ def _pose_fields(
         return _xyz(tf.translation), _xyzw(tf.rotation), None, str(msg.child_frame_id)
     if msgtype == "foxglove.PosesInFrame":
         if len(msg.poses) == 0:
-            raise MessageError("bad_pose", "PosesInFrame holds no pose")
+            raise MessageError(SkipReason.BAD_POSE, "PosesInFrame holds no pose")
         pose = msg.poses[0]
         return _xyz(pose.position), _xyzw(pose.orientation), None, ""
-    raise MessageError("bad_pose", f"unsupported pose type {msgtype!r}")
+    raise MessageError(SkipReason.BAD_POSE, f"unsupported pose type {msgtype!r}")
 
 
 @functools.lru_cache(maxsize=16)
@@ -356,24 +363,25 @@ def pose_from_message(msg: Any) -> PoseSample:
     values = (*position.tolist(), *quat.tolist())  # Python floats: cheaper than numpy here
     if not all(map(math.isfinite, values)):
         raise MessageError(
-            "pose_nonfinite", f"non-finite pose {position.tolist()!r} {quat.tolist()!r}"
+            SkipReason.POSE_NONFINITE, f"non-finite pose {position.tolist()!r} {quat.tolist()!r}"
         )
     norm = math.sqrt(sum(q * q for q in values[3:]))
     if not 0.9 < norm < 1.1:
         raise MessageError(
-            "pose_bad_quaternion", f"quaternion {quat.tolist()!r} is not unit (|q|={norm:.3g})"
+            SkipReason.POSE_BAD_QUATERNION,
+            f"quaternion {quat.tolist()!r} is not unit (|q|={norm:.3g})",
         )
     quat /= norm
     if cov is not None:
         if not np.isfinite(cov).all():
-            raise MessageError("pose_bad_covariance", "non-finite pose covariance")
+            raise MessageError(SkipReason.POSE_BAD_COVARIANCE, "non-finite pose covariance")
         if not cov.any():
             cov = None
         else:
             cov = 0.5 * (cov + cov.T)
             if not _is_psd_6x6(cov.tobytes()):
                 raise MessageError(
-                    "pose_bad_covariance", "pose covariance is not positive semi-definite"
+                    SkipReason.POSE_BAD_COVARIANCE, "pose covariance is not positive semi-definite"
                 )
     return PoseSample(
         stamp_ns=stamp_ns(msg),
@@ -421,7 +429,7 @@ def stamped_transforms_from_tf(msg: Any) -> list[tuple[int, StaticTransform]]:
         quat = _xyzw(rot)
         norm = float(np.linalg.norm(quat))
         if not (np.isfinite(translation).all() and np.isfinite(quat).all() and norm > 0.5):
-            raise MessageError("bad_tf", f"invalid transform {parent!r} -> {child!r}")
+            raise MessageError(SkipReason.BAD_TF, f"invalid transform {parent!r} -> {child!r}")
         out.append(
             (
                 stamp,

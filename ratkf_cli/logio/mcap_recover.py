@@ -39,6 +39,7 @@ from ratkf_cli.logio.records import (
     MetadataRecord,
     RawMessage,
 )
+from ratkf_cli.skips import SkipReason
 
 __all__ = ["RecoveringMcapBackend"]
 
@@ -136,7 +137,7 @@ class RecoveringMcapBackend(McapBackend):
                 if scan:
                     self._losses.append(
                         Loss(
-                            "mcap_truncated",
+                            SkipReason.MCAP_TRUNCATED,
                             f"{self.path}: bytes {start} to {self._size} unreadable "
                             f"({self._size - start} bytes after log time {last_ns} ns): "
                             f"{str(err) or type(err).__name__}",
@@ -165,7 +166,7 @@ class RecoveringMcapBackend(McapBackend):
                     if scan:
                         self._losses.append(
                             Loss(
-                                "mcap_bad_chunk",
+                                SkipReason.MCAP_BAD_CHUNK,
                                 f"{self.path}: chunk at bytes {start} to {self._file.tell()} "
                                 f"skipped (log times {record.message_start_time} to "
                                 f"{record.message_end_time} ns): {str(err) or type(err).__name__}",

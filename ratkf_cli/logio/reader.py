@@ -33,6 +33,7 @@ from ratkf_cli.logio.records import (
 from ratkf_cli.logio.rosbag2_storage import missing_metadata_hint, recoverable_mcaps
 from ratkf_cli.logio.rosbags_backend import DEFAULT_TYPESTORE, RosbagsBackend
 from ratkf_cli.logio.tum_folder import TumFolderBackend, is_tum_folder
+from ratkf_cli.skips import SkipReason
 
 __all__ = ["DEFAULT_TYPESTORE", "ON_CORRUPT", "Log", "Loss", "open_log"]
 
@@ -312,7 +313,7 @@ def _recovering_bag(
                 _check_path(f)
                 parts.append(RecoveringMcapBackend(f))
             except LogReadError as err:
-                unreadable.append(Loss("mcap_unreadable_file", str(err)))
+                unreadable.append(Loss(SkipReason.MCAP_UNREADABLE_FILE, str(err)))
     except BaseException:
         for part in parts:
             part.close()

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.skips import SkipReason
+
 __all__ = [
     "Loss",
     "AttachmentInfo",
@@ -31,7 +33,7 @@ class Loss:
         detail: one line naming the file, the byte range and the log times around it.
     """
 
-    reason: str
+    reason: SkipReason
     detail: str
 
 

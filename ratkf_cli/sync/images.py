@@ -25,6 +25,7 @@ from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio import adapters
 from ratkf_cli.logio.reader import Log
 from ratkf_cli.logio.records import RawMessage, StaticTransform
+from ratkf_cli.skips import SkipReason
 from ratkf_cli.summary import RunSummary
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
 from ratkf_cli.sync.tf_chain import TfChainPoses
@@ -117,7 +118,7 @@ class ImageSync:
         try:
             return self.log.decode(raw)
         except LogReadError as err:
-            raise adapters.MessageError("undecodable", str(err)) from err
+            raise adapters.MessageError(SkipReason.UNDECODABLE, str(err)) from err
 
     def on_camera_info(self, raw: RawMessage) -> None:
         """The first usable CameraInfo gives the camera model (later ones are ignored)."""
@@ -199,10 +200,10 @@ class ImageSync:
             msg = self.log.decode(raw)
             stamp = adapters.stamp_ns(msg)
         except RatkfError as err:  # one undecodable message is counted, not fatal
-            self.summary.skip("bad_image", str(err))
+            self.summary.skip(SkipReason.BAD_IMAGE, str(err))
             return
         except (AttributeError, TypeError) as err:  # a message without a usable stamp
-            self.summary.skip("bad_image", f"{raw.topic} at {raw.log_time_ns} ns: {err}")
+            self.summary.skip(SkipReason.BAD_IMAGE, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
         if self.camera is None and self.intrinsics is not None:
             # --intrinsics: the camera frame is the image's own frame
@@ -210,7 +211,9 @@ class ImageSync:
         self.pending.append(PendingImage(raw.topic, stamp, msg))
         while len(self.pending) > MAX_PENDING_IMAGES:
             old = self.pending.popleft()
-            self.summary.skip("after_pose_range", f"{old.topic} at {old.stamp_ns} ns: no pose")
+            self.summary.skip(
+                SkipReason.AFTER_POSE_RANGE, f"{old.topic} at {old.stamp_ns} ns: no pose"
+            )
         self.drain(final=False)
 
     # -- synchronisation ------------------------------------------------------------------
@@ -262,20 +265,24 @@ class ImageSync:
         msg, stamp = image.msg, image.stamp_ns
         where = f"{image.topic} at {stamp} ns"
         if self.camera is None:
-            self.summary.skip("before_camera_info", f"{where}: no CameraInfo yet")
+            self.summary.skip(SkipReason.BEFORE_CAMERA_INFO, f"{where}: no CameraInfo yet")
             return
         if self.last_image_ns is not None and stamp <= self.last_image_ns:
-            reason = "image_duplicate" if stamp == self.last_image_ns else "image_out_of_order"
+            reason = (
+                SkipReason.IMAGE_DUPLICATE
+                if stamp == self.last_image_ns
+                else SkipReason.IMAGE_OUT_OF_ORDER
+            )
             self.summary.skip(reason, f"{where}: stamp not after {self.last_image_ns} ns")
             return
         lookup = self.poses.lookup(stamp)
         if lookup.status is not LookupStatus.OK or lookup.transform is None:
-            self.summary.skip(lookup.status.value, f"{where}: no pose to interpolate")
+            self.summary.skip(lookup.status.skip_reason, f"{where}: no pose to interpolate")
             return
         if self.extrinsic is None:
             self._resolve_extrinsic_once(self.poses.child_frame_id)
             if self.extrinsic is None:
-                self.summary.skip("no_extrinsic", f"{where}: {self.extrinsic_problem}")
+                self.summary.skip(SkipReason.NO_EXTRINSIC, f"{where}: {self.extrinsic_problem}")
                 return
         self.last_image_ns = stamp
         self.poses.trim_before(stamp)

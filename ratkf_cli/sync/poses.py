@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio.records import PoseSample
+from ratkf_cli.skips import SkipReason
 
 if TYPE_CHECKING:  # scipy is imported on first use (start-up time)
     from scipy.spatial.transform import Rotation
@@ -24,9 +25,14 @@ class LookupStatus(enum.Enum):
     """Outcome of a pose look-up at an image stamp."""
 
     OK = "ok"
-    BEFORE_RANGE = "before_pose_range"
-    AFTER_RANGE = "after_pose_range"
-    GAP = "pose_gap"
+    BEFORE_RANGE = SkipReason.BEFORE_POSE_RANGE.value
+    AFTER_RANGE = SkipReason.AFTER_POSE_RANGE.value
+    GAP = SkipReason.POSE_GAP.value
+
+    @property
+    def skip_reason(self) -> SkipReason:
+        """The skip reason of an image whose look-up failed (not for ``OK``)."""
+        return SkipReason(self.value)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -69,14 +75,14 @@ class PoseBuffer:
         """Child frame named by the newest pose (``""`` when none or not named)."""
         return self._poses[-1].child_frame_id if self._poses else ""
 
-    def add(self, pose: PoseSample) -> str | None:
+    def add(self, pose: PoseSample) -> SkipReason | None:
         """Append a pose; give a skip reason (``pose_out_of_order``/``pose_duplicate``) or None."""
         if self._poses:
             last = self._poses[-1].stamp_ns
             if pose.stamp_ns < last:
-                return "pose_out_of_order"
+                return SkipReason.POSE_OUT_OF_ORDER
             if pose.stamp_ns == last:
-                return "pose_duplicate"
+                return SkipReason.POSE_DUPLICATE
         if self.first_ns is None:
             self.first_ns = pose.stamp_ns
         self._poses.append(pose)

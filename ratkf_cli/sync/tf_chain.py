@@ -11,10 +11,17 @@ from collections import deque
 
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio.records import PoseSample, StaticTransform
+from ratkf_cli.skips import SkipReason
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer, PoseLookup
 from ratkf_cli.sync.tf_tree import StaticTfTree
 
 __all__ = ["TfChainPoses"]
+
+#: A link sample's skip reason from its buffer's (which speaks of poses).
+_TF_REASONS = {
+    SkipReason.POSE_OUT_OF_ORDER: SkipReason.TF_OUT_OF_ORDER,
+    SkipReason.POSE_DUPLICATE: SkipReason.TF_DUPLICATE,
+}
 
 
 class TfChainPoses:
@@ -53,7 +60,7 @@ class TfChainPoses:
         """Every dynamic ``(parent, child)`` link seen so far, sorted."""
         return sorted(self._dynamic)
 
-    def add(self, stamp_ns: int, link: StaticTransform) -> str | None:
+    def add(self, stamp_ns: int, link: StaticTransform) -> SkipReason | None:
         """Add one dynamic link sample; a skip reason (``tf_out_of_order``,
         ``tf_duplicate``) or ``None``."""
         key = (link.parent, link.child)
@@ -72,7 +79,7 @@ class TfChainPoses:
             covariance=None,
         )
         reason = buf.add(sample)
-        return None if reason is None else reason.replace("pose_", "tf_")
+        return None if reason is None else _TF_REASONS[reason]
 
     def _chain(self) -> list[str] | None:
         """Frames from parent to child (breadth first over dynamic and static links)."""
