@@ -58,7 +58,7 @@ from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, Trac
 from ratkf_cli.provenance import PROVENANCE_KEY, provenance
 from ratkf_cli.skips import SkipReason
 from ratkf_cli.summary import MethodSummary, RunSummary
-from ratkf_cli.sync.images import ImageSync, SyncedImage
+from ratkf_cli.sync import ImageSync, SyncedImage
 from ratkf_cli.tracking import Tracker, TrackFrame, choose_tracker, make_tracker
 
 __all__ = ["MethodSummary", "ProgressCallback", "RunSummary", "TracksCallback", "run"]
