@@ -183,6 +183,7 @@ class LandmarkFilterBank(LandmarkStorage):
         Raises:
             ValueError: for mis-shaped or non-finite inputs.
         """
+        # Long: undelayed initialisation, column by column into one contiguous slice of rows
         ids_a = _as_ids(ids)
         m = ids_a.shape[0]
         z = _as_px("z_px", z_px, m)
@@ -277,6 +278,7 @@ class LandmarkFilterBank(LandmarkStorage):
         Raises:
             ValueError: for mis-shaped or non-finite inputs.
         """
+        # Long: the vectorised update; its fast path and the compaction share the row bookkeeping
         ids_a = _as_ids(ids)
         m = ids_a.shape[0]
         z = _as_px("z_px", z_px, m)

@@ -145,6 +145,7 @@ def kalman_gain(
     and-ed in place with ``S`` finite and positive definite; ``Gain.not_ok`` (a new bool
     row) receives its negation; ``nis`` receives ``Δᵀ S⁻¹ Δ`` (0 where not ``ok``).
     """
+    # Long: the gain of a chunk as in-place steps whose rounding the bit-identical tests pin
     new, tmp, bt = w.new, w.tmp, w.bt
     not_ok = w.newb()
     zu, zv = z

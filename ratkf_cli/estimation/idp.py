@@ -76,6 +76,7 @@ class IdpKernel:
         last, self-contained stage (the Cartesian depth after the update) is
         :func:`_depth_after`.
         """
+        # Long: one inverse-depth chunk as in-place steps whose rounding the bit-identical tests pin
         rational = self.rational
         m = block.m
         w = Work.of(Rows(scratch("idp", 96, m)), Rows(scratch("idp-bool", 14, m, np.bool_)))

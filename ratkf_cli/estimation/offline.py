@@ -233,6 +233,7 @@ def solve_landmarks(
     Returns:
         A :class:`Solution`.
     """
+    # Long: the Gauss-Newton loop and its reason bookkeeping share the per-landmark arrays
     m = int(n_landmarks)
     fb_all = np.asarray(fallback_xyz, dtype=np.float64)
     fcov_all = np.asarray(fallback_cov, dtype=np.float64)

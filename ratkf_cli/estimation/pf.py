@@ -123,6 +123,7 @@ class PfFilterBank(LandmarkFilterBank):
         cov: NDArray[np.float64] | None,
         pivot: NDArray[np.float64],
     ) -> StepResult:
+        # Long: one particle-filter step, kept whole so the seeded draws stay in one visible order
         p = self.params
         M = rows.shape[0]
         x = self._x[rows]

@@ -128,6 +128,7 @@ class UkfKernel:
         pixels ``(2, 7, m)``, ``L`` ``(3, 3, m)``, ``Pxy`` and ``G`` ``(3, 2, m)``; the linear
         maps by ``K Rᵀ`` are one matmul each.
         """
+        # Long: one UKF chunk as in-place steps whose rounding the bit-identical tests pin
         m = block.m
         blk = _Blocks(scratch("ukf", _NF, m))
         bb = _Blocks(scratch("ukf-bool", _NB, m, np.bool_))

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import McapReader, make_reader
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
@@ -253,17 +253,9 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
     Raises:
         EvalError: missing or unreadable file, not a ratkf output, no map, an unknown method.
     """
+    # Long: one streaming pass over the output, collecting every topic it scores
     p = Path(path)
-    if not p.exists():
-        raise EvalError(f"{p}: output log not found")
-    kind = input_log_kind(p)
-    if kind is not None:
-        raise EvalError(
-            f"{p}: this is {kind}, not a ratkf output (run `ratkf run {p} -o OUT.mcap` "
-            "first, then give it OUT.mcap)"
-        )
-    if not p.is_file():
-        raise EvalError(f"{p}: not a file")
+    _check_output_path(p)
     try:
         with p.open("rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -279,29 +271,14 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
             channels = {
                 ch.topic: summary.schemas.get(ch.schema_id) for ch in summary.channels.values()
             }
-            found = [hit.group("m") for t in channels if (hit := _MAP_RE.match(t))]
-            if not found:
-                raise EvalError(f"{p}: no /ratkf/<method>/map topic: not a ratkf run output")
-            for m in methods:
-                if m not in found:
-                    raise EvalError(
-                        f"{p}: method {m!r} is not in the output (methods: {', '.join(found)})"
-                    )
-            wanted = list(methods) or found
+            wanted = _wanted_methods(p, list(channels), methods)
             info_topics = [
                 t for t, s in channels.items() if s is not None and s.name == _CAMERA_INFO
             ]
             topics = [_CAMERA_POSE_TOPIC, *info_topics]
             for m in wanted:
                 topics += [f"/ratkf/{m}/map", f"/ratkf/{m}/diagnostics"]
-            config: dict[str, Any] = {}
-            input_path: Path | None = None
-            for rec in reader.iter_metadata():
-                if rec.name == "ratkf":
-                    if "config" in rec.metadata:
-                        config = json.loads(rec.metadata["config"])
-                    if rec.metadata.get("input"):
-                        input_path = Path(rec.metadata["input"])
+            config, input_path = _run_metadata(reader)
             pose_rows: list[tuple[float, ...]] = []
             pose_ns: list[int] = []
             snaps: dict[str, list[tuple[int, list[LandmarkTable]]]] = {m: [] for m in wanted}
@@ -349,6 +326,48 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
         last_ns, last = maps[-1]
         out[m] = MethodLog(m, last, last_ns, maps, _updates(upd[m], upd_ids[m], upd_ns[m]))
     return RunOutput(p, config, input_path, track, out, camera, world)
+
+
+def _wanted_methods(p: Path, topics: list[str], methods: Sequence[str]) -> list[str]:
+    """The methods to read: ``methods``, or every method with a map topic when empty.
+
+    Raises:
+        EvalError: no map topic, or a method of ``methods`` without one.
+    """
+    found = [hit.group("m") for t in topics if (hit := _MAP_RE.match(t))]
+    if not found:
+        raise EvalError(f"{p}: no /ratkf/<method>/map topic: not a ratkf run output")
+    for m in methods:
+        if m not in found:
+            raise EvalError(f"{p}: method {m!r} is not in the output (methods: {', '.join(found)})")
+    return list(methods) or found
+
+
+def _check_output_path(p: Path) -> None:
+    """Raise :class:`EvalError` unless ``p`` is a file and not an input log."""
+    if not p.exists():
+        raise EvalError(f"{p}: output log not found")
+    kind = input_log_kind(p)
+    if kind is not None:
+        raise EvalError(
+            f"{p}: this is {kind}, not a ratkf output (run `ratkf run {p} -o OUT.mcap` "
+            "first, then give it OUT.mcap)"
+        )
+    if not p.is_file():
+        raise EvalError(f"{p}: not a file")
+
+
+def _run_metadata(reader: McapReader) -> tuple[dict[str, Any], Path | None]:
+    """The run configuration and the input path of the output's ``"ratkf"`` record."""
+    config: dict[str, Any] = {}
+    input_path: Path | None = None
+    for rec in reader.iter_metadata():
+        if rec.name == "ratkf":
+            if "config" in rec.metadata:
+                config = json.loads(rec.metadata["config"])
+            if rec.metadata.get("input"):
+                input_path = Path(rec.metadata["input"])
+    return config, input_path
 
 
 def _camera(msg: Any, path: Path, topic: str) -> CameraModel | None:

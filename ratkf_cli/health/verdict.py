@@ -217,12 +217,8 @@ def _rate_finding(
     return Finding(code, level, message, value, bad if level == "bad" and bad else warn)
 
 
-def judge(method: MethodFacts, run: RunFacts) -> Health:
-    """The health verdict of one method from the facts of its run (no truth needed).
-
-    Returns:
-        The worst finding's level as the verdict, and every finding.
-    """
+def _update_findings(method: MethodFacts) -> list[Finding | None]:
+    """``little_data``, ``rejected_updates`` and the NIS findings (``nis_*``)."""
     found: list[Finding | None] = []
     total = method.updates + method.rejected
     if method.updates < MIN_UPDATES:
@@ -287,6 +283,13 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 "raise --pixel-sigma or --pose-sigma, or check the mount (--extrinsics)",
             )
         )
+    return found
+
+
+def _shift_findings(method: MethodFacts, run: RunFacts) -> list[Finding | None]:
+    """``common_shift``: the innovations of each image share a shift the pose noise
+    does not explain."""
+    found: list[Finding | None] = []
     if math.isfinite(method.common_shift_px):
         floor = COMMON_SHIFT_FLOOR * run.pixel_sigma_px
         limit = math.sqrt(4.0 * method.explained_shift_px**2 + floor**2)
@@ -303,6 +306,12 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 "the mount (--extrinsics)",
             )
         )
+    return found
+
+
+def _landmark_findings(method: MethodFacts) -> list[Finding | None]:
+    """``diverged_landmarks`` and ``low_parallax``."""
+    found: list[Finding | None] = []
     if method.landmarks >= MIN_LANDMARKS:
         share = method.bad_landmarks / method.landmarks
         found.append(
@@ -329,6 +338,12 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                     "standing still, or tracks too short): depths are not observed",
                 )
             )
+    return found
+
+
+def _image_findings(run: RunFacts) -> list[Finding | None]:
+    """``short_tracks`` and ``images_skipped``."""
+    found: list[Finding | None] = []
     if (
         run.images_processed >= SHORT_TRACK_MIN_IMAGES
         and math.isfinite(run.track_length_median)
@@ -363,5 +378,20 @@ def judge(method: MethodFacts, run: RunFacts) -> Health:
                 f"{100 * IMAGES_SKIPPED_BAD:.0f}%)" + (f": {listed}" if listed else ""),
             )
         )
+    return found
+
+
+def judge(method: MethodFacts, run: RunFacts) -> Health:
+    """The health verdict of one method from the facts of its run (no truth needed).
+
+    Returns:
+        The worst finding's level as the verdict, and every finding.
+    """
+    found = [
+        *_update_findings(method),
+        *_shift_findings(method, run),
+        *_landmark_findings(method),
+        *_image_findings(run),
+    ]
     findings = tuple(f for f in found if f is not None)
     return Health(worst_level([f.level for f in findings]), findings)

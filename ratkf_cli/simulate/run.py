@@ -149,6 +149,7 @@ class SimulationSummary:
 
 def truth_document(config: SimulateConfig) -> dict[str, Any]:
     """The truth JSON document of ``config`` (see ``sample_logs/README.md`` for the layout)."""
+    # Long: the truth document is one literal JSON layout (sample_logs/README.md)
     sc = config.scenario
     cam = sc.camera_model()
     stamps = sc.image_stamps_ns()
@@ -264,6 +265,7 @@ def simulate(
         LogWriteError: existing output without ``overwrite``, or a write failure.
         ConfigError: invalid scenario parameters.
     """
+    # Long: render-and-write loop of every container (the atomic-write helper is to shorten it)
     sc = config.scenario
     truth_path = config.resolved_truth_path
     check_target(config.out, overwrite=config.overwrite)

@@ -114,6 +114,7 @@ def depth_truth(
         TruthSourceError: no or several depth topics, no CameraInfo, unsupported encoding,
             an unregistered depth camera, or no depth image near any first stamp.
     """
+    # Long (a third is docstring): topic and CameraInfo choice, then one pass over the log
     from ratkf_cli.logio import adapters
     from ratkf_cli.logio.reader import open_log
 
