@@ -24,10 +24,51 @@ from numpy.typing import NDArray
 
 from ratkf_cli.output import messages
 
-__all__ = ["EllipsoidCache"]
+__all__ = ["EllipsoidCache", "cannot_converge"]
 
 #: The geometry of a row that is not decomposed (a non-finite row, never written).
 _IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
+
+#: Relative margin of :func:`cannot_converge`, far above the round-off of ``eigh`` and of
+#: the bound itself (a few ``1e-16`` of the matrix norm).
+_BOUND_MARGIN = 1e-8
+
+
+def cannot_converge(
+    positions_xyz: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    camera_center_w: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Landmarks that :func:`~ratkf_cli.output.messages.converged_mask` is sure to call
+    not converged, found without an eigen-decomposition (they are never drawn, so the
+    writer does not decompose them).
+
+    The largest eigenvalue of a symmetric ``P`` is at least the variance along any
+    direction ``u``: ``λmax ≥ uᵀ P u / uᵀ u``; here ``u`` is the ray from the camera (the
+    depth variance, the largest one while a landmark has not converged). A row is
+    reported when that bound, less a margin of ``1e-8 ‖P‖_F`` (which covers the round-off
+    of ``eigh`` and of the bound), still exceeds ``(fraction · depth)²`` by a factor
+    ``1 + 1e-8``: then ``√λmax`` as ``eigh`` computes it exceeds ``fraction · depth``
+    too. A row with a non-finite value is never reported.
+
+    Args:
+        positions_xyz: ``(N, 3)`` landmark positions, world frame, m.
+        covariances: ``(N, 3, 3)`` their covariances, m².
+        camera_center_w: ``(3,)`` camera centre, world frame, m.
+
+    Returns:
+        ``(N,)`` bool, true where the landmark cannot be converged.
+    """
+    positions = np.asarray(positions_xyz, dtype=np.float64).reshape(-1, 3)
+    cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+    centre = np.asarray(camera_center_w, dtype=np.float64).reshape(3)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        ray = positions - centre
+        depth2 = np.einsum("ni,ni->n", ray, ray)
+        along = np.einsum("ni,nij,nj->n", ray, cov, ray) / depth2  # uᵀ P u / uᵀ u
+        norm = np.sqrt(np.einsum("nij,nij->n", cov, cov))
+        limit = messages.CONVERGED_SIGMA_FRACTION**2 * depth2
+        return np.asarray(along - _BOUND_MARGIN * norm > limit * (1.0 + _BOUND_MARGIN), dtype=bool)
 
 
 class EllipsoidCache:

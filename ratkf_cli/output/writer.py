@@ -38,7 +38,7 @@ from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.verdict import Health
 from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import cdr, messages, tf_message
-from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
+from ratkf_cli.output.ellipsoid_cache import EllipsoidCache, cannot_converge
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
 
@@ -827,14 +827,17 @@ class OutputWriter:
     ) -> tuple[str, str, Any]:
         """The ellipsoid markers of ``table``'s finite, converged rows.
 
-        Eigen-decompose the finite rows whose covariance changed since the previous
-        message; the other rows stay zero and are never read.
+        Eigen-decompose the finite rows that may be converged (not
+        :func:`~ratkf_cli.output.ellipsoid_cache.cannot_converge`) whose covariance changed
+        since the previous message; the other rows stay zero and are never read.
         """
         keep = messages.finite_landmark_mask(table)
         self._count(topic["ellipsoids"], int(keep.size - np.count_nonzero(keep)))
         cache = self._ellipsoids.get(topic["ellipsoids"])
         if cache is None:
             cache = self._ellipsoids[topic["ellipsoids"]] = EllipsoidCache()
+        # rows sure not to be converged are not drawn: not decomposed either
+        keep &= ~cannot_converge(table.positions_xyz, table.covariances, pose.center_w)
         eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
         keep &= messages.converged_mask(table.positions_xyz, sigma_max, pose.center_w)
         markers = cdr.ellipsoid_markers_cdr(

@@ -18,7 +18,7 @@ from test_write_frame_bytes import ReferenceWriter, assert_written_as
 
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output import FrameOutput, MethodFrame, OutputWriter, messages
-from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
+from ratkf_cli.output.ellipsoid_cache import EllipsoidCache, cannot_converge
 
 Geometry = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
@@ -205,3 +205,40 @@ def test_writer_map_sequence_equals_the_rosbags_path(
         for frame in frames:
             writer.write_frame(frame)
     assert_written_as(path, expected)
+
+
+def test_cannot_converge_only_reports_rows_that_are_not_converged(
+    rng: np.random.Generator,
+) -> None:
+    """The writer skips the decomposition of the rows :func:`cannot_converge` reports: each
+    of them must be not converged by the eigenvalues themselves, including rows within a
+    hair of the threshold (either side), elongated along the ray or across it, singular
+    and indefinite ones, and non-finite rows (never reported)."""
+    n = 4000
+    centre = rng.normal(0.0, 3.0, 3)
+    positions = centre + rng.normal(0.0, 10.0, (n, 3))
+    depth = np.linalg.norm(positions - centre, axis=1)
+    ray = (positions - centre) / depth[:, None]
+    # sigma along a direction between the ray and a random one, at the threshold times
+    # a factor from 1 - 1e-3 to 1 + 1e-3, with relative steps down to 1e-16
+    other = rng.normal(size=(n, 3))
+    mix = rng.choice([0.0, 1e-6, 0.1, 0.5, 1.0], size=n)[:, None]
+    axis = (1.0 - mix) * ray + mix * other
+    axis /= np.linalg.norm(axis, axis=1)[:, None]
+    factor = 1.0 + rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-16.0, -3.0, n)
+    sigma = messages.CONVERGED_SIGMA_FRACTION * depth * factor
+    cov = sigma[:, None, None] ** 2 * axis[:, :, None] * axis[:, None, :]
+    small = rng.uniform(0.0, 0.5, (n, 1, 1)) * sigma[:, None, None] ** 2
+    cov += small * random_covariances(rng, n) / 4.0  # smaller axes (some near zero)
+    cov[::97] -= 1e-3 * sigma[::97, None, None] ** 2 * np.eye(3)  # slightly indefinite
+    cov[5] = np.nan
+    cov[6, 0, 0] = np.inf
+    positions[7] = np.nan
+    reported = cannot_converge(positions, cov, centre)
+    keep = np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(positions).all(axis=1)
+    _, _, sigma_max = messages.ellipsoid_geometry(cov[keep])
+    converged = messages.converged_mask(positions[keep], sigma_max, centre)
+    assert not (reported[keep] & converged).any()
+    assert not reported[~keep].any()
+    # and it is worth it: most rows not converged are found
+    assert np.count_nonzero(reported[keep]) > 0.5 * np.count_nonzero(~converged)
