@@ -18,7 +18,6 @@ raised by the next call of this writer, and aborts it like any other write error
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -38,6 +37,7 @@ from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.verdict import Health
 from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import cdr, messages, tf_message
+from ratkf_cli.output.cloud_cdr import cloud_cdr, cloud_points
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache, cannot_converge
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
@@ -525,20 +525,13 @@ class OutputWriter:
             messages.split_stamp_ns(stamp)
         except messages.StampRangeError as err:
             raise LogWriteError(f"{self._path}: map cloud at {stamp} ns: {err}") from err
-        first: Any = None
-        data: list[NDArray[np.uint8]] = []
-        for part in parts:
-            _, _, msg = self._build_cloud(stamp, world_frame, part, topic, camera_center_w)
-            first = msg if first is None else first
-            data.append(msg.data)
-        if first is None:
+        data = [self._cloud_points(part, topic, camera_center_w) for part in parts]
+        if not data:
             return
         points = np.concatenate(data) if len(data) > 1 else data[0]
-        width = points.size // first.point_step
-        msg = dataclasses.replace(first, width=width, row_step=points.size, data=points)
         what = f"map cloud at {stamp} ns"
         with self._writing(what):
-            payload = bytes(self._typestore.serialize_cdr(msg, _CLOUD))
+            payload = cloud_cdr(stamp, world_frame, points)
             channel_id = self._channel(topic["cloud"], _CLOUD, self._own_schema(_CLOUD))
             self._add(channel_id, stamp, payload, stamp, what)
 
@@ -802,6 +795,14 @@ class OutputWriter:
     ) -> tuple[str, str, Any]:
         """The cloud message of ``table``'s finite rows (faded where not converged as seen
         from the camera at ``camera_center_w``, ``(3,)`` world frame, m)."""
+        points = self._cloud_points(table, topic, camera_center_w)
+        return topic["cloud"], _CLOUD, cloud_cdr(stamp, world, points)
+
+    def _cloud_points(
+        self, table: LandmarkTable, topic: dict[str, str], camera_center_w: NDArray[np.float64]
+    ) -> NDArray[np.uint8]:
+        """The point data of :meth:`_build_cloud` (the rows left out counted on
+        ``topic["cloud"]``)."""
         keep = messages.finite_landmark_mask(table)
         idx = np.flatnonzero(keep)
         sigma_max = np.zeros(len(table))
@@ -810,11 +811,9 @@ class OutputWriter:
             largest = np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2]
             sigma_max[idx] = np.sqrt(np.clip(largest, 0.0, None))
         converged = keep & messages.converged_mask(table.positions_xyz, sigma_max, camera_center_w)
-        msg, dropped = messages.cloud(
-            self._typestore, stamp, world, table, keep, sigma_max, converged
-        )
+        points, dropped = cloud_points(table, keep, sigma_max, converged)
         self._count(topic["cloud"], int(keep.size - idx.size) + dropped)
-        return topic["cloud"], _CLOUD, msg
+        return points
 
     def _build_ellipsoids(
         self,

@@ -1,0 +1,126 @@
+"""CDR encoder of the landmark clouds (``sensor_msgs/PointCloud2``), a per-image hot path.
+
+Every image writes one ``/ratkf/<m>/cloud`` per method (the landmarks retired there, a
+dozen points or so): built as rosbags message objects (seven ``PointField`` objects, a
+header) and serialised by ``serialize_cdr``, such a small cloud cost more than all its
+points. :func:`cloud_points` lays the points out (:data:`~ratkf_cli.output.messages.CLOUD_DTYPE`)
+exactly as :func:`ratkf_cli.output.messages.cloud` does, and :func:`cloud_cdr` writes
+the message around them with the CDR rules, its constant part (the field list) built
+once. rosbags stays the reference: ``tests/output/test_cloud_cdr.py`` checks the bytes
+against ``serialize_cdr`` of :func:`ratkf_cli.output.messages.cloud` byte for byte.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.records import LandmarkTable
+from ratkf_cli.output import messages
+
+__all__ = ["cloud_cdr", "cloud_points"]
+
+_CDR_LE_HEADER = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_HEADER_TIME = struct.Struct("<iII")  # stamp sec, nanosec, then frame_id's length
+_HEIGHT_WIDTH = struct.Struct("<II")
+_STEPS_COUNT = struct.Struct("<III")  # point_step, row_step, then data's length
+
+#: ``(name, offset, PointField datatype)`` of the cloud's fields (see CLOUD_DTYPE).
+_FIELDS = (
+    ("x", 0, 7),  # FLOAT32
+    ("y", 4, 7),
+    ("z", 8, 7),
+    ("id", 12, 6),  # UINT32
+    ("sigma", 16, 7),
+    ("status", 20, 2),  # UINT8
+    ("rgba", 24, 6),
+)
+
+
+def _pad(pos: int, align: int) -> bytes:
+    return b"\0" * (-pos % align)
+
+
+@functools.cache
+def _fields_cdr() -> bytes:
+    """``fields`` (the sequence of ``PointField``) from a 4-aligned position: every
+    primitive in it is at most 4 bytes, so the bytes do not depend on that position."""
+    parts, pos = [_U32.pack(len(_FIELDS))], 4
+    for name, offset, datatype in _FIELDS:
+        raw = name.encode("ascii") + b"\0"
+        parts += [_pad(pos, 4), _U32.pack(len(raw)), raw]
+        pos += len(parts[-3]) + 4 + len(raw)
+        parts += [_pad(pos, 4), _U32.pack(offset), bytes((datatype,))]
+        pos += len(parts[-3]) + 5
+        parts += [_pad(pos, 4), _U32.pack(1)]  # count
+        pos += len(parts[-2]) + 4
+    return b"".join(parts)
+
+
+def cloud_points(
+    table: LandmarkTable,
+    keep: NDArray[np.bool_],
+    sigma_max: NDArray[np.float64],
+    converged: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.uint8], int]:
+    """The point data of :func:`ratkf_cli.output.messages.cloud` (same arguments, no
+    type store, stamp or frame).
+
+    Returns:
+        ``(data, dropped)``: the points as ``(28 P,)`` bytes (layout
+        :data:`~ratkf_cli.output.messages.CLOUD_DTYPE`) and the kept rows left out
+        because a value is not finite in float32.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow to inf is detected below
+        positions32 = table.positions_xyz.astype(np.float32)
+        sigma32 = np.where(keep, sigma_max, 0.0).astype(np.float32)
+    keep32 = keep & np.isfinite(positions32).all(axis=1) & np.isfinite(sigma32)
+    idx = np.flatnonzero(keep32)
+    points = np.zeros(idx.size, dtype=messages.CLOUD_DTYPE)
+    kept = positions32.take(idx, axis=0)
+    points["x"] = kept[:, 0]
+    points["y"] = kept[:, 1]
+    points["z"] = kept[:, 2]
+    points["id"] = np.asarray(table.ids, dtype=np.uint64).take(idx).astype(np.uint32)
+    points["sigma"] = sigma32.take(idx)
+    status = table.status.take(idx)
+    points["status"] = status
+    points["rgba"] = messages.cloud_rgba(
+        status, np.ones(idx.size, dtype=bool) if converged is None else converged.take(idx)
+    )
+    return points.view(np.uint8).reshape(-1), int(np.count_nonzero(keep)) - int(idx.size)
+
+
+def cloud_cdr(stamp_ns: int, world_frame: str, data: NDArray[np.uint8]) -> bytes:
+    """CDR bytes of the cloud of :func:`ratkf_cli.output.messages.cloud` whose points are
+    ``data`` (from :func:`cloud_points`, or several of them one after the other).
+
+    Raises:
+        StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
+    """
+    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    frame = world_frame.encode("utf-8") + b"\0"
+    step = messages.CLOUD_DTYPE.itemsize
+    width = data.size // step
+    pos = 12 + len(frame)  # after the header
+    head = _pad(pos, 4)
+    pos += len(head) + 8 + len(_fields_cdr()) + 1  # height, width, fields, is_bigendian
+    return b"".join(
+        (
+            _CDR_LE_HEADER,
+            _HEADER_TIME.pack(sec, nanosec, len(frame)),
+            frame,
+            head,
+            _HEIGHT_WIDTH.pack(1, width),
+            _fields_cdr(),
+            b"\0",  # is_bigendian
+            _pad(pos, 4),
+            _STEPS_COUNT.pack(step, step * width, data.size),
+            data.tobytes(),
+            b"\x01",  # is_dense
+        )
+    )
