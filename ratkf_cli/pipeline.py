@@ -476,13 +476,15 @@ class _Run:
             applied = batch.r > 0.0  # gated or too close to the camera: not applied
             changed = np.concatenate([batch.landmark_ids[applied], new_ids])
             if len(retired):  # batch solves a track as it retires: on /retired, not here
-                changed = changed[~np.isin(changed, retired.ids)]
+                gone = np.sort(retired.ids)  # (np.isin: the same rows, several times slower)
+                at = np.minimum(gone.searchsorted(changed), len(gone) - 1)
+                changed = changed[gone.take(at) != changed]
             counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
             totals = self.summary.methods[bank.method]
-            totals.updates += int(applied.sum())
-            totals.corrected += int(((batch.flags & FLAG_CORRECTED) != 0).sum())
-            totals.rejected += int((~applied).sum())
-            totals.r_sum += float(batch.r[applied].sum())
+            totals.updates += counts.updated  # the applied ones
+            totals.corrected += int(np.count_nonzero(batch.flags & FLAG_CORRECTED))
+            totals.rejected += len(batch.r) - counts.updated
+            totals.r_sum += float(np.add.reduce(batch.r[applied]))
             active = bank.table() if map_due or draw or display_due else None
             snapshot = publication.snapshot(active) if active is not None else None
             snapshots.append(snapshot if map_due else None)

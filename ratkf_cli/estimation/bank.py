@@ -375,7 +375,7 @@ class LandmarkFilterBank(LandmarkStorage):
         if rows.shape[0] == 0:
             return self.table(np.empty(0, dtype=np.uint64))
         self._status[rows[self._status.take(rows) == STATUS_TRACKED]] = STATUS_LOST
-        retired = self.table(ids_a[known])
+        retired = self._rows_table(rows)  # = self.table(ids_a[known]), without a lookup
         alive = np.ones(self._n, dtype=bool)
         alive[rows] = False
         self._compact(np.flatnonzero(alive))
@@ -400,14 +400,18 @@ class LandmarkFilterBank(LandmarkStorage):
         self._compact_rows(kept)
         self._n = k
         ids = self._ids[:k]
-        order = np.argsort(ids, kind="stable")
-        self._sorted_ids = ids[order]
-        self._sorted_rows = order.astype(np.intp)
+        every_row = np.arange(k)
+        if k < 2 or bool((ids[1:] > ids[:-1]).all()):  # rows in id order (the usual case)
+            self._sorted_ids, self._sorted_rows = ids.copy(), every_row
+        else:
+            order = np.argsort(ids, kind="stable")
+            self._sorted_ids = ids[order]
+            self._sorted_rows = order.astype(np.intp)
         # the direct table again, from the smallest id held (ids grow over a run)
         self._id_base = int(self._sorted_ids[0]) if k else 0
         self._row_of_id = np.full(_INITIAL_CAPACITY, -1, np.intp)
         if k:
-            self._index_dense(ids, np.arange(k))
+            self._index_dense(ids, every_row)
 
     def _compact_rows(self, kept: NDArray[np.intp]) -> None:
         """Compact a method's own per-landmark storage like :meth:`_compact` (nothing here)."""
@@ -433,6 +437,10 @@ class LandmarkFilterBank(LandmarkStorage):
             if not known.all():
                 missing = ids_a[~known][:5].tolist()
                 raise KeyError(f"unknown landmark ids {missing!r}")
+        return self._rows_table(rows)
+
+    def _rows_table(self, rows: NDArray[np.intp]) -> LandmarkTable:
+        """A copy of the landmarks' state at ``rows`` (``(M,)``, in this order)."""
         positions, covariances = self._positions_covariances(rows)
         return LandmarkTable(  # (ndarray.take: faster than fancy indexing)
             ids=self._ids.take(rows),

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.records import FLAG_NEGATIVE_DEPTH, UpdateBatch
+from ratkf_cli.estimation.shared import content_key, shared
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.verdict import (
     CHI2_2_Q99,
@@ -66,16 +67,24 @@ def explained_shift_variance(pose: CameraPose, focal_px: float, inverse_depth: f
     """
     if pose.covariance is None:
         return 0.0
+    key = content_key(pose.rotation_wc, pose.center_w, pose.pivot_w, pose.covariance)
+    cov_c = shared("camera-pose-covariance", key, lambda: _camera_pose_covariance(pose))
+    f, w = focal_px, inverse_depth
+    Ju = -f * np.array([w, 0.0, 0.0, 0.0, 1.0, 0.0])
+    Jv = f * np.array([0.0, -w, 0.0, 1.0, 0.0, 0.0])
+    return float(0.5 * (Ju @ cov_c @ Ju + Jv @ cov_c @ Jv))
+
+
+def _camera_pose_covariance(pose: CameraPose) -> NDArray[np.float64]:
+    """``(6, 6)`` covariance of the camera-frame pose perturbation ``(δt, δθ)``."""
+    assert pose.covariance is not None
     Rt = pose.rotation_wc.T
     a = pose.center_w - pose.pivot_w
     skew_a = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
     G = np.zeros((6, 6))
     G[:3, :3], G[:3, 3:], G[3:, 3:] = Rt, -Rt @ skew_a, Rt
-    cov_c = G @ pose.covariance @ G.T  # camera-frame (δt, δθ)
-    f, w = focal_px, inverse_depth
-    Ju = -f * np.array([w, 0.0, 0.0, 0.0, 1.0, 0.0])
-    Jv = f * np.array([0.0, -w, 0.0, 1.0, 0.0, 0.0])
-    return float(0.5 * (Ju @ cov_c @ Ju + Jv @ cov_c @ Jv))
+    cov_c: NDArray[np.float64] = G @ pose.covariance @ G.T
+    return cov_c
 
 
 class MethodStats:
@@ -116,23 +125,30 @@ class MethodStats:
             self._behind.values[ids[behind]] = True
         if n_applied == 0:
             return
-        nis = batch.nis[applied]
+        every = n_applied == n  # all applied (the usual case): no row selection
+
+        def rows(values: NDArray[np.float64]) -> NDArray[np.float64]:
+            return values if every else values[applied]
+
+        nis = rows(batch.nis)
         self.nis_counts += np.bincount(
             np.searchsorted(_NIS_EDGES, nis), minlength=self.nis_counts.size
         )
         self.nis_above_q99 += int(np.count_nonzero(nis > CHI2_2_Q99))
-        depth = np.abs(batch.depth_after[applied])
+        depth = np.abs(rows(batch.depth_after))
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(depth > 0, batch.sigma_depth[applied] / depth, np.inf)
-        self._last_ratio.values[ids[applied]] = ratio
+            ratio = np.where(depth > 0, rows(batch.sigma_depth) / depth, np.inf)
+        self._last_ratio.values[ids if every else ids[applied]] = ratio
         if n_applied >= COMMON_SHIFT_MIN_UPDATES:
-            d = batch.innovation[applied]
-            mean = d.mean(axis=0)
+            d = rows(batch.innovation)
+            mean = np.add.reduce(d, axis=0) / n_applied  # d.mean(axis=0), bit for bit
             e2 = float(np.einsum("ij,ij->", d, d)) / n_applied
             # E|mean|² = |common|² + E|ε|²/n: the excess is the common shift's power
             self.shift_excess_px2 += 0.5 * (float(mean @ mean) - e2 / n_applied)
-            before = np.abs(batch.depth_before[applied])
-            inv = float(np.mean(1.0 / before[before > 0])) if (before > 0).any() else 0.0
+            before = np.abs(rows(batch.depth_before))
+            inverse = 1.0 / before[before > 0]
+            # the mean of numpy (pairwise sum / count), without its overhead
+            inv = float(np.add.reduce(inverse) / inverse.size) if inverse.size else 0.0
             self.shift_explained_px2 += explained_shift_variance(pose, focal_px, inv)
             self.shift_images += 1
 
