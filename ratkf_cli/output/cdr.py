@@ -1,7 +1,7 @@
 """CDR encoders of the per-image output messages (a measured hot path).
 
 The output writer serialises every message it writes at each image here, except the
-``PointCloud2`` (one byte array already, serialised by rosbags): ``LandmarkArray``
+``PointCloud2`` (:mod:`.cloud_cdr`): ``LandmarkArray``
 (``/landmarks``, ``/map``), ``FrameDiagnostics`` (one ``UpdateDiagnostics`` per update),
 ``MarkerArray`` (``/ellipsoids``), ``ImageAnnotations`` (``/ratkf/tracks``), and the small
 fixed ones ``PoseStamped`` (``/ratkf/camera_pose``), ``TFMessage`` (``/tf``) and

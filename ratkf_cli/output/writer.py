@@ -683,9 +683,9 @@ class OutputWriter:
     def _build_frame(self, frame: FrameOutput) -> list[tuple[str, str, Any]]:
         """Build ``(topic, msgtype, message)`` for every message of ``frame``.
 
-        ``message`` is its CDR ``bytes`` from the encoders of :mod:`.cdr` (tested byte for
-        byte against rosbags' ``serialize_cdr`` of the :mod:`.messages` builders), or a
-        rosbags message object (the cloud, whose point data is one array already).
+        ``message`` is its CDR ``bytes`` from the encoders of :mod:`.cdr` and
+        :mod:`.cloud_cdr` (tested byte for byte against rosbags' ``serialize_cdr`` of the
+        :mod:`.messages` builders).
         """
         ts = self._typestore
         stamp = int(frame.stamp_ns)
