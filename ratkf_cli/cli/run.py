@@ -113,6 +113,21 @@ Examples:
     help="Tracker drift (px per image of track age): a sighting k images after the first "
     "has pixel variance pixel-sigma^2 + (drift k)^2. 0 for white noise only.",
 )
+@click.option(
+    "--residual-scaling/--no-residual-scaling",
+    default=True,
+    show_default=True,
+    help="Scale each landmark's covariance by its residual variance factor: how far its "
+    "sightings are from the estimate's projections against the white pixel and pose noise "
+    "(the tracker's correlated drift). Estimates are unchanged.",
+)
+@click.option(
+    "--drift-consider/--no-drift-consider",
+    default=True,
+    show_default=True,
+    help="Report covariances with the tracker drift as a velocity shared by a track's "
+    "sightings (prior N(0, tracker-drift^2), a consider parameter). Estimates are unchanged.",
+)
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(
     "--pose-topic",
@@ -296,6 +311,8 @@ JOB_OPTION_NAMES = (
     "init_depth_sigma",
     "pixel_sigma",
     "tracker_drift",
+    "residual_scaling",
+    "drift_consider",
     "camera_topic",
     "pose_topic",
     "pose_tf",
@@ -321,6 +338,8 @@ def build_run_config(
     init_depth_sigma: float | None,
     pixel_sigma: float,
     tracker_drift: float = 0.2,
+    residual_scaling: bool = True,
+    drift_consider: bool = True,
     camera_topic: str | None,
     pose_topic: str | None,
     pose_tf: str | None = None,
@@ -344,6 +363,8 @@ def build_run_config(
             init_depth_sigma_m=init_depth_sigma if init_depth_sigma is not None else init_depth / 2,
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
+            residual_scaling=residual_scaling,
+            drift_consider=drift_consider,
         ),
         tracker=tracker_for_budget(max_features, kind=tracker),
         camera_topic=camera_topic,

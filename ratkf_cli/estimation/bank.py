@@ -20,6 +20,7 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
+from ratkf_cli.estimation.tails import reported_covariances, tails_on, update_tails
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["METHODS", "LandmarkFilterBank"]
@@ -224,6 +225,7 @@ class LandmarkFilterBank(LandmarkStorage):
         self._first_uv[new] = raw if every else raw[keep]
         self._last_r[new] = 1.0
         self._nis[new] = 0.0
+        self._res_sq[new], self._lam[new], self._drift_B[new] = 0.0, 1.0, 0.0
         self._anchor_center_c[:, new] = t[:, None]
         a = R[:, 2]
         self._anchor_axis_c[:, new] = a[:, None]
@@ -306,9 +308,9 @@ class LandmarkFilterBank(LandmarkStorage):
             return _empty_batch()
 
         n_upd = None if self.params.gate_nis is None else self._updates.take(rows)
-        res = self._step_store(
-            rows, z if every else z.take(keep, axis=0), K, pose, sightings, n_upd
-        )
+        prior = self._positions_covariances(rows) if tails_on(self.params) else None
+        zk = z if every else z.take(keep, axis=0)
+        res = self._step_store(rows, zk, K, pose, sightings, n_upd)
         if res.applied.all():
             if n_upd is None:
                 self._updates[rows] += 1
@@ -321,6 +323,7 @@ class LandmarkFilterBank(LandmarkStorage):
             self._updates[applied_rows] += 1
             self._last_r[applied_rows] = res.r[res.applied]
             self._nis[applied_rows] = res.nis[res.applied]
+        sigma_depth = update_tails(self, rows, res, (zk, K, pose), prior, sightings)
         diverged = int(np.count_nonzero(res.diverged))
         if diverged:
             self._status[rows[res.diverged]] = STATUS_DIVERGED
@@ -333,7 +336,7 @@ class LandmarkFilterBank(LandmarkStorage):
             r=res.r,
             depth_before=res.depth_before,
             depth_after=res.depth_after,
-            sigma_depth=res.sigma_depth,
+            sigma_depth=sigma_depth,
             flags=res.flags,
         )
 
@@ -394,6 +397,7 @@ class LandmarkFilterBank(LandmarkStorage):
             "_first_uv",
             "_last_r",
             "_nis",
+            *("_res_sq", "_lam", "_drift_B"),
         ):
             arr = getattr(self, name)
             arr[:k] = arr.take(kept, axis=0)
@@ -434,6 +438,7 @@ class LandmarkFilterBank(LandmarkStorage):
                 missing = ids_a[~known][:5].tolist()
                 raise KeyError(f"unknown landmark ids {missing!r}")
         positions, covariances = self._positions_covariances(rows)
+        covariances = reported_covariances(self, rows, covariances)
         return LandmarkTable(  # (ndarray.take: faster than fancy indexing)
             ids=self._ids.take(rows),
             positions_xyz=positions,

@@ -112,6 +112,14 @@ class LandmarkStorage:
         )
         self._last_r: NDArray[np.float64] = grow(None if first else self._last_r, (), np.float64)
         self._nis: NDArray[np.float64] = grow(None if first else self._nis, (), np.float64)
+        # residual variance factor (noise.variance_factor): the sum of the white-noise
+        # residuals of the applied updates, and the factor λ ≥ 1 the covariance is read with
+        self._res_sq: NDArray[np.float64] = grow(None if first else self._res_sq, (), np.float64)
+        self._lam: NDArray[np.float64] = grow(None if first else self._lam, (), np.float64)
+        # drift sensitivity B = ∂X̂/∂v (noise.drift_sensitivity_step), m per (px / image)
+        self._drift_B: NDArray[np.float64] = grow(
+            None if first else self._drift_B, (3, 2), np.float64
+        )
 
     def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
         """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""

@@ -21,6 +21,30 @@ covariances"):
   :func:`~ratkf_cli.estimation.observation.pose_jacobian`) and, at the initialisation,
   through the Jacobian of the initial point with respect to the pose (below): the first
   pose's error moves the whole viewing ray.
+- **Drift as a consider parameter** (``--drift-consider``, on by default): the drift term
+  above is the per-update approximation of a drift *velocity* ``v`` (px per image, prior
+  ``N(0, δ² I)``) shared by all the sightings of a track; a per-update variance cannot
+  carry that correlation. The filters do not estimate ``v`` (the gain, hence the
+  estimate, is unchanged), but they carry how much their estimate moves with it, the
+  ``3×2`` sensitivity ``B = ∂X̂/∂v``, and report the Schmidt "consider" covariance
+  ``P + δ² B Bᵀ``. An update ``X⁺ = X + Ω (z − h)`` of a sighting of age ``k`` (which
+  sees ``h + k v``) gives ``B⁺ = (I − Ω H) B + k Ω`` (:func:`drift_sensitivity_step`);
+  ``batch``'s is ``C Σₛ Hₛᵀ Wₛ⁻¹ kₛ`` with ``C`` its inverse information
+  (:func:`drift_sensitivity_batch`).
+- **Residual variance factor** (``--residual-scaling``, on by default): the drift term
+  bounds a long track's information, but a drift is *correlated* along the track: the
+  sightings of a sliding corner agree with a slightly wrong point, and that point's
+  error does not average down with more sightings. What shows it is how far the
+  sightings are from the projections of the estimate, measured against the noise that
+  *is* white (pixel and pose noise, :func:`white_residual_sq`). Each landmark's
+  covariance is scaled by its a-posteriori variance factor
+  ``λ = max(1, Σ εᵀ W⁻¹ ε / (2 n − 3))`` (:func:`variance_factor`; ``ε`` the residual of a
+  sighting against the state after its update, ``W = σpx² I + J Σ Jᵀ``, ``n`` sightings).
+  For a filter this is the same as running it with the observation noise scaled by
+  ``λ``: the gain ``P Hᵀ (H P Hᵀ + Rz)⁻¹`` does not change when ``P`` and ``Rz`` scale
+  together, so the estimates are those of the model and only the covariance (and the
+  NIS read against it) reflect the track's own residuals. ``batch`` applies the same
+  factor to its inverse information, from the residuals of all sightings at the optimum.
 """
 
 from __future__ import annotations
@@ -32,9 +56,13 @@ from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.shared import content_key, shared
 
 __all__ = [
+    "drift_sensitivity_batch",
+    "drift_sensitivity_step",
     "initial_ray_noise",
     "initial_ray_state",
     "pixel_variance",
+    "variance_factor",
+    "white_residual_sq",
     "shared_ray_noise",
     "shared_ray_state",
     "skew_rows",
@@ -83,6 +111,153 @@ def pixel_variance(
     np.square(var, out=var)
     var += float(params.pixel_sigma_px) ** 2
     return var
+
+
+def white_residual_sq(
+    z_px: NDArray[np.float64],
+    points_w: NDArray[np.float64],
+    KR: NDArray[np.float64],
+    center_w: NDArray[np.float64],
+    pose_cov: NDArray[np.float64] | None,
+    pivot_w: NDArray[np.float64],
+    pixel_sigma_px: float,
+) -> NDArray[np.float64]:
+    """Squared residual of each sighting against the white part of the noise model.
+
+    ``εᵀ W⁻¹ ε`` with ``ε = z − h(X)`` and ``W = σpx² I + J Σ Jᵀ`` (pixel noise and the pose
+    covariance through :func:`~ratkf_cli.estimation.observation.pose_jacobian`; no tracker
+    drift term): the residuals a drift-free track shows, about 2 per sighting.
+
+    Args:
+        z_px: ``(M, 2)`` undistorted pixels.
+        points_w: ``(M, 3)`` estimated world points, m.
+        KR: ``(3, 3)`` or ``(M, 3, 3)`` ``K Rᵀ`` of the camera of each sighting, px.
+        center_w: ``(3,)`` or ``(M, 3)`` camera centres, m.
+        pose_cov: ``(6, 6)`` or ``(M, 6, 6)`` pose covariance, or ``None``.
+        pivot_w: ``(3,)`` or ``(M, 3)`` pivots of the rotation perturbation, m.
+        pixel_sigma_px: white pixel noise σ, px.
+
+    Returns:
+        ``(M,)`` dimensionless; 0 where the point is not in front of the camera or a value
+        is not finite (no evidence either way).
+    """
+    X = np.asarray(points_w, dtype=np.float64)
+    M = X.shape[0]
+    KRm = np.broadcast_to(np.asarray(KR, dtype=np.float64), (M, 3, 3))
+    ND = np.einsum("mij,mj->mi", KRm, X - center_w)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_d = 1.0 / ND[:, 2]
+        h = ND[:, :2] * inv_d[:, None]
+        e = np.asarray(z_px, dtype=np.float64) - h
+        var = float(pixel_sigma_px) ** 2
+        w00 = np.full(M, var)
+        w11 = np.full(M, var)
+        w01 = np.zeros(M)
+        if pose_cov is not None:
+            H = (KRm[:, :2, :] - h[:, :, None] * KRm[:, 2:3, :]) * inv_d[:, None, None]
+            J = np.empty((M, 2, 6))
+            J[:, :, :3] = -H  # as observation.pose_jacobian, with a pivot per row
+            J[:, :, 3:] = np.cross(H, (X - pivot_w)[:, None, :])
+            W = J @ pose_cov @ J.transpose(0, 2, 1)
+            w00 += W[:, 0, 0]
+            w11 += W[:, 1, 1]
+            w01 += W[:, 0, 1]
+        det = w00 * w11 - w01 * w01
+        q = (w11 * e[:, 0] ** 2 - 2.0 * w01 * e[:, 0] * e[:, 1] + w00 * e[:, 1] ** 2) / det
+    return np.where(np.isfinite(q) & (ND[:, 2] > 0) & (q >= 0), q, 0.0)
+
+
+def _inv_sym3(P: NDArray[np.float64]) -> NDArray[np.float64]:
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.asarray(np.linalg.inv(P), dtype=np.float64)
+
+
+def drift_sensitivity_step(
+    B: NDArray[np.float64],
+    P_prior: NDArray[np.float64],
+    P_post: NDArray[np.float64],
+    H: NDArray[np.float64],
+    age: NDArray[np.floating],
+) -> NDArray[np.float64]:
+    """One update of the drift sensitivity ``B = ∂X̂/∂v``: ``B⁺ = (I − Ω H) B + k Ω``.
+
+    The update's gain is recovered from the covariances it produced (every method's
+    ``P⁺ = (I − Ω H) P``, exact for ``ekf`` / ``rational``, to first order for the others):
+    ``I − Ω H = P⁺ P⁻¹`` and ``Ω = (Ω H) Hᵀ (H Hᵀ)⁻¹``.
+
+    Args:
+        B: ``(M, 3, 2)`` sensitivities before the update, m per (px / image).
+        P_prior, P_post: ``(M, 3, 3)`` Cartesian covariances before and after, m².
+        H: ``(M, 2, 3)`` projection Jacobian at the prior, px / m.
+        age: ``(M,)`` images since the first sighting.
+
+    Returns:
+        ``(M, 3, 2)`` ``B⁺``; ``B`` unchanged where a value is not finite.
+    """
+    F = P_post @ _inv_sym3(P_prior)
+    OH = np.eye(3)[None] - F
+    Ht = H.transpose(0, 2, 1)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        Omega = OH @ Ht @ np.linalg.inv(H @ Ht)
+        out = F @ B + np.asarray(age, dtype=np.float64)[:, None, None] * Omega
+    good = np.isfinite(out).all(axis=(1, 2))
+    return np.where(good[:, None, None], out, B)
+
+
+def drift_sensitivity_batch(
+    points_w: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    landmark: NDArray[np.intp],
+    KR: NDArray[np.float64],
+    center_w: NDArray[np.float64],
+    obs_inv: NDArray[np.float64],
+    age: NDArray[np.floating],
+) -> NDArray[np.float64]:
+    """Drift sensitivity of least-squares points, ``B = C Σₛ Hₛᵀ Wₛ⁻¹ kₛ``.
+
+    Args:
+        points_w: ``(M, 3)`` the points, m; ``covariances``: ``(M, 3, 3)`` their inverse
+            information ``C``, m².
+        landmark: ``(S,)`` landmark of each sighting; ``KR``: ``(S, 3, 3)`` ``K Rᵀ``;
+            ``center_w``: ``(S, 3)`` camera centres, m.
+        obs_inv: ``(S, 2, 2)`` the inverse observation noise ``Wₛ⁻¹`` of each sighting,
+            1/px².
+        age: ``(S,)`` images since the landmark's first sighting.
+
+    Returns:
+        ``(M, 3, 2)`` ``B``, m per (px / image).
+    """
+    X = points_w[landmark]
+    ND = np.einsum("sij,sj->si", KR, X - center_w)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_d = 1.0 / ND[:, 2]
+        h = ND[:, :2] * inv_d[:, None]
+        H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
+        g = H.transpose(0, 2, 1) @ obs_inv * np.asarray(age, dtype=np.float64)[:, None, None]
+    g = np.where(np.isfinite(g), g, 0.0).reshape(-1, 6)
+    m = points_w.shape[0]
+    G = np.stack([np.bincount(landmark, weights=g[:, j], minlength=m) for j in range(6)], 1)
+    return np.asarray(covariances @ G.reshape(m, 3, 2), dtype=np.float64)
+
+
+def variance_factor(
+    residual_sq_sum: NDArray[np.float64], sightings: NDArray[np.integer]
+) -> NDArray[np.float64]:
+    """A-posteriori variance factor ``λ = max(1, Σ εᵀW⁻¹ε / (2 n − 3))`` per landmark.
+
+    Args:
+        residual_sq_sum: ``(M,)`` sums of :func:`white_residual_sq` over a landmark's
+            sightings.
+        sightings: ``(M,)`` the sightings ``n`` (3 unknowns, 2 coordinates each; at least
+            1 degree of freedom).
+
+    Returns:
+        ``(M,)`` factors ``≥ 1`` that scale the landmark's covariance (never below the
+        model's: a fit better than the model says is no evidence with so few residuals).
+    """
+    dof = np.maximum(2.0 * np.asarray(sightings, dtype=np.float64) - 3.0, 1.0)
+    lam = np.asarray(residual_sq_sum, dtype=np.float64) / dof
+    return np.where(lam > 1.0, lam, 1.0)
 
 
 def skew_rows(a: NDArray[np.float64]) -> NDArray[np.float64]:

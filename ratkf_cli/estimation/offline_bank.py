@@ -29,13 +29,19 @@ dropped once solved).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank, _as_ids, _as_px, _first_occurrences
-from ratkf_cli.estimation.noise import pixel_variance
+from ratkf_cli.estimation.noise import (
+    drift_sensitivity_batch,
+    pixel_variance,
+    variance_factor,
+    white_residual_sq,
+)
 from ratkf_cli.estimation.observation import check_intrinsics, check_pose
 from ratkf_cli.estimation.offline import (
     REASON_BEHIND_CAMERA,
@@ -228,6 +234,8 @@ class OfflineBank(LandmarkFilterBank):
             self._P0[rows],
             float(self.params.min_depth_m),
         )
+        if self.params.residual_scaling or self.params.drift_consider:
+            sol = self._scaled_by_residuals(sol, sel, rows)
         conv = sol.converged
         self._x[rows] = sol.positions_xyz
         self._set_P(rows, sol.covariances)
@@ -237,6 +245,71 @@ class OfflineBank(LandmarkFilterBank):
         self._last_r[rows] = 1.0
         self._dirty[rows] = False
         return rows, sol
+
+    def _scaled_by_residuals(
+        self, sol: Solution, sel: NDArray[np.intp], rows: NDArray[np.intp]
+    ) -> Solution:
+        """``sol`` with each converged landmark's covariance scaled by its residual
+        variance factor (:func:`~ratkf_cli.estimation.noise.variance_factor`) over the
+        sightings ``sel`` it was solved from (``rows``: the landmarks, sorted)."""
+        lm = np.searchsorted(rows, self._obs_row[sel])
+        cam = self._obs_cam[sel]
+        cov = self._cam_cov[cam] if self._any_cov else None
+        q = white_residual_sq(
+            self._obs_z[sel],
+            sol.positions_xyz[lm],
+            self._cam_KR[cam],
+            self._cam_t[cam],
+            cov,
+            self._cam_pivot[cam],
+            float(self.params.pixel_sigma_px),
+        )
+        conv = sol.converged
+        C = sol.covariances
+        if self.params.drift_consider and float(self.params.tracker_drift_px) > 0.0:
+            age = self._obs_age[sel]
+            W = self._obs_noise(sel, sol.positions_xyz[lm], cov)
+            B = drift_sensitivity_batch(
+                sol.positions_xyz, C, lm, self._cam_KR[cam], self._cam_t[cam], W, age
+            )
+            consider = float(self.params.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
+            C = np.where(conv[:, None, None], C + consider, C)
+        if self.params.residual_scaling:
+            total = np.bincount(lm, weights=q, minlength=rows.shape[0])
+            lam = np.where(conv, variance_factor(total, sol.sightings), 1.0)
+            C = C * lam[:, None, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.trace(C, axis1=1, axis2=2) / np.trace(sol.covariances, axis1=1, axis2=2)
+        ratio = np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0)
+        return replace(sol, covariances=C, sigma_depth_last=sol.sigma_depth_last * np.sqrt(ratio))
+
+    def _obs_noise(
+        self, sel: NDArray[np.intp], X: NDArray[np.float64], cov: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        """``(S, 2, 2)`` inverse observation noise of the sightings ``sel`` at the points
+        ``X`` ``(S, 3)``: pixel variance by age and the pose covariance (the solver's)."""
+        cam = self._obs_cam[sel]
+        KR = self._cam_KR[cam]
+        var = self._pixel_var(self._obs_age[sel])
+        Wm = np.zeros((sel.shape[0], 2, 2))
+        Wm[:, 0, 0] = var
+        Wm[:, 1, 1] = var
+        if cov is not None:
+            ND = np.einsum("sij,sj->si", KR, X - self._cam_t[cam])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv_d = 1.0 / ND[:, 2]
+                h = ND[:, :2] * inv_d[:, None]
+                H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
+                J = np.empty((sel.shape[0], 2, 6))
+                J[:, :, :3] = -H
+                J[:, :, 3:] = np.cross(H, (X - self._cam_pivot[cam])[:, None, :])
+                Wm = Wm + J @ cov @ J.transpose(0, 2, 1)
+        det = Wm[:, 0, 0] * Wm[:, 1, 1] - Wm[:, 0, 1] ** 2
+        inv = np.empty_like(Wm)
+        inv[:, 0, 0] = Wm[:, 1, 1] / det
+        inv[:, 1, 1] = Wm[:, 0, 0] / det
+        inv[:, 0, 1] = inv[:, 1, 0] = -Wm[:, 0, 1] / det
+        return np.where(np.isfinite(inv), inv, 0.0)
 
     def _solve_dirty(self, rows: NDArray[np.intp]) -> None:
         """Solve the tracked ``rows`` that have new sightings (and at least two)."""

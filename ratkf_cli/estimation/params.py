@@ -48,6 +48,14 @@ class FilterParams:
             variance of a sighting ``k`` images after the first is
             ``pixel_sigma_px² + (tracker_drift_px · k)²``
             (:func:`~ratkf_cli.estimation.noise.pixel_variance`); 0 = white pixel noise only.
+        residual_scaling: scale each landmark's covariance by its residual variance factor
+            (:func:`~ratkf_cli.estimation.noise.variance_factor`): the tracker's correlated
+            drift, which the per-update variance cannot carry, measured on the track's own
+            residuals. The estimates do not change.
+        drift_consider: report the covariance with the tracker drift as a consider
+            parameter: a velocity ``N(0, tracker_drift_px²)`` shared by a track's
+            sightings (:func:`~ratkf_cli.estimation.noise.drift_sensitivity_step`). The
+            estimates do not change.
         init_inverse_depth_sigma: initial standard deviation of the inverse depth ``ρ``
             (``idp``, ``idp-rational``), 1/m; ``None`` = ``1 / init_depth_m`` (the ±2σ
             interval of ``ρ`` then spans depths from a third of the initial depth to
@@ -70,6 +78,8 @@ class FilterParams:
     min_depth_m: float = 1e-3
     guard_depth_fraction: float = 0.1
     tracker_drift_px: float = 0.0
+    residual_scaling: bool = False
+    drift_consider: bool = False
     init_inverse_depth_sigma: float | None = None
     ukf_alpha: float = 1.0
     ukf_beta: float = 2.0
@@ -115,6 +125,9 @@ class FilterParams:
             or d < 0.0
         ):
             raise ConfigError(f"tracker_drift_px must be a finite number >= 0, got {d!r}")
+        for name in ("residual_scaling", "drift_consider"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.init_inverse_depth_sigma is not None:
             _positive_finite("init_inverse_depth_sigma", self.init_inverse_depth_sigma)
         _positive_finite("ukf_alpha", self.ukf_alpha)

@@ -1,0 +1,108 @@
+"""The filters' honest tails: drift sensitivity and residual variance factor per landmark.
+
+A bank keeps, per landmark, the drift sensitivity ``B`` (``_drift_B``, ``(N, 3, 2)``), the
+sum of its white-noise residuals (``_res_sq``) and its variance factor ``λ`` (``_lam``);
+its own covariance ``P`` is the filter's, and what it reports is ``λ (P + δ² B Bᵀ)``
+(:mod:`~ratkf_cli.estimation.noise`: "Drift as a consider parameter", "Residual
+variance factor"). Neither changes a gain or an estimate.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ratkf_cli.estimation.kernel import StepDiagnostics
+from ratkf_cli.estimation.noise import (
+    drift_sensitivity_step,
+    variance_factor,
+    white_residual_sq,
+)
+from ratkf_cli.estimation.observation import (
+    check_intrinsics,
+    check_pose,
+    jacobian_from_projection,
+)
+from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.geometry.pose import CameraPose
+
+__all__ = ["reported_covariances", "tails_on", "update_tails"]
+
+F64 = NDArray[np.float64]
+
+
+def tails_on(params: FilterParams) -> bool:
+    """Whether ``params`` asks for either tail term (a bank then carries them)."""
+    return bool(params.residual_scaling or params.drift_consider)
+
+
+def update_tails(
+    bank: Any,
+    rows: NDArray[np.intp],
+    step: StepDiagnostics,
+    image: tuple[F64, F64, CameraPose],
+    prior: tuple[F64, F64] | None,
+    sightings: NDArray[np.uint32],
+) -> F64:
+    """Carry the updated landmarks' drift sensitivity and residual variance factor.
+
+    Args:
+        bank: the :class:`~ratkf_cli.estimation.bank.LandmarkFilterBank` (its
+            ``params``, ``_drift_B``, ``_res_sq``, ``_lam``, ``_updates`` arrays).
+        rows: ``(M,)`` the rows just updated; ``step``: the kernel's result for them
+            (``applied``, ``sigma_depth``).
+        image: ``z`` ``(M, 2)`` their pixels, ``K`` and the pose of the image.
+        prior: Cartesian ``(M, 3)`` points and ``(M, 3, 3)`` covariances before the update
+            (``None`` when :func:`tails_on` is false: nothing to carry).
+        sightings: ``(M,)`` sightings including this one.
+
+    Returns:
+        ``(M,)`` the depth σ to report: the kernel's, times the square root of the
+        reported covariance over the filter's own (the ratio of their traces).
+    """
+    if prior is None:
+        return step.sigma_depth
+    z, K, pose = image
+    applied = step.applied
+    done = rows[applied]
+    p = bank.params
+    if done.shape[0]:
+        R, t, cov, pivot = check_pose(pose)
+        KR = check_intrinsics(K) @ R.T
+        X, P = bank._positions_covariances(done)
+        if p.residual_scaling:
+            q = white_residual_sq(z[applied], X, KR, t, cov, pivot, float(p.pixel_sigma_px))
+            bank._res_sq[done] += q
+            bank._lam[done] = variance_factor(bank._res_sq[done], bank._updates[done] + 1)
+        if p.drift_consider and float(p.tracker_drift_px) > 0.0:
+            X0, P0 = prior[0][applied], prior[1][applied]
+            ND = (X0 - t) @ KR.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv_d = 1.0 / ND[:, 2]
+            H = jacobian_from_projection(ND[:, :2] * inv_d[:, None], inv_d, KR)
+            age = sightings[applied].astype(np.float64) - 1.0
+            bank._drift_B[done] = drift_sensitivity_step(bank._drift_B[done], P0, P, H, age)
+    P_model = prior[1]
+    P_out = reported_covariances(bank, rows, P_model)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.trace(P_out, axis1=1, axis2=2) / np.trace(P_model, axis1=1, axis2=2)
+    return np.asarray(
+        step.sigma_depth * np.sqrt(np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0))
+    )
+
+
+def reported_covariances(bank: Any, rows: NDArray[np.intp], P: F64) -> F64:
+    """The covariances a bank reports for ``rows`` from their own ``(M, 3, 3)`` ``P``:
+    ``λ (P + δ² B Bᵀ)``, m²."""
+    p = bank.params
+    out = P
+    if not tails_on(p):
+        return P
+    if p.drift_consider and float(p.tracker_drift_px) > 0.0:
+        B = bank._drift_B.take(rows, axis=0)
+        out = P + float(p.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
+    if p.residual_scaling:
+        out = out * bank._lam.take(rows)[:, None, None]
+    return np.asarray(out, dtype=np.float64)
