@@ -143,33 +143,58 @@ def white_residual_sq(
     """
     X = np.asarray(points_w, dtype=np.float64)
     M = X.shape[0]
-    KRm = np.broadcast_to(np.asarray(KR, dtype=np.float64), (M, 3, 3))
-    ND = np.einsum("mij,mj->mi", KRm, X - center_w)
+    KR_a = np.asarray(KR, dtype=np.float64)
+    d = X - center_w
+    ND = d @ KR_a.T if KR_a.ndim == 2 else np.einsum("mij,mj->mi", KR_a, d)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv_d = 1.0 / ND[:, 2]
-        h = ND[:, :2] * inv_d[:, None]
-        e = np.asarray(z_px, dtype=np.float64) - h
+        hu, hv = ND[:, 0] * inv_d, ND[:, 1] * inv_d
+        eu = z_px[:, 0] - hu
+        ev = z_px[:, 1] - hv
         var = float(pixel_sigma_px) ** 2
-        w00 = np.full(M, var)
-        w11 = np.full(M, var)
-        w01 = np.zeros(M)
+        w00: NDArray[np.float64] | float = var
+        w11: NDArray[np.float64] | float = var
+        w01: NDArray[np.float64] | float = 0.0
         if pose_cov is not None:
-            H = (KRm[:, :2, :] - h[:, :, None] * KRm[:, 2:3, :]) * inv_d[:, None, None]
+            K3 = KR_a[..., 2, :]
+            H = np.empty((M, 2, 3))
+            H[:, 0] = (KR_a[..., 0, :] - hu[:, None] * K3) * inv_d[:, None]
+            H[:, 1] = (KR_a[..., 1, :] - hv[:, None] * K3) * inv_d[:, None]
+            a = X - pivot_w
             J = np.empty((M, 2, 6))
             J[:, :, :3] = -H  # as observation.pose_jacobian, with a pivot per row
-            J[:, :, 3:] = np.cross(H, (X - pivot_w)[:, None, :])
-            W = J @ pose_cov @ J.transpose(0, 2, 1)
-            w00 += W[:, 0, 0]
-            w11 += W[:, 1, 1]
-            w01 += W[:, 0, 1]
+            J[:, :, 3] = H[:, :, 1] * a[:, None, 2] - H[:, :, 2] * a[:, None, 1]  # H × a
+            J[:, :, 4] = H[:, :, 2] * a[:, None, 0] - H[:, :, 0] * a[:, None, 2]
+            J[:, :, 5] = H[:, :, 0] * a[:, None, 1] - H[:, :, 1] * a[:, None, 0]
+            C = np.asarray(pose_cov, dtype=np.float64)
+            JS = (J.reshape(2 * M, 6) @ C).reshape(M, 2, 6) if C.ndim == 2 else J @ C
+            w00 = var + np.einsum("mk,mk->m", JS[:, 0], J[:, 0])
+            w11 = var + np.einsum("mk,mk->m", JS[:, 1], J[:, 1])
+            w01 = np.einsum("mk,mk->m", JS[:, 0], J[:, 1])
         det = w00 * w11 - w01 * w01
-        q = (w11 * e[:, 0] ** 2 - 2.0 * w01 * e[:, 0] * e[:, 1] + w00 * e[:, 1] ** 2) / det
+        q = (w11 * eu * eu - 2.0 * w01 * eu * ev + w00 * ev * ev) / det
     return np.where(np.isfinite(q) & (ND[:, 2] > 0) & (q >= 0), q, 0.0)
 
 
-def _inv_sym3(P: NDArray[np.float64]) -> NDArray[np.float64]:
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return np.asarray(np.linalg.inv(P), dtype=np.float64)
+def _rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(M, a, b)`` stack as contiguous ``(a, b, M)`` entry rows."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+
+
+def _mm(A: NDArray[np.float64], B: NDArray[np.float64], bt: bool = False) -> NDArray[np.float64]:
+    """Element-wise ``A B`` (``A Bᵀ`` with ``bt``) of entry rows ``(a, k, M)``, ``(k, b, M)``:
+    small matrices, so per-entry row arithmetic beats stacked matmul."""
+    if bt:
+        B = B.transpose(1, 0, 2)
+    a, k, b = A.shape[0], A.shape[1], B.shape[1]
+    out = np.empty((a, b, A.shape[2]))
+    for i in range(a):
+        for j in range(b):
+            acc = A[i, 0] * B[0, j]
+            for n in range(1, k):
+                acc += A[i, n] * B[n, j]
+            out[i, j] = acc
+    return out
 
 
 def drift_sensitivity_step(
@@ -179,11 +204,11 @@ def drift_sensitivity_step(
     H: NDArray[np.float64],
     age: NDArray[np.floating],
 ) -> NDArray[np.float64]:
-    """One update of the drift sensitivity ``B = ∂X̂/∂v``: ``B⁺ = (I − Ω H) B + k Ω``.
+    """One update of the drift sensitivity ``B = ∂X̂/∂v``: ``B⁺ = B + Ω (k I − H B)``.
 
-    The update's gain is recovered from the covariances it produced (every method's
-    ``P⁺ = (I − Ω H) P``, exact for ``ekf`` / ``rational``, to first order for the others):
-    ``I − Ω H = P⁺ P⁻¹`` and ``Ω = (Ω H) Hᵀ (H Hᵀ)⁻¹``.
+    (That is ``(I − Ω H) B + k Ω``.) The update's gain is recovered from the covariances it
+    produced: every method's ``P⁻ − P⁺ = Ω L`` with ``L = H P⁻`` (exact for ``ekf`` /
+    ``rational``, to first order for the others), so ``Ω = (P⁻ − P⁺) Lᵀ (L Lᵀ)⁻¹``.
 
     Args:
         B: ``(M, 3, 2)`` sensitivities before the update, m per (px / image).
@@ -194,14 +219,20 @@ def drift_sensitivity_step(
     Returns:
         ``(M, 3, 2)`` ``B⁺``; ``B`` unchanged where a value is not finite.
     """
-    F = P_post @ _inv_sym3(P_prior)
-    OH = np.eye(3)[None] - F
-    Ht = H.transpose(0, 2, 1)
+    Pr, Hr, Br = _rows(P_prior), _rows(H), _rows(B)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        Omega = OH @ Ht @ np.linalg.inv(H @ Ht)
-        out = F @ B + np.asarray(age, dtype=np.float64)[:, None, None] * Omega
-    good = np.isfinite(out).all(axis=(1, 2))
-    return np.where(good[:, None, None], out, B)
+        L = _mm(Hr, Pr)  # (2, 3, M)
+        DLt = _mm(Pr - _rows(P_post), L, bt=True)  # (3, 2, M)
+        A = _mm(L, L, bt=True)  # (2, 2, M)
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        Ai = np.stack([np.stack([A[1, 1], -A[0, 1]]), np.stack([-A[1, 0], A[0, 0]])]) / det
+        E = -_mm(Hr, Br)  # k I − H B
+        k = np.asarray(age, dtype=np.float64)
+        E[0, 0] += k
+        E[1, 1] += k
+        out = Br + _mm(_mm(DLt, Ai), E)
+    good = np.isfinite(out).all(axis=(0, 1))
+    return np.where(good[:, None, None], np.moveaxis(out, -1, 0), B)
 
 
 def drift_sensitivity_batch(

@@ -5,7 +5,9 @@ that keeps every sighting of a live track and, when the track ends (:meth:`mark_
 solves its maximum-likelihood position from all of them at once
 (:func:`~ratkf_cli.estimation.offline.solve_landmarks`: DLT start, Levenberg–Marquardt,
 covariance = inverse information with the filters' noise model: pixel noise, tracker
-drift by age ``σpx² + (δ k)²``, pose covariance). The landmarks still tracked are solved
+drift by age ``σpx² + (δ k)²``, pose covariance; with ``drift_consider`` /
+``residual_scaling`` the reported covariance also carries the drift as a consider
+parameter and the residual variance factor, as the filters'). The landmarks still tracked are solved
 whenever their
 state is asked for (:meth:`table`), so the final map after the last image holds the
 optimum of every track over all its sightings.
@@ -235,7 +237,7 @@ class OfflineBank(LandmarkFilterBank):
             float(self.params.min_depth_m),
         )
         if self.params.residual_scaling or self.params.drift_consider:
-            sol = self._scaled_by_residuals(sol, sel, rows)
+            sol = self._tail_covariances(sol, sel, rows)
         conv = sol.converged
         self._x[rows] = sol.positions_xyz
         self._set_P(rows, sol.covariances)
@@ -246,12 +248,13 @@ class OfflineBank(LandmarkFilterBank):
         self._dirty[rows] = False
         return rows, sol
 
-    def _scaled_by_residuals(
+    def _tail_covariances(
         self, sol: Solution, sel: NDArray[np.intp], rows: NDArray[np.intp]
     ) -> Solution:
-        """``sol`` with each converged landmark's covariance scaled by its residual
-        variance factor (:func:`~ratkf_cli.estimation.noise.variance_factor`) over the
-        sightings ``sel`` it was solved from (``rows``: the landmarks, sorted)."""
+        """``sol`` with each converged landmark's covariance ``λ (C + δ² B Bᵀ)``: the drift
+        as a consider parameter (:func:`~ratkf_cli.estimation.noise.drift_sensitivity_batch`)
+        and the residual variance factor (:func:`~ratkf_cli.estimation.noise.variance_factor`)
+        over the sightings ``sel`` it was solved from (``rows``: the landmarks, sorted)."""
         lm = np.searchsorted(rows, self._obs_row[sel])
         cam = self._obs_cam[sel]
         cov = self._cam_cov[cam] if self._any_cov else None

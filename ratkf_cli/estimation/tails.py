@@ -102,7 +102,14 @@ def reported_covariances(bank: Any, rows: NDArray[np.intp], P: F64) -> F64:
         return P
     if p.drift_consider and float(p.tracker_drift_px) > 0.0:
         B = bank._drift_B.take(rows, axis=0)
-        out = P + float(p.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
+        d2 = float(p.tracker_drift_px) ** 2
+        out = P.copy()
+        for i in range(3):  # + δ² B Bᵀ, entry by entry (small matrices)
+            for j in range(i, 3):
+                v = d2 * (B[:, i, 0] * B[:, j, 0] + B[:, i, 1] * B[:, j, 1])
+                out[:, i, j] += v
+                if j != i:
+                    out[:, j, i] += v
     if p.residual_scaling:
         out = out * bank._lam.take(rows)[:, None, None]
     return np.asarray(out, dtype=np.float64)
