@@ -1,0 +1,39 @@
+"""``ratkf run --drift-consider/--residual-scaling``: covariances only, end to end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from click.testing import CliRunner
+
+from ratkf_cli.cli import main
+from ratkf_cli.evaluation import read_run_output
+
+
+def test_tail_terms_widen_covariances_and_keep_estimates(tmp_path: Path) -> None:
+    log = tmp_path / "sim.mcap"
+    runner = CliRunner()
+    sim = runner.invoke(main, ["simulate", str(log), "--seconds", "1.0", "--seed", "3"])
+    assert sim.exit_code == 0, sim.output
+    maps = {}
+    for name, flags in (("on", []), ("off", ["--no-drift-consider", "--no-residual-scaling"])):
+        out = tmp_path / f"{name}.mcap"
+        args = ["run", str(log), "-o", str(out), "--method", "rational", "--method", "batch"]
+        args += ["--max-features", "120"]
+        res = runner.invoke(main, [*args, "--quiet", "--no-copy-input", *flags])
+        assert res.exit_code == 0, res.output
+        maps[name] = read_run_output(out).methods
+    for method in ("rational", "batch"):
+        on, off = maps["on"][method].final_map, maps["off"][method].final_map
+        np.testing.assert_array_equal(on.ids, off.ids)
+        np.testing.assert_array_equal(on.positions_xyz, off.positions_xyz)
+        grown = np.linalg.eigvalsh(on.covariances - off.covariances)
+        scale = np.linalg.eigvalsh(off.covariances)[:, -1:]
+        assert (grown >= -1e-9 * scale).all()  # never narrower
+        long = on.sightings >= 6
+        assert long.any()
+        widened = np.trace(on.covariances[long], axis1=1, axis2=2) > np.trace(
+            off.covariances[long], axis1=1, axis2=2
+        )
+        assert widened.mean() > 0.9, method
