@@ -231,7 +231,7 @@ def drift_sensitivity_step(
         E[0, 0] += k
         E[1, 1] += k
         out = Br + _mm(_mm(DLt, Ai), E)
-    good = np.isfinite(out).all(axis=(0, 1))
+    good: NDArray[np.bool_] = np.asarray(np.isfinite(out).all(axis=(0, 1)))
     return np.where(good[:, None, None], np.moveaxis(out, -1, 0), B)
 
 
@@ -272,7 +272,7 @@ def drift_sensitivity_batch(
 
 
 def variance_factor(
-    residual_sq_sum: NDArray[np.float64], sightings: NDArray[np.integer]
+    residual_sq_sum: NDArray[np.float64], sightings: NDArray[np.integer] | NDArray[np.floating]
 ) -> NDArray[np.float64]:
     """A-posteriori variance factor ``λ = max(1, Σ εᵀW⁻¹ε / (2 n − 3))`` per landmark.
 

@@ -278,7 +278,7 @@ class OfflineBank(LandmarkFilterBank):
             consider = float(self.params.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
             C = np.where(conv[:, None, None], C + consider, C)
         if self.params.residual_scaling:
-            total = np.bincount(lm, weights=q, minlength=rows.shape[0])
+            total = np.bincount(lm, weights=q, minlength=rows.shape[0]).astype(np.float64)
             lam = np.where(conv, variance_factor(total, sol.sightings), 1.0)
             C = C * lam[:, None, None]
         with np.errstate(divide="ignore", invalid="ignore"):
