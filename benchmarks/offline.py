@@ -9,7 +9,9 @@ Builds ``N`` landmarks seen ``S`` times each by a camera moving 2 m sideways (de
   once, without and with a pose covariance (2 mm, 0.1°, and pixels seen from poses off
   by that much; 2 reweighting passes);
 - ``bank``: the ``batch`` bank as ``ratkf run`` drives it (``initialize``, ``S − 1``
-  ``update`` calls, ``mark_lost`` of every track at the end, which solves them all).
+  ``update`` calls, ``mark_lost`` of every track at the end, which solves them all);
+- ``bank+tails``: the same with ``ratkf run``'s default noise model: tracker drift
+  0.2 px/image, the drift as a consider parameter and the residual variance factor.
 
 It prints the seconds, the solver's iterations, and a check that the answers are right
 (median error, ANEES = mean NEES: 3 for a consistent estimate; converged fraction). With the pose
@@ -84,10 +86,12 @@ def time_solve(sc: dict[str, np.ndarray], with_cov: bool) -> tuple[float, str]:
     return dt, check
 
 
-def time_bank(sc: dict[str, np.ndarray]) -> float:
-    """Seconds of the ``batch`` bank over the whole scene (sightings in, solve at the end)."""
+def time_bank(sc: dict[str, np.ndarray], tails: bool = False) -> float:
+    """Seconds of the ``batch`` bank over the whole scene (sightings in, solve at the end);
+    ``tails``: with ``ratkf run``'s drift, consider drift and residual factor."""
     n, views = sc["X"].shape[0], sc["t"].shape[0]
-    bank = make_filter("batch", FilterParams(gate_nis=None))
+    extra = {"tracker_drift_px": 0.2, "drift_consider": True, "residual_scaling": True}
+    bank = make_filter("batch", FilterParams(gate_nis=None, **(extra if tails else {})))
     ids = np.arange(n, dtype=np.uint64)
     z = sc["z"].reshape(n, views, 2)
     t0 = time.perf_counter()
@@ -108,7 +112,12 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     sc = scene(args.landmarks, args.sightings)
-    runs: dict[str, list[float]] = {"solve": [], "solve+pose-cov": [], "bank": []}
+    runs: dict[str, list[float]] = {
+        "solve": [],
+        "solve+pose-cov": [],
+        "bank": [],
+        "bank+tails": [],
+    }
     checks: dict[str, str] = {}
     for _ in range(args.repeats):  # in turn, so that a load on the machine hits all alike
         dt, checks["solve"] = time_solve(sc, with_cov=False)
@@ -116,6 +125,7 @@ def main() -> int:
         dt, checks["solve+pose-cov"] = time_solve(sc, with_cov=True)
         runs["solve+pose-cov"].append(dt)
         runs["bank"].append(time_bank(sc))
+        runs["bank+tails"].append(time_bank(sc, tails=True))
     print(
         f"# batch: {args.landmarks} landmarks x {args.sightings} sightings, "
         f"best / median of {args.repeats} rounds"
