@@ -103,7 +103,7 @@ def test_ratios_are_medians_of_the_same_rounds() -> None:
 
 def test_offline_script_prints_its_figures() -> None:
     out = _run("benchmarks/offline.py", "--landmarks", "300", "--sightings", "6", "--repeats", "1")
-    for name in ("solve ", "solve+pose-cov ", "bank "):
+    for name in ("solve ", "solve+pose-cov ", "bank ", "bank+tails "):
         assert f"\n{name}" in out
     assert "converged 1.0000" in out
 
