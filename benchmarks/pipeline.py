@@ -47,6 +47,9 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "output"))  # the rosbags reference builders
+
+import reference_messages as refmsgs  # noqa: E402
 
 from ratkf_cli.config import RunConfig  # noqa: E402
 from ratkf_cli.estimation import METHODS, FilterParams  # noqa: E402
@@ -55,7 +58,8 @@ from ratkf_cli.geometry.pose import CameraPose  # noqa: E402
 from ratkf_cli.logio import adapters  # noqa: E402
 from ratkf_cli.logio.reader import open_log  # noqa: E402
 from ratkf_cli.logio.topics import select_topics  # noqa: E402
-from ratkf_cli.output import cdr, messages, output_typestore  # noqa: E402
+from ratkf_cli.output import cdr, ellipsoids, output_typestore  # noqa: E402
+from ratkf_cli.output import cloud as output_cloud  # noqa: E402
 from ratkf_cli.output.writer import FrameOutput, MethodFrame, OutputWriter, TrackOverlay  # noqa: E402
 from ratkf_cli.pipeline import run  # noqa: E402
 from ratkf_cli.tracking.klt import FeatureTracker, TrackerParams  # noqa: E402
@@ -129,7 +133,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
     rng = np.random.default_rng(0)
     table = _random_table(rng, n)
     keep = np.ones(n, dtype=bool)
-    eig, quat, sigma = messages.ellipsoid_geometry(table.covariances)
+    eig, quat, sigma = ellipsoids.ellipsoid_geometry(table.covariances)
     batch = UpdateBatch(
         landmark_ids=table.ids[:300],
         innovation=rng.normal(size=(300, 2)),
@@ -155,7 +159,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
             f"LandmarkArray ({n})",
             lambda: cdr.landmark_array_cdr(ts, st, "odom", "rational", table, keep),
             ref(
-                lambda: messages.landmark_array(ts, st, "odom", "rational", table, keep)[0],
+                lambda: refmsgs.landmark_array(ts, st, "odom", "rational", table, keep)[0],
                 "ratkf_msgs/msg/LandmarkArray",
             ),
         ),
@@ -163,7 +167,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
             f"MarkerArray ({n} + 1)",
             lambda: cdr.ellipsoid_markers_cdr(ts, st, "odom", "rational", table, keep, eig, quat),
             ref(
-                lambda: messages.ellipsoid_markers(
+                lambda: refmsgs.ellipsoid_markers(
                     ts, st, "odom", "rational", table, keep, eig, quat
                 ),
                 "visualization_msgs/msg/MarkerArray",
@@ -173,7 +177,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
             "FrameDiagnostics (300 updates)",
             lambda: cdr.frame_diagnostics_cdr(ts, st, "cam", "rational", counts, batch),
             ref(
-                lambda: messages.frame_diagnostics(ts, st, "cam", "rational", counts, batch)[0],
+                lambda: refmsgs.frame_diagnostics(ts, st, "cam", "rational", counts, batch)[0],
                 "ratkf_msgs/msg/FrameDiagnostics",
             ),
         ),
@@ -181,7 +185,7 @@ def serialisation_table(n: int, tmp: Path) -> None:
             "ImageAnnotations (300 tracks)",
             lambda: cdr.track_annotations_cdr(ts, st, table.ids[:300], raw, tails, new),
             ref(
-                lambda: messages.track_annotations(ts, st, table.ids[:300], raw, tails, new)[0],
+                lambda: refmsgs.track_annotations(ts, st, table.ids[:300], raw, tails, new)[0],
                 "foxglove_msgs/msg/ImageAnnotations",
             ),
         ),
@@ -192,9 +196,9 @@ def serialisation_table(n: int, tmp: Path) -> None:
         print(f"{name:<34}{f:>9.2f}{r:>12.1f}{r / f:>7.0f}")
     print(
         f"{f'ellipsoid_geometry ({n})':<34}"
-        f"{_best_ms(lambda: messages.ellipsoid_geometry(table.covariances)):>9.2f}"
+        f"{_best_ms(lambda: ellipsoids.ellipsoid_geometry(table.covariances)):>9.2f}"
     )
-    cloud_msg = messages.cloud(ts, st, "odom", table, keep, sigma)[0]
+    cloud_msg = output_cloud.cloud(ts, st, "odom", table, keep, sigma)[0]
     cloud_ms = _best_ms(lambda: ts.serialize_cdr(cloud_msg, "sensor_msgs/msg/PointCloud2"))
     print(f"{f'PointCloud2 ({n}, rosbags)':<34}{cloud_ms:>9.2f}")
     pose = CameraPose(st, np.eye(3), np.zeros(3), None, np.zeros(3))

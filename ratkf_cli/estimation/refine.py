@@ -59,7 +59,7 @@ MAX_REPROJECTION_PX = 4.0
 #: Smallest triangulation angle (degrees) of a landmark kept (COLMAP's ``min_angle``).
 MIN_TRIANGULATION_DEG = 1.5
 #: Largest depth σ / depth (first sighting's ray) of a landmark kept: the output's
-#: ``CONVERGED_SIGMA_FRACTION`` (:mod:`ratkf_cli.output.messages`).
+#: ``CONVERGED_SIGMA_FRACTION`` (:mod:`ratkf_cli.output.ellipsoids`).
 MAX_RELATIVE_DEPTH_SIGMA = 0.02
 #: Rounds of drop-the-outliers-and-solve-again at most.
 REJECTION_PASSES = 4

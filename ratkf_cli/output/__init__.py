@@ -7,14 +7,10 @@ store (ROS 2 Humble plus ``formats/``) every consumer can use to decode them.
 
 from __future__ import annotations
 
-from ratkf_cli.output.messages import (
-    CLOUD_DTYPE,
-    DIVERGED_ERROR_FRACTION,
-    DIVERGED_WARN_FRACTION,
-    ELLIPSOID_SIGMAS,
-    marker_ids,
-    split_stamp_ns,
-)
+from ratkf_cli.output.cloud import CLOUD_DTYPE
+from ratkf_cli.output.conventions import split_stamp_ns
+from ratkf_cli.output.diagnostics import DIVERGED_ERROR_FRACTION, DIVERGED_WARN_FRACTION
+from ratkf_cli.output.ellipsoids import ELLIPSOID_SIGMAS, marker_ids
 from ratkf_cli.output.typestore import PROJECT_MSGTYPES, output_typestore, schema_text
 from ratkf_cli.output.writer import (
     CAMERA_POSE_TOPIC,

@@ -2,7 +2,7 @@
 
 Between two maps of one method only the landmarks updated or created in between change
 covariance (on the corridor sample, 30-80 % of a map ten images later; fewer as the map
-grows), yet :func:`~ratkf_cli.output.messages.ellipsoid_geometry` (an ``eigh`` and a
+grows), yet :func:`~ratkf_cli.output.ellipsoids.ellipsoid_geometry` (an ``eigh`` and a
 quaternion conversion per row) is the largest cost of a map. :class:`EllipsoidCache`
 keeps the previous map's kept rows (ids, covariance bits, geometry) and decomposes only
 the rows whose covariance is new.
@@ -13,7 +13,7 @@ as ``uint64``, so ``-0.0`` and ``+0.0`` differ). The geometry of a row depends o
 covariance alone: ``eigh`` runs LAPACK once per matrix, the clamp, determinant and square
 root are element-wise, and the quaternion conversion is per matrix (below 1e-13 from
 orthonormal, scipy's validated and unvalidated conversions give the same bits, see
-:func:`~ratkf_cli.output.messages.rotation_quat_xyzw`). So a reused row has the bits a
+:func:`~ratkf_cli.output.conventions.rotation_quat_xyzw`). So a reused row has the bits a
 fresh decomposition would give; ``tests/output/test_ellipsoid_cache.py`` checks it.
 """
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.output import messages
+from ratkf_cli.output import ellipsoids
 
 __all__ = ["EllipsoidCache"]
 
@@ -40,7 +40,7 @@ class EllipsoidCache:
 
         cache = EllipsoidCache()
         for table in maps:  # successive maps of one method
-            keep = messages.finite_landmark_mask(table)
+            keep = finite_landmark_mask(table)
             eigenvalues, quat_xyzw, sigma_max = cache.geometry(
                 table.ids, table.covariances, keep
             )
@@ -68,7 +68,7 @@ class EllipsoidCache:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The ellipsoid geometry of a map's kept rows; the map then replaces the cache.
 
-        Equal bit for bit to :func:`~ratkf_cli.output.messages.ellipsoid_geometry` of
+        Equal bit for bit to :func:`~ratkf_cli.output.ellipsoids.ellipsoid_geometry` of
         ``covariances[keep]``, scattered into arrays of all ``N`` rows.
 
         Args:
@@ -88,7 +88,7 @@ class EllipsoidCache:
         cov = np.asarray(covariances, dtype=np.float64).reshape(n, 9).take(idx, axis=0)
         bits = cov.view(np.uint64)
         if self._ids.shape[0] == 0:
-            eigenvalues, quat_xyzw, sigma_max = messages.ellipsoid_geometry(cov.reshape(-1, 3, 3))
+            eigenvalues, quat_xyzw, sigma_max = ellipsoids.ellipsoid_geometry(cov.reshape(-1, 3, 3))
         else:
             eigenvalues, quat_xyzw, sigma_max = self._reuse(kept_ids, cov, bits)
         self._store(kept_ids, bits, eigenvalues, quat_xyzw, sigma_max)
@@ -114,7 +114,7 @@ class EllipsoidCache:
         )
         rows = np.flatnonzero(~same)
         if rows.shape[0]:
-            e, q, s = messages.ellipsoid_geometry(cov.take(rows, axis=0).reshape(-1, 3, 3))
+            e, q, s = ellipsoids.ellipsoid_geometry(cov.take(rows, axis=0).reshape(-1, 3, 3))
             eigenvalues[rows], quat_xyzw[rows], sigma_max[rows] = e, q, s
         return eigenvalues, quat_xyzw, sigma_max
 

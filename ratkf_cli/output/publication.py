@@ -8,7 +8,7 @@ Each landmark's final estimate is written a bounded number of times, however lon
   landmarks still tracked at the end, so the run's cloud messages together hold the final
   map, each landmark once (Foxglove accumulates them with a decay time);
 - ``/ratkf/<m>/ellipsoids``: the still-tracked landmarks whose estimate has converged
-  (:func:`ratkf_cli.output.messages.converged_mask`), replacing the previous message's, at most
+  (:func:`ratkf_cli.output.ellipsoids.converged_mask`), replacing the previous message's, at most
   :data:`ELLIPSOID_RATE_HZ` times per second of log time (:func:`ellipsoids_due`) and at
   the last image;
 - ``/ratkf/<m>/map``: the final map after the last image, in parts of at most

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ratkf_cli.logio.records import StaticTransform
-from ratkf_cli.output import cdr, messages
+from ratkf_cli.output.cdr_layout import POSE_F64, U32, CdrStream
+from ratkf_cli.output.conventions import header_msg, split_stamp_ns
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -44,7 +45,7 @@ def tf_links_message(typestore: Typestore, stamp_ns: int, links: Sequence[Static
         qx, qy, qz, qw = (float(v) for v in lk.quat_xyzw)
         transforms.append(
             types["geometry_msgs/msg/TransformStamped"](
-                header=messages._header(typestore, stamp_ns, lk.parent),
+                header=header_msg(typestore, stamp_ns, lk.parent),
                 child_frame_id=lk.child,
                 transform=types["geometry_msgs/msg/Transform"](
                     translation=types["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
@@ -61,13 +62,13 @@ def tf_links_cdr(stamp_ns: int, links: Sequence[StaticTransform]) -> bytes:
     Raises:
         StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
     """
-    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    sec, nanosec = split_stamp_ns(stamp_ns)
     kept = finite_links(links)
-    out = cdr._Stream()
-    out.put(cdr._U32.pack(len(kept)), 4)
+    out = CdrStream()
+    out.put(U32.pack(len(kept)), 4)
     for lk in kept:
         out.header(sec, nanosec, lk.parent)
         out.string(lk.child)
         values = [float(v) for v in lk.translation] + [float(v) for v in lk.quat_xyzw]
-        out.put(cdr._POSE_F64.pack(*values), 8)
+        out.put(POSE_F64.pack(*values), 8)
     return out.getvalue()

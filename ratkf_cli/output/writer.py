@@ -37,8 +37,12 @@ from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.verdict import Health
 from ratkf_cli.logio.records import StaticTransform
-from ratkf_cli.output import cdr, messages, tf_message
+from ratkf_cli.output import cdr, tf_message
+from ratkf_cli.output.cloud import cloud
+from ratkf_cli.output.conventions import StampRangeError, split_stamp_ns, validate_method_name
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
+from ratkf_cli.output.ellipsoids import converged_mask
+from ratkf_cli.output.finite_rows import finite_landmark_mask
 from ratkf_cli.output.typestore import output_typestore, schema_text
 from ratkf_cli.output.writer_thread import WriterThread
 
@@ -92,9 +96,9 @@ def method_topic(method: str, leaf: str) -> str:
 
     Raises:
         ValueError: ``method`` cannot name a topic (see
-            :func:`ratkf_cli.output.messages.validate_method_name`).
+            :func:`ratkf_cli.output.conventions.validate_method_name`).
     """
-    return f"{OUTPUT_NAMESPACE}{messages.validate_method_name(method)}/{leaf}"
+    return f"{OUTPUT_NAMESPACE}{validate_method_name(method)}/{leaf}"
 
 
 def is_output_topic(topic: str) -> bool:
@@ -439,12 +443,12 @@ class OutputWriter:
             raise ValueError(
                 f"empty frame id: world {frame.world_frame!r}, camera {frame.camera_frame!r}"
             )
-        names = [messages.validate_method_name(m.method) for m in frame.methods]
+        names = [validate_method_name(m.method) for m in frame.methods]
         if len(set(names)) != len(names):
             raise ValueError(f"repeated method names in {names!r}")
         try:
             pending = self._build_frame(frame)
-        except messages.StampRangeError as err:
+        except StampRangeError as err:
             raise LogWriteError(f"{self._path}: image at {frame.stamp_ns} ns: {err}") from err
         serialize = self._typestore.serialize_cdr
         encoded = [
@@ -479,10 +483,10 @@ class OutputWriter:
         topic = method_topic(method, "map")
         stamp = int(stamp_ns)
         try:
-            messages.split_stamp_ns(stamp)
-        except messages.StampRangeError as err:
+            split_stamp_ns(stamp)
+        except StampRangeError as err:
             raise LogWriteError(f"{self._path}: map at {stamp} ns: {err}") from err
-        keep = messages.finite_landmark_mask(table)
+        keep = finite_landmark_mask(table)
         data, dropped = cdr.landmark_array_cdr(
             self._typestore, stamp, world_frame, method, table, keep
         )
@@ -522,8 +526,8 @@ class OutputWriter:
         topic = {"cloud": method_topic(method, "map_cloud")}
         stamp = int(stamp_ns)
         try:
-            messages.split_stamp_ns(stamp)
-        except messages.StampRangeError as err:
+            split_stamp_ns(stamp)
+        except StampRangeError as err:
             raise LogWriteError(f"{self._path}: map cloud at {stamp} ns: {err}") from err
         first: Any = None
         data: list[NDArray[np.uint8]] = []
@@ -691,12 +695,12 @@ class OutputWriter:
         """Build ``(topic, msgtype, message)`` for every message of ``frame``.
 
         ``message`` is its CDR ``bytes`` from the encoders of :mod:`.cdr` (tested byte for
-        byte against rosbags' ``serialize_cdr`` of the :mod:`.messages` builders), or a
+        byte against rosbags' ``serialize_cdr`` of the reference builders of the tests), or a
         rosbags message object (the cloud, whose point data is one array already).
         """
         ts = self._typestore
         stamp = int(frame.stamp_ns)
-        messages.split_stamp_ns(stamp)  # range check before anything is built
+        split_stamp_ns(stamp)  # range check before anything is built
         world = frame.world_frame
         pending: list[tuple[str, str, Any]] = []
 
@@ -749,7 +753,7 @@ class OutputWriter:
             pending.append((topic["diagnostics"], _FRAME_DIAGNOSTICS, msg))
 
             if result.retired is not None and len(result.retired):
-                keep = messages.finite_landmark_mask(result.retired)
+                keep = finite_landmark_mask(result.retired)
                 msg, dropped = cdr.landmark_array_cdr(
                     ts, stamp, world, method, result.retired, keep
                 )
@@ -766,7 +770,7 @@ class OutputWriter:
                     )
                 )
             if result.map is not None:
-                keep = messages.finite_landmark_mask(result.map)
+                keep = finite_landmark_mask(result.map)
                 msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.map, keep)
                 self._count(topic["map"], dropped)
                 pending.append((topic["map"], _LANDMARKS, msg))
@@ -802,17 +806,15 @@ class OutputWriter:
     ) -> tuple[str, str, Any]:
         """The cloud message of ``table``'s finite rows (faded where not converged as seen
         from the camera at ``camera_center_w``, ``(3,)`` world frame, m)."""
-        keep = messages.finite_landmark_mask(table)
+        keep = finite_landmark_mask(table)
         idx = np.flatnonzero(keep)
         sigma_max = np.zeros(len(table))
         if idx.size:  # the largest eigenvalue alone (no eigenvectors: a cheaper LAPACK call)
             cov = table.covariances.take(idx, axis=0)
             largest = np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2]
             sigma_max[idx] = np.sqrt(np.clip(largest, 0.0, None))
-        converged = keep & messages.converged_mask(table.positions_xyz, sigma_max, camera_center_w)
-        msg, dropped = messages.cloud(
-            self._typestore, stamp, world, table, keep, sigma_max, converged
-        )
+        converged = keep & converged_mask(table.positions_xyz, sigma_max, camera_center_w)
+        msg, dropped = cloud(self._typestore, stamp, world, table, keep, sigma_max, converged)
         self._count(topic["cloud"], int(keep.size - idx.size) + dropped)
         return topic["cloud"], _CLOUD, msg
 
@@ -830,13 +832,13 @@ class OutputWriter:
         Eigen-decompose the finite rows whose covariance changed since the previous
         message; the other rows stay zero and are never read.
         """
-        keep = messages.finite_landmark_mask(table)
+        keep = finite_landmark_mask(table)
         self._count(topic["ellipsoids"], int(keep.size - np.count_nonzero(keep)))
         cache = self._ellipsoids.get(topic["ellipsoids"])
         if cache is None:
             cache = self._ellipsoids[topic["ellipsoids"]] = EllipsoidCache()
         eigenvalues, quat_xyzw, sigma_max = cache.geometry(table.ids, table.covariances, keep)
-        keep &= messages.converged_mask(table.positions_xyz, sigma_max, pose.center_w)
+        keep &= converged_mask(table.positions_xyz, sigma_max, pose.center_w)
         markers = cdr.ellipsoid_markers_cdr(
             self._typestore, stamp, world, method, table, keep, eigenvalues, quat_xyzw
         )

@@ -148,7 +148,7 @@ def reference_ellipsoid_geometry(
     covariances: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The plain ellipsoid geometry: numpy eigh, LU determinant, scipy's validated
-    ``Rotation.from_matrix`` (what :func:`messages.ellipsoid_geometry` must equal bit for bit)."""
+    ``Rotation.from_matrix`` (what :func:`ellipsoids.ellipsoid_geometry` must equal bit for bit)."""
     cov = np.asarray(covariances, dtype=np.float64)
     if cov.shape[0] == 0:
         return np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0)

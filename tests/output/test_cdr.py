@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import reference_messages as refmsgs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from output_helpers import STAMP_NS, random_batch, random_pose, random_table, random_tracks
 
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
-from ratkf_cli.output import cdr, messages, output_typestore
+from ratkf_cli.output import cdr, conventions, ellipsoids, finite_rows, output_typestore
 
 TS = output_typestore()
 
 # frame ids and method names of every length mod 8 (the padding after a string differs)
 NAMES = st.text(alphabet="abcxyz_/-0", min_size=0, max_size=17)
 METHOD_NAMES = st.text(alphabet="abcxyz_-0", min_size=1, max_size=13)
-STAMPS = st.integers(min_value=0, max_value=messages.MAX_STAMP_NS - 1)
+STAMPS = st.integers(min_value=0, max_value=conventions.MAX_STAMP_NS - 1)
 # strings whose UTF-8 length differs from their length in characters
 TEXTS = st.text(alphabet="abcxyz_/-0 é%", min_size=0, max_size=17)
 
@@ -65,7 +66,7 @@ def test_landmark_array(
     table = random_table(rng, n, first_id=int(rng.integers(0, 2**40)))
     if non_finite:
         table = _with_non_finite(rng, table)
-    expected, dropped = messages.landmark_array(TS, stamp, frame, method, table)
+    expected, dropped = refmsgs.landmark_array(TS, stamp, frame, method, table)
     data, fast_dropped = cdr.landmark_array_cdr(TS, stamp, frame, method, table)
     assert data == _reference(expected, "ratkf_msgs/msg/LandmarkArray")
     assert fast_dropped == dropped
@@ -99,7 +100,7 @@ def test_frame_diagnostics(
         mean_nis=float("nan") if nan_means else 1.5,
         mean_r=float("inf") if nan_means else 0.75,
     )
-    expected, dropped = messages.frame_diagnostics(TS, stamp, frame, method, counts, batch)
+    expected, dropped = refmsgs.frame_diagnostics(TS, stamp, frame, method, counts, batch)
     data, fast_dropped = cdr.frame_diagnostics_cdr(TS, stamp, frame, method, counts, batch)
     assert data == _reference(expected, "ratkf_msgs/msg/FrameDiagnostics")
     assert fast_dropped == dropped
@@ -119,8 +120,8 @@ def test_ellipsoid_markers(n: int, seed: int, frame: str, method: str, stamp: in
     if n:
         table.status[rng.integers(n)] = 9  # an unknown status: magenta
     keep = rng.random(n) < 0.8
-    eigenvalues, quat_xyzw, _ = messages.ellipsoid_geometry(table.covariances)
-    expected = messages.ellipsoid_markers(
+    eigenvalues, quat_xyzw, _ = ellipsoids.ellipsoid_geometry(table.covariances)
+    expected = refmsgs.ellipsoid_markers(
         TS, stamp, frame, method, table, keep, eigenvalues, quat_xyzw
     )
     data = cdr.ellipsoid_markers_cdr(TS, stamp, frame, method, table, keep, eigenvalues, quat_xyzw)
@@ -144,7 +145,7 @@ def test_track_annotations(m: int, k: int, seed: int, stamp: int, repeat_end: bo
         tails[rng.integers(m), :, 0] = np.inf
         if repeat_end and k:  # a tail whose last entry is the current pixel
             tails[: m // 2, -1] = raw[: m // 2]
-    expected, dropped = messages.track_annotations(TS, stamp, tracks.ids, raw, tails, is_new)
+    expected, dropped = refmsgs.track_annotations(TS, stamp, tracks.ids, raw, tails, is_new)
     data, fast_dropped = cdr.track_annotations_cdr(TS, stamp, tracks.ids, raw, tails, is_new)
     assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
     assert fast_dropped == dropped
@@ -162,7 +163,7 @@ def test_track_annotations_compare_after_the_pixel_offset() -> None:
     tails[2, 2] = (-np.inf, 1.0)
     ids = np.arange(3, dtype=np.uint64)
     is_new = np.array([False, True, False])
-    expected, dropped = messages.track_annotations(TS, STAMP_NS, ids, raw, tails, is_new)
+    expected, dropped = refmsgs.track_annotations(TS, STAMP_NS, ids, raw, tails, is_new)
     data, fast_dropped = cdr.track_annotations_cdr(TS, STAMP_NS, ids, raw, tails, is_new)
     assert data == _reference(expected, "foxglove_msgs/msg/ImageAnnotations")
     assert fast_dropped == dropped == 0
@@ -189,8 +190,8 @@ def test_pose_messages(seed: int, world: str, camera: str, stamp: int, bad: str)
         pose.rotation_wc[rng.integers(3), rng.integers(3)] = np.nan
     elif bad == "skewed":  # not orthonormal: scipy's nearest rotation, same as the builder
         pose.rotation_wc[0, 1] += 1e-3
-    stamped = messages.camera_pose_stamped(TS, stamp, world, pose)
-    tf = messages.tf_message(TS, stamp, world, camera, pose)
+    stamped = refmsgs.camera_pose_stamped(TS, stamp, world, pose)
+    tf = refmsgs.tf_message(TS, stamp, world, camera, pose)
     fast = cdr.pose_messages_cdr(stamp, world, camera, pose)
     if bad.startswith(("center", "rotation")):
         assert stamped is None and tf is None and fast is None
@@ -202,9 +203,9 @@ def test_pose_messages(seed: int, world: str, camera: str, stamp: int, bad: str)
 
 def test_pose_messages_stamp_range(rng: np.random.Generator) -> None:
     pose = random_pose(rng, 0)
-    with pytest.raises(messages.StampRangeError):
-        cdr.pose_messages_cdr(messages.MAX_STAMP_NS, "odom", "cam", pose)
-    with pytest.raises(messages.StampRangeError):
+    with pytest.raises(conventions.StampRangeError):
+        cdr.pose_messages_cdr(conventions.MAX_STAMP_NS, "odom", "cam", pose)
+    with pytest.raises(conventions.StampRangeError):
         cdr.pose_messages_cdr(-1, "odom", "cam", pose)
 
 
@@ -240,7 +241,7 @@ def test_diagnostics_array(
             mean_r=float("-inf") if nan_means else float(rng.uniform(0.1, 1.0)),
         )
         entries.append((method, counts, total, int(rng.integers(0, 100))))
-    expected = messages.diagnostics_array(TS, stamp, image_topic, entries, skipped)
+    expected = refmsgs.diagnostics_array(TS, stamp, image_topic, entries, skipped)
     data = cdr.diagnostics_array_cdr(stamp, image_topic, entries, skipped)
     assert data == _reference(expected, "diagnostic_msgs/msg/DiagnosticArray")
 
@@ -278,7 +279,7 @@ def test_finite_masks_fast_path(
             if both_signs:
                 column[rng.integers(n), rng.integers(column.shape[1])] = -bad
     np.testing.assert_array_equal(
-        messages.finite_landmark_mask(table), _reference_landmark_mask(table)
+        finite_rows.finite_landmark_mask(table), _reference_landmark_mask(table)
     )
     batch = random_batch(rng, table.ids)
     if n:
@@ -294,20 +295,20 @@ def test_finite_masks_fast_path(
         & np.isfinite(batch.depth_after)
         & np.isfinite(batch.sigma_depth)
     )
-    np.testing.assert_array_equal(messages.finite_update_mask(batch), reference)
+    np.testing.assert_array_equal(finite_rows.finite_update_mask(batch), reference)
 
 
 def test_large_map_every_alignment_phase(rng: np.random.Generator) -> None:
     """Frame ids of lengths 0-8 put the first element at every offset mod 8."""
     table = random_table(rng, 1001)
-    eigenvalues, quat_xyzw, _ = messages.ellipsoid_geometry(table.covariances)
+    eigenvalues, quat_xyzw, _ = ellipsoids.ellipsoid_geometry(table.covariances)
     keep = np.ones(len(table), dtype=bool)
     for length in range(9):
         frame = "w" * length
-        msg, _ = messages.landmark_array(TS, STAMP_NS, frame, "rational", table)
+        msg, _ = refmsgs.landmark_array(TS, STAMP_NS, frame, "rational", table)
         data, _ = cdr.landmark_array_cdr(TS, STAMP_NS, frame, "rational", table)
         assert data == _reference(msg, "ratkf_msgs/msg/LandmarkArray")
-        markers = messages.ellipsoid_markers(
+        markers = refmsgs.ellipsoid_markers(
             TS, STAMP_NS, frame, "idp-rational", table, keep, eigenvalues, quat_xyzw
         )
         data = cdr.ellipsoid_markers_cdr(

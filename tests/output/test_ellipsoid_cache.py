@@ -17,7 +17,14 @@ from scipy.spatial.transform import Rotation
 from test_write_frame_bytes import ReferenceWriter, assert_written_as
 
 from ratkf_cli.estimation.records import LandmarkTable
-from ratkf_cli.output import FrameOutput, MethodFrame, OutputWriter, messages
+from ratkf_cli.output import (
+    FrameOutput,
+    MethodFrame,
+    OutputWriter,
+    conventions,
+    ellipsoids,
+    finite_rows,
+)
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache
 
 Geometry = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
@@ -30,7 +37,7 @@ def _fresh(table: LandmarkTable, keep: NDArray[np.bool_]) -> Geometry:
     quat = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
     sigma_max = np.zeros(n)
     idx = np.flatnonzero(keep)
-    eigenvalues[idx], quat[idx], sigma_max[idx] = messages.ellipsoid_geometry(
+    eigenvalues[idx], quat[idx], sigma_max[idx] = ellipsoids.ellipsoid_geometry(
         table.covariances[idx]
     )
     return eigenvalues, quat, sigma_max
@@ -54,7 +61,7 @@ def _assert_cache_matches(tables: list[LandmarkTable]) -> None:
     """Feed ``tables`` to one cache; each result must have the fresh bits."""
     cache = EllipsoidCache()
     for i, table in enumerate(tables):
-        keep = messages.finite_landmark_mask(table)
+        keep = finite_rows.finite_landmark_mask(table)
         cached = cache.geometry(table.ids, table.covariances, keep)
         for got, expected in zip(cached, _fresh(table, keep), strict=True):
             assert got.shape == expected.shape, i
@@ -103,8 +110,8 @@ def test_map_sequence_equals_fresh_geometry(rng: np.random.Generator) -> None:
     for row in changed:
         before = np.flatnonzero(first.ids == second.ids[row])
         assert before.size == 1
-        old = messages.ellipsoid_geometry(first.covariances[before])
-        new = messages.ellipsoid_geometry(second.covariances[[row]])
+        old = ellipsoids.ellipsoid_geometry(first.covariances[before])
+        new = ellipsoids.ellipsoid_geometry(second.covariances[[row]])
         assert old[0].tobytes() != new[0].tobytes()
 
 
@@ -119,13 +126,13 @@ def test_cache_reuses_the_unchanged_rows(
     table.covariances[3, 2, 2] += 1.0
     expected = _fresh(table, keep)
     decomposed: list[int] = []
-    geometry = messages.ellipsoid_geometry
+    geometry = ellipsoids.ellipsoid_geometry
 
     def counting(covariances: NDArray[np.float64]) -> Geometry:
         decomposed.append(len(covariances))
         return geometry(covariances)
 
-    monkeypatch.setattr(messages, "ellipsoid_geometry", counting)
+    monkeypatch.setattr(ellipsoids, "ellipsoid_geometry", counting)
     result = cache.geometry(table.ids, table.covariances, keep)
     assert decomposed == [1]
     for got, want in zip(result, expected, strict=True):
@@ -145,15 +152,15 @@ def test_geometry_of_a_row_does_not_depend_on_its_batch(rng: np.random.Generator
     matrices = Rotation.random(600, random_state=rng).as_matrix()
     noise = rng.choice(np.array([0.0, 1e-15, 5e-14, 3e-13, 1e-12, 1e-9, 1e-3]), size=600)
     matrices = matrices + rng.normal(size=matrices.shape) * noise[:, None, None]
-    full = messages.rotation_quat_xyzw(matrices)
+    full = conventions.rotation_quat_xyzw(matrices)
     for rows in (noise <= 5e-14, noise > 1e-12, rng.random(600) < 0.3, np.arange(600) == 5):
-        assert messages.rotation_quat_xyzw(matrices[rows]).tobytes() == full[rows].tobytes()
+        assert conventions.rotation_quat_xyzw(matrices[rows]).tobytes() == full[rows].tobytes()
 
     covariances = random_covariances(rng, 400)
     covariances[:50] = np.diag([1e-6, 1e-6, 25.0])  # repeated eigenvalues
-    whole = messages.ellipsoid_geometry(covariances)
+    whole = ellipsoids.ellipsoid_geometry(covariances)
     rows = rng.random(400) < 0.3
-    for part, expected in zip(messages.ellipsoid_geometry(covariances[rows]), whole, strict=True):
+    for part, expected in zip(ellipsoids.ellipsoid_geometry(covariances[rows]), whole, strict=True):
         assert part.tobytes() == expected[rows].tobytes()
 
 

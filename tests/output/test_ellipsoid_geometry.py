@@ -11,12 +11,12 @@ from numpy.typing import NDArray
 from output_helpers import reference_ellipsoid_geometry
 from scipy.spatial.transform import Rotation
 
-from ratkf_cli.output import messages
+from ratkf_cli.output import conventions, ellipsoids
 
 
 def _assert_same_geometry(covariances: NDArray[np.float64]) -> None:
     for fast, reference in zip(
-        messages.ellipsoid_geometry(covariances),
+        ellipsoids.ellipsoid_geometry(covariances),
         reference_ellipsoid_geometry(covariances),
         strict=True,
     ):
@@ -78,14 +78,14 @@ def test_rotation_quat_equals_scipy(rng: np.random.Generator, noise: float) -> N
     matrices = Rotation.random(500, random_state=rng).as_matrix()
     matrices = matrices + rng.normal(0.0, noise, size=matrices.shape)
     expected = Rotation.from_matrix(matrices).as_quat()
-    assert messages.rotation_quat_xyzw(matrices).tobytes() == expected.tobytes()
+    assert conventions.rotation_quat_xyzw(matrices).tobytes() == expected.tobytes()
     for matrix, quat in zip(matrices[:50], expected[:50], strict=True):  # one pose at a time
-        assert messages.rotation_quat_xyzw(matrix).tobytes() == quat.tobytes()
+        assert conventions.rotation_quat_xyzw(matrix).tobytes() == quat.tobytes()
 
 
 def test_rotation_quat_rejects_reflections_as_scipy(rng: np.random.Generator) -> None:
     reflection = Rotation.random(random_state=rng).as_matrix() @ np.diag([1.0, 1.0, -1.0])
     with pytest.raises(ValueError, match="determinant"):
-        messages.rotation_quat_xyzw(reflection)
+        conventions.rotation_quat_xyzw(reflection)
     with pytest.raises(ValueError, match="determinant"):
-        messages.rotation_quat_xyzw(np.stack([np.eye(3), reflection]))
+        conventions.rotation_quat_xyzw(np.stack([np.eye(3), reflection]))

@@ -29,7 +29,7 @@ from ratkf_cli.output import (
     MethodFrame,
     OutputWriter,
     TrackOverlay,
-    messages,
+    ellipsoids,
     output_typestore,
     schema_text,
 )
@@ -218,7 +218,7 @@ def test_cloud_bytes_decode_to_the_map(written: tuple[Path, list[FrameOutput]]) 
     sigma = np.sqrt(np.linalg.eigvalsh(table.covariances)[:, 2])
     np.testing.assert_allclose(points["sigma"], sigma, rtol=1e-6)
     # packed 0xAARRGGBB: the plots' status colour, opaque once converged, faded before
-    converged = messages.converged_mask(table.positions_xyz, sigma, frames[2].pose.center_w)
+    converged = ellipsoids.converged_mask(table.positions_xyz, sigma, frames[2].pose.center_w)
     assert 0 < converged.sum() < n
     plot_rgb = {STATUS_TRACKED: 0x1A9E1A, STATUS_LOST: 0x7F7F7F, STATUS_DIVERGED: 0xD62020}
     rgb = [plot_rgb[int(v)] for v in table.status]

@@ -15,7 +15,13 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from ratkf_cli.estimation import records
-from ratkf_cli.output import PROJECT_MSGTYPES, messages, output_typestore, schema_text
+from ratkf_cli.output import (
+    PROJECT_MSGTYPES,
+    conventions,
+    ellipsoids,
+    output_typestore,
+    schema_text,
+)
 from ratkf_cli.output.typestore import formats_dir
 
 FORMATS = Path(__file__).resolve().parents[2] / "formats"
@@ -116,9 +122,9 @@ def test_readme_documents_every_message_field_and_topic() -> None:
     assert "metadata" in readme and '`"ratkf"`' in readme
 
 
-@given(st.integers(min_value=0, max_value=messages.MAX_STAMP_NS - 1))
+@given(st.integers(min_value=0, max_value=conventions.MAX_STAMP_NS - 1))
 def test_split_stamp(stamp_ns: int) -> None:
-    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    sec, nanosec = conventions.split_stamp_ns(stamp_ns)
     assert 0 <= nanosec < 1_000_000_000
     assert sec * 1_000_000_000 + nanosec == stamp_ns
 
@@ -130,7 +136,7 @@ def test_ellipsoid_geometry_is_a_proper_rotation(seed: int, log_scale: float) ->
     axes = Rotation.random(8, random_state=rng).as_matrix()
     sigmas = 10.0**log_scale * rng.uniform(0.01, 1.0, size=(8, 3))
     cov = np.einsum("nij,nj,nkj->nik", axes, sigmas**2, axes)
-    eigenvalues, quat, sigma_max = messages.ellipsoid_geometry(cov)
+    eigenvalues, quat, sigma_max = ellipsoids.ellipsoid_geometry(cov)
     rotation = Rotation.from_quat(quat).as_matrix()
     recovered = np.einsum("nij,nj,nkj->nik", rotation, eigenvalues, rotation)
     np.testing.assert_allclose(recovered, cov, rtol=1e-8, atol=1e-12 * np.abs(cov).max())

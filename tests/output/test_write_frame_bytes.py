@@ -1,5 +1,5 @@
 """A whole ``write_frame`` writes the bytes of the rosbags path: every message built as a
-rosbags object by the :mod:`ratkf_cli.output.messages` builders and serialised with
+rosbags object by the builders of ``refmsgs.py`` and serialised with
 ``serialize_cdr`` (the vectorised and struct encoders of :mod:`ratkf_cli.output.cdr` are
 only a faster way to the same bytes)."""
 
@@ -9,12 +9,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import reference_messages as refmsgs
 from mcap.reader import make_reader
 from output_helpers import STAMP_NS, make_frame, reference_ellipsoid_geometry
 
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.logio.records import StaticTransform
-from ratkf_cli.output import FrameOutput, OutputWriter, messages, output_typestore
+from ratkf_cli.output import FrameOutput, OutputWriter, ellipsoids, finite_rows, output_typestore
+from ratkf_cli.output import cloud as output_cloud
 from ratkf_cli.output.tf_message import tf_links_message
 
 TS = output_typestore()
@@ -37,8 +39,8 @@ class ReferenceWriter:
 
         stamp, world = frame.stamp_ns, frame.world_frame
         out: list[tuple[str, bytes]] = []
-        pose = messages.camera_pose_stamped(TS, stamp, world, frame.pose)
-        tf = messages.tf_message(TS, stamp, world, frame.camera_frame, frame.pose)
+        pose = refmsgs.camera_pose_stamped(TS, stamp, world, frame.pose)
+        tf = refmsgs.tf_message(TS, stamp, world, frame.camera_frame, frame.pose)
         if pose is None or tf is None:
             self._count("/ratkf/camera_pose", 1)
             self._count("/tf", 1)
@@ -52,17 +54,17 @@ class ReferenceWriter:
             if links.transforms:
                 out.append(("/tf", cdr(links, "tf2_msgs/msg/TFMessage")))
         t = frame.tracks
-        msg, n = messages.track_annotations(TS, stamp, t.ids, t.raw_px, t.tails_px, t.is_new)
+        msg, n = refmsgs.track_annotations(TS, stamp, t.ids, t.raw_px, t.tails_px, t.is_new)
         self._count("/ratkf/tracks", n)
         out.append(("/ratkf/tracks", cdr(msg, "foxglove_msgs/msg/ImageAnnotations")))
         entries = []
         for result in frame.methods:
             m = result.method
             topics = {leaf: f"/ratkf/{m}/{leaf}" for leaf in ("landmarks", "diagnostics")}
-            msg, n = messages.landmark_array(TS, stamp, world, m, result.updated)
+            msg, n = refmsgs.landmark_array(TS, stamp, world, m, result.updated)
             self._count(topics["landmarks"], n)
             out.append((topics["landmarks"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
-            msg, n = messages.frame_diagnostics(
+            msg, n = refmsgs.frame_diagnostics(
                 TS, stamp, frame.camera_frame, m, result.counts, result.batch
             )
             self._count(topics["diagnostics"], n)
@@ -70,45 +72,45 @@ class ReferenceWriter:
             for leaf in ("retired", "cloud", "ellipsoids", "map"):
                 topics[leaf] = f"/ratkf/{m}/{leaf}"
             if result.retired is not None and len(result.retired):
-                keep = messages.finite_landmark_mask(result.retired)
-                msg, n = messages.landmark_array(TS, stamp, world, m, result.retired, keep)
+                keep = finite_rows.finite_landmark_mask(result.retired)
+                msg, n = refmsgs.landmark_array(TS, stamp, world, m, result.retired, keep)
                 self._count(topics["retired"], n)
                 out.append((topics["retired"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
             if result.cloud is not None and len(result.cloud):
                 table = result.cloud
-                keep = messages.finite_landmark_mask(table)
+                keep = finite_rows.finite_landmark_mask(table)
                 sigma_max = np.zeros(len(table))
                 idx = np.flatnonzero(keep)
                 cov = table.covariances[idx]
                 sigma_max[idx] = np.sqrt(
                     np.clip(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2], 0, None)
                 )
-                converged = keep & messages.converged_mask(
+                converged = keep & ellipsoids.converged_mask(
                     table.positions_xyz, sigma_max, frame.pose.center_w
                 )
-                cloud, cloud_dropped = messages.cloud(
+                cloud, cloud_dropped = output_cloud.cloud(
                     TS, stamp, world, table, keep, sigma_max, converged
                 )
                 self._count(topics["cloud"], int((~keep).sum()) + cloud_dropped)
                 out.append((topics["cloud"], cdr(cloud, "sensor_msgs/msg/PointCloud2")))
             if result.ellipsoids is not None:
                 table = result.ellipsoids
-                keep = messages.finite_landmark_mask(table)
+                keep = finite_rows.finite_landmark_mask(table)
                 self._count(topics["ellipsoids"], int((~keep).sum()))
                 eigenvalues, quat, sigma_max = _geometry(table, keep)
                 # converged: largest sigma at most 2 % of the distance from the camera
                 distance = np.linalg.norm(table.positions_xyz - frame.pose.center_w, axis=1)
                 with np.errstate(invalid="ignore"):
-                    keep &= sigma_max <= messages.CONVERGED_SIGMA_FRACTION * distance
-                markers = messages.ellipsoid_markers(
+                    keep &= sigma_max <= ellipsoids.CONVERGED_SIGMA_FRACTION * distance
+                markers = refmsgs.ellipsoid_markers(
                     TS, stamp, world, m, table, keep, eigenvalues, quat
                 )
                 out.append(
                     (topics["ellipsoids"], cdr(markers, "visualization_msgs/msg/MarkerArray"))
                 )
             if result.map is not None:
-                keep = messages.finite_landmark_mask(result.map)
-                msg, n = messages.landmark_array(TS, stamp, world, m, result.map, keep)
+                keep = finite_rows.finite_landmark_mask(result.map)
+                msg, n = refmsgs.landmark_array(TS, stamp, world, m, result.map, keep)
                 self._count(topics["map"], n)
                 out.append((topics["map"], cdr(msg, "ratkf_msgs/msg/LandmarkArray")))
             total = self.landmarks_total.get(m, 0) + int(result.counts.initialized)
@@ -121,7 +123,7 @@ class ReferenceWriter:
                 for leaf in ("landmarks", "diagnostics", "map", "retired", "cloud", "ellipsoids")
             )
             entries.append((m, result.counts, total, method_dropped))
-        msg = messages.diagnostics_array(TS, stamp, frame.image_topic, entries, frame.skipped)
+        msg = refmsgs.diagnostics_array(TS, stamp, frame.image_topic, entries, frame.skipped)
         out.append(("/diagnostics", cdr(msg, "diagnostic_msgs/msg/DiagnosticArray")))
         return out
 
