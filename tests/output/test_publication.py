@@ -17,12 +17,12 @@ import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from ratkf_cli.output.cloud import CLOUD_DTYPE
 
 from ratkf_cli.cli import main
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.evaluation.output_log import read_run_output
 from ratkf_cli.output import publication
+from ratkf_cli.output.cloud import CLOUD_DTYPE
 
 #: Landmarks per map message in these runs: small, so the final map has many parts.
 PART = 400
