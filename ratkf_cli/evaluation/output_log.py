@@ -12,7 +12,6 @@ and the first copied ``sensor_msgs/msg/CameraInfo`` if any; plus the MCAP metada
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,12 +29,11 @@ from ratkf_cli.estimation.records import FLAG_CORRECTED, LandmarkTable
 from ratkf_cli.evaluation.errors import EvalError
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.transforms import RigidTransform
+from ratkf_cli.topics import CAMERA_POSE_TOPIC, diagnostics_topic, map_topic, split_method_topic
 
 __all__ = ["CameraTrack", "MethodLog", "RunOutput", "UpdateLog", "read_run_output"]
 
 _NS = 1_000_000_000
-_MAP_RE = re.compile(r"^/ratkf/(?P<m>[^/]+)/map$")
-_CAMERA_POSE_TOPIC = "/ratkf/camera_pose"
 _CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 
 
@@ -279,7 +277,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
             channels = {
                 ch.topic: summary.schemas.get(ch.schema_id) for ch in summary.channels.values()
             }
-            found = [hit.group("m") for t in channels if (hit := _MAP_RE.match(t))]
+            found = [mt[0] for t in channels if (mt := split_method_topic(t)) and mt[1] == "map"]
             if not found:
                 raise EvalError(f"{p}: no /ratkf/<method>/map topic: not a ratkf run output")
             for m in methods:
@@ -291,9 +289,9 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
             info_topics = [
                 t for t, s in channels.items() if s is not None and s.name == _CAMERA_INFO
             ]
-            topics = [_CAMERA_POSE_TOPIC, *info_topics]
+            topics = [CAMERA_POSE_TOPIC, *info_topics]
             for m in wanted:
-                topics += [f"/ratkf/{m}/map", f"/ratkf/{m}/diagnostics"]
+                topics += [map_topic(m), diagnostics_topic(m)]
             config: dict[str, Any] = {}
             input_path: Path | None = None
             for rec in reader.iter_metadata():
@@ -314,7 +312,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
                 topics=topics, log_time_order=True
             ):
                 topic = channel.topic
-                if topic == _CAMERA_POSE_TOPIC:
+                if topic == CAMERA_POSE_TOPIC:
                     q, o = msg.pose.position, msg.pose.orientation
                     pose_ns.append(_ns(msg.header.stamp))
                     pose_rows.append((q.x, q.y, q.z, o.x, o.y, o.z, o.w))
@@ -344,7 +342,7 @@ def read_run_output(path: str | Path, methods: Sequence[str] = ()) -> RunOutput:
     out: dict[str, MethodLog] = {}
     for m in wanted:
         if not snaps[m]:
-            raise EvalError(f"{p}: topic /ratkf/{m}/map has no message")
+            raise EvalError(f"{p}: topic {map_topic(m)} has no message")
         maps = tuple((stamp, _by_id(parts)) for stamp, parts in snaps[m])
         last_ns, last = maps[-1]
         out[m] = MethodLog(m, last, last_ns, maps, _updates(upd[m], upd_ids[m], upd_ns[m]))

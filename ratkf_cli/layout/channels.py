@@ -13,15 +13,13 @@ from pathlib import Path
 from ratkf_cli.errors import MissingInputError
 from ratkf_cli.logio.reader import open_log
 from ratkf_cli.logio.records import TopicInfo
+from ratkf_cli.topics import CAMERA_POSE_TOPIC, DIAGNOSTICS_TOPIC, split_method_topic, status_method
 
 __all__ = ["OutputChannels", "read_output_channels"]
 
 _IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 _CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 _FRAME_DIAGNOSTICS = "ratkf_msgs/msg/FrameDiagnostics"
-_CAMERA_POSE_TOPIC = "/ratkf/camera_pose"
-_DIAGNOSTICS_TOPIC = "/diagnostics"
-_NAMESPACE = "/ratkf/"
 
 
 @dataclass(frozen=True)
@@ -54,10 +52,8 @@ class OutputChannels:
 def _method_topics(topics: list[TopicInfo]) -> dict[str, dict[str, tuple[str, str]]]:
     out: dict[str, dict[str, tuple[str, str]]] = {}
     for t in topics:
-        if not t.topic.startswith(_NAMESPACE):
-            continue
-        parts = t.topic[len(_NAMESPACE) :].split("/", 1)
-        if len(parts) == 2 and parts[0] and parts[1]:
+        parts = split_method_topic(t.topic)
+        if parts is not None:
             out.setdefault(parts[0], {})[parts[1]] = (t.topic, t.msgtype)
     # a method is a namespace holding FrameDiagnostics (tracks/camera_pose are not methods)
     return {
@@ -87,7 +83,7 @@ def read_output_channels(path: Path) -> OutputChannels:
             )
         first_diag = by_method[sorted(by_method)[0]]
         diag_topic = next(tp for tp, mt in first_diag.values() if mt == _FRAME_DIAGNOSTICS)
-        wanted = {diag_topic, _CAMERA_POSE_TOPIC, _DIAGNOSTICS_TOPIC}
+        wanted = {diag_topic, CAMERA_POSE_TOPIC, DIAGNOSTICS_TOPIC}
         first: dict[str, object] = {}
         for raw in log.messages(sorted(wanted & {t.topic for t in topics})):
             if raw.topic not in first:
@@ -95,9 +91,9 @@ def read_output_channels(path: Path) -> OutputChannels:
             if len(first) == len(wanted & {t.topic for t in topics}):
                 break
     camera_frame = str(getattr(getattr(first.get(diag_topic), "header", None), "frame_id", ""))
-    pose = first.get(_CAMERA_POSE_TOPIC)
+    pose = first.get(CAMERA_POSE_TOPIC)
     world_frame = str(pose.header.frame_id) if pose is not None else ""  # type: ignore[attr-defined]
-    order, image_topic = _from_diagnostics(first.get(_DIAGNOSTICS_TOPIC))
+    order, image_topic = _from_diagnostics(first.get(DIAGNOSTICS_TOPIC))
     methods = tuple(m for m in order if m in by_method) + tuple(
         sorted(m for m in by_method if m not in order)
     )
@@ -122,10 +118,10 @@ def _from_diagnostics(msg: object) -> tuple[list[str], str | None]:
     order: list[str] = []
     image_topic = None
     for status in getattr(msg, "status", []) or []:
-        name = str(status.name)
-        if not name.startswith("ratkf/") or name == "ratkf/input":
+        method = status_method(str(status.name))
+        if method is None:
             continue
-        order.append(name[len("ratkf/") :])
+        order.append(method)
         for kv in status.values:
             if kv.key == "image_topic" and image_topic is None:
                 image_topic = str(kv.value)

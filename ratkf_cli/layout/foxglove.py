@@ -24,6 +24,7 @@ from typing import Any
 
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.layout.channels import OutputChannels
+from ratkf_cli.topics import CAMERA_POSE_TOPIC, DIAGNOSTICS_TOPIC, TRACKS_TOPIC
 
 __all__ = [
     "CLOUD_DECAY_TIME_S",
@@ -97,8 +98,8 @@ def _three_d(ch: OutputChannels) -> dict[str, Any]:
             style = METHOD_3D_TOPICS.get(leaf, _DEFAULT_3D.get(msgtype))
             if style is not None:
                 topics[topic] = {"visible": i == 0, **style}
-    if "/ratkf/camera_pose" in ch.topics:
-        topics["/ratkf/camera_pose"] = {
+    if CAMERA_POSE_TOPIC in ch.topics:
+        topics[CAMERA_POSE_TOPIC] = {
             "visible": True,
             "type": "arrow",
             "arrowScale": [1.0, 0.15, 0.15],
@@ -144,7 +145,7 @@ def _three_d(ch: OutputChannels) -> dict[str, Any]:
 
 
 def _image(ch: OutputChannels) -> dict[str, Any]:
-    markers = ["/ratkf/tracks"] if "/ratkf/tracks" in ch.topics else []
+    markers = [TRACKS_TOPIC] if TRACKS_TOPIC in ch.topics else []
     return {
         "cameraTopic": ch.image_topic or "",
         "enabledMarkerTopics": markers,
@@ -203,12 +204,12 @@ def build_layout(ch: OutputChannels) -> dict[str, Any]:
         "minLevel": 0,
         "pinnedIds": [],
         "hardwareIdFilter": "",
-        "topicToRender": "/diagnostics",
+        "topicToRender": DIAGNOSTICS_TOPIC,
         "sortByLevel": True,
     }
     first_diag = ch.method_topics[ch.methods[0]].get("diagnostics") if ch.methods else None
     config["RawMessages!ratkf-raw"] = {
-        "topicPath": first_diag[0] if first_diag else "/diagnostics",
+        "topicPath": first_diag[0] if first_diag else DIAGNOSTICS_TOPIC,
         "diffEnabled": False,
         "diffMethod": "custom",
         "diffTopicPath": "",

@@ -9,17 +9,14 @@ from dataclasses import dataclass
 from ratkf_cli.errors import MissingInputError
 from ratkf_cli.logio.adapters import CAMERA_INFO_TYPES, IMAGE_TYPES, POSE_TYPES, TF_TYPES
 from ratkf_cli.logio.records import TopicInfo
+from ratkf_cli.topics import is_output_topic
 
 __all__ = [
-    "RATKF_NAMESPACE",
     "TopicSelection",
     "dynamic_tf_topics",
     "is_static_tf_topic",
     "select_topics",
 ]
-
-#: Namespace of the topics ratkf writes.
-RATKF_NAMESPACE = "/ratkf/"
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,7 +168,7 @@ def select_topics(
             candidates and the flag that chooses.
     """
     # topics that ratkf itself wrote (an output replayed as input) are never candidates
-    usable = [t for t in topics if t.count > 0 and not t.topic.startswith(RATKF_NAMESPACE)]
+    usable = [t for t in topics if t.count > 0 and not is_output_topic(t.topic)]
     images = [t for t in usable if t.msgtype in IMAGE_TYPES]
     infos = [t for t in usable if t.msgtype in CAMERA_INFO_TYPES]
     poses = [t for t in usable if t.msgtype in POSE_TYPES]

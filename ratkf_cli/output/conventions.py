@@ -15,7 +15,6 @@ See ``formats/README.md``:
 
 from __future__ import annotations
 
-import re
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -36,7 +35,6 @@ __all__ = [
     "rotation_quat_xyzw",
     "split_stamp_ns",
     "time_msg",
-    "validate_method_name",
 ]
 
 
@@ -48,29 +46,9 @@ MAX_STAMP_NS = 2**31 * 1_000_000_000
 #: Foxglove's (top-left corner of the top-left pixel ``(0, 0)``), px.
 PIXEL_CORNER_OFFSET = 0.5
 
-_METHOD_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_\-]*")
-
 
 class StampRangeError(ValueError):
     """A stamp that ``builtin_interfaces/Time`` cannot hold (negative or past 2038-01-19)."""
-
-
-def validate_method_name(method: str) -> str:
-    """Check that ``method`` can name the topics ``/ratkf/<method>/…``.
-
-    Args:
-        method: estimation method name, e.g. ``"idp-rational"``.
-
-    Returns:
-        ``method`` unchanged.
-
-    Raises:
-        ValueError: empty, or a character other than ASCII letters, digits, ``_`` and ``-``
-            (a programming error: method names come from a fixed set).
-    """
-    if not _METHOD_RE.fullmatch(method):
-        raise ValueError(f"method name {method!r} cannot name an output topic")
-    return method
 
 
 def split_stamp_ns(stamp_ns: int) -> tuple[int, int]:

@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 
 from ratkf_cli.estimation.records import FrameCounts
 from ratkf_cli.health.verdict import LEVELS, Health
+from ratkf_cli.topics import INPUT_STATUS_NAME, method_status_name
 
 __all__ = [
     "DIVERGED_ERROR_FRACTION",
@@ -137,13 +138,13 @@ def diagnostic_statuses(
             values.append(("health", verdict.verdict))
             values += [(f"health/{f.code}", f"{f.level}: {f.message}") for f in verdict.findings]
             values.append(("health_json", json.dumps(verdict.to_dict(), sort_keys=True)))
-        statuses.append((level, f"ratkf/{method}", message, "ratkf", values))
+        statuses.append((level, method_status_name(method), message, "ratkf", values))
     if skipped is not None:
         total_skipped = sum(skipped.values())
         statuses.append(
             (
                 1 if total_skipped else 0,
-                "ratkf/input",
+                INPUT_STATUS_NAME,
                 f"{total_skipped} input messages skipped",
                 "ratkf",
                 [(k, str(int(v))) for k, v in sorted(skipped.items())],

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from ratkf_cli.evaluation.errors import EvalError
 from ratkf_cli.evaluation.output_log import RunOutput, read_run_output
 from ratkf_cli.health import Health
+from ratkf_cli.topics import DIAGNOSTICS_TOPIC, INPUT_STATUS_NAME, diagnostics_topic, status_method
 
 __all__ = ["FrameSeries", "ReportData", "UpdateSeries", "read_report_data"]
 
@@ -124,14 +125,14 @@ def read_report_data(path: Path) -> ReportData:
     ids: dict[str, list[NDArray[np.uint64]]] = {m: [] for m in methods}
     health: dict[str, Health] = {}
     skipped: dict[str, int] = {}
-    topics = [f"/ratkf/{m}/diagnostics" for m in methods] + ["/diagnostics"]
+    topics = [diagnostics_topic(m) for m in methods] + [DIAGNOSTICS_TOPIC]
     try:
         with path.open("rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             for _s, channel, _m, msg in reader.iter_decoded_messages(
                 topics=topics, log_time_order=True
             ):
-                if channel.topic == "/diagnostics":
+                if channel.topic == DIAGNOSTICS_TOPIC:
                     _read_status(msg, health, skipped)
                     continue
                 m = channel.topic.split("/")[2]
@@ -169,13 +170,12 @@ def _read_status(msg: Any, health: dict[str, Health], skipped: dict[str, int]) -
     """Keep the latest verdict of each method and the latest skip counts."""
     for status in msg.status:
         values = {kv.key: kv.value for kv in status.values}
-        if status.name == "ratkf/input":
+        method = status_method(status.name)
+        if status.name == INPUT_STATUS_NAME:
             skipped.clear()
             skipped.update({k: int(v) for k, v in values.items() if v.isdigit()})
-        elif status.name.startswith("ratkf/") and "health_json" in values:
+        elif method is not None and "health_json" in values:
             try:
-                health[status.name[len("ratkf/") :]] = Health.from_dict(
-                    json.loads(values["health_json"])
-                )
+                health[method] = Health.from_dict(json.loads(values["health_json"]))
             except (ValueError, KeyError, TypeError):
                 continue  # a damaged verdict is shown as none

@@ -24,6 +24,7 @@ from ratkf_cli.simulate.truth import (
     dumps_truth,
 )
 from ratkf_cli.simulate.writer import FORMATS, check_target, open_log_writer, write_text_atomically
+from ratkf_cli.topics import TF_STATIC_TOPIC
 
 __all__ = [
     "DEPTH_ENCODINGS",
@@ -55,7 +56,7 @@ class Topics:
     raw_image: str = "/camera/image_raw"
     camera_info: str = "/camera/camera_info"
     odometry: str = "/odom"
-    tf_static: str = "/tf_static"
+    tf_static: str = TF_STATIC_TOPIC
     depth_image: str = "/camera/depth/image_raw"
 
 
