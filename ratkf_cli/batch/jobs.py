@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import glob
 import hashlib
@@ -15,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ratkf_cli import __version__, partials
+from ratkf_cli import __version__, atomic, partials
 from ratkf_cli.batch.executors import Executor
 from ratkf_cli.batch.freshness import is_complete_output, output_state
 from ratkf_cli.config import RunConfig
@@ -394,7 +393,7 @@ def run_batch(
     finally:
         stopped = [r for r in results if r.status == "pending"]
         for r in stopped:  # a worker stopped mid-run leaves its partial file
-            Path(f"{r.output}.partial").unlink(missing_ok=True)
+            atomic.partial_path(Path(r.output)).unlink(missing_ok=True)
         if stopped or failure:
             report.write(results, complete=False, now=True, quiet=True, error=failure)
     return report.write(results, complete=True, now=True)
@@ -486,16 +485,7 @@ class _SummaryFile:
 
 
 def _write_json_atomically(path: Path, data: dict[str, object]) -> None:
-    partial = path.with_name(path.name + ".partial")
-    partials.track(partial)
     try:
-        partial.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-        os.replace(partial, path)
-    except BaseException as err:  # also an interrupt: no partial file outlives it
-        with contextlib.suppress(OSError):
-            partial.unlink()
-        partials.untrack(partial)
-        if isinstance(err, OSError):
-            raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err
-        raise
-    partials.untrack(partial)
+        atomic.write_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    except OSError as err:  # an interrupt leaves no partial file either
+        raise LogWriteError(f"{path}: cannot write batch summary: {err.strerror}") from err

@@ -17,11 +17,11 @@ Only channels present in the output are referred to (:mod:`ratkf_cli.layout.chan
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 from typing import Any
 
+from ratkf_cli.atomic import write_atomic
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.layout.channels import OutputChannels
 from ratkf_cli.topics import CAMERA_POSE_TOPIC, DIAGNOSTICS_TOPIC, TRACKS_TOPIC
@@ -234,11 +234,7 @@ def write_layout(layout: dict[str, Any], path: Path) -> None:
     Raises:
         LogWriteError: the file cannot be written.
     """
-    partial = path.with_name(path.name + ".partial")
     try:
-        partial.write_text(json.dumps(layout, indent=2) + "\n", encoding="utf-8")
-        partial.replace(path)
+        write_atomic(path, json.dumps(layout, indent=2) + "\n")
     except OSError as err:
-        with contextlib.suppress(OSError):
-            partial.unlink(missing_ok=True)
         raise LogWriteError(f"{path}: cannot write the layout ({err.strerror or err})") from err

@@ -13,9 +13,7 @@ lost is in the summary.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -24,7 +22,8 @@ from mcap.exceptions import McapError
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from ratkf_cli import __version__, partials
+from ratkf_cli import __version__
+from ratkf_cli.atomic import AtomicFile
 from ratkf_cli.errors import ConfigError, LogWriteError
 from ratkf_cli.logio.reader import ON_CORRUPT, Loss, open_log
 from ratkf_cli.logio.records import ChannelInfo
@@ -164,7 +163,7 @@ def convert(config: ConvertConfig) -> ConvertSummary:
         raise LogWriteError(f"{out}: is a directory")
     if not out.parent.is_dir():
         raise LogWriteError(f"{out}: directory {str(out.parent)!r} does not exist")
-    partial = out.with_name(f"{out.name}.partial")
+    target = AtomicFile(out)
     with open_log(config.input_path, config.on_corrupt) as log:
         channels = log.channels()
         present = {c.topic for c in channels}
@@ -182,61 +181,55 @@ def convert(config: ConvertConfig) -> ConvertSummary:
         lo = None if config.start_s is None else start + round(config.start_s * _NS)
         hi = None if config.end_s is None else start + round(config.end_s * _NS)
         counts: dict[str, list[int]] = {c.topic: [0, 0] for c in channels}
-        partials.track(partial)  # removed by an interrupt from here on
         try:
-            stream: IO[bytes] = partial.open("wb")
+            stream: IO[bytes] = target.open()
         except OSError as err:
-            partials.untrack(partial)
-            raise LogWriteError(f"{out}: cannot create {partial.name}: {err.strerror}") from err
+            raise LogWriteError(
+                f"{out}: cannot create {target.partial.name}: {err.strerror}"
+            ) from err
         try:
-            with stream:
-                writer = McapWriter(
-                    stream, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD
+            writer = McapWriter(stream, chunk_size=_CHUNK_BYTES, compression=CompressionType.ZSTD)
+            writer.start(profile=summary.profile, library=f"ratkf {__version__} convert")
+            for record in log.metadata_records():
+                writer.add_metadata(record.name, dict(record.metadata))
+                summary.metadata += 1
+            for attachment in log.attachments():
+                writer.add_attachment(
+                    create_time=attachment.create_time_ns,
+                    log_time=attachment.log_time_ns,
+                    name=attachment.name,
+                    media_type=attachment.media_type,
+                    data=attachment.data,
                 )
-                writer.start(profile=summary.profile, library=f"ratkf {__version__} convert")
-                for record in log.metadata_records():
-                    writer.add_metadata(record.name, dict(record.metadata))
-                    summary.metadata += 1
-                for attachment in log.attachments():
-                    writer.add_attachment(
-                        create_time=attachment.create_time_ns,
-                        log_time=attachment.log_time_ns,
-                        name=attachment.name,
-                        media_type=attachment.media_type,
-                        data=attachment.data,
-                    )
-                    summary.attachments += 1
-                ids = _register(writer, channels)
-                sequences: dict[int, int] = {}
-                wanted = list(config.topics) or None
-                for raw in log.messages(wanted):
-                    if (lo is not None and raw.log_time_ns < lo) or (
-                        hi is not None and raw.log_time_ns > hi
-                    ):
-                        continue
-                    cid = ids[raw.channel_id]
-                    seq = sequences.get(cid, 0)
-                    sequences[cid] = seq + 1
-                    writer.add_message(
-                        channel_id=cid,
-                        log_time=raw.log_time_ns,
-                        data=raw.data,
-                        publish_time=raw.publish_time_ns
-                        if raw.publish_time_ns is not None
-                        else raw.log_time_ns,
-                        sequence=raw.sequence if raw.publish_time_ns is not None else seq,
-                    )
-                    tally = counts[raw.topic]
-                    tally[0] += 1
-                    tally[1] += len(raw.data)
-                    summary.messages += 1
-                writer.finish()  # type: ignore[no-untyped-call]
-            os.replace(partial, out)
-            partials.untrack(partial)
+                summary.attachments += 1
+            ids = _register(writer, channels)
+            sequences: dict[int, int] = {}
+            wanted = list(config.topics) or None
+            for raw in log.messages(wanted):
+                if (lo is not None and raw.log_time_ns < lo) or (
+                    hi is not None and raw.log_time_ns > hi
+                ):
+                    continue
+                cid = ids[raw.channel_id]
+                seq = sequences.get(cid, 0)
+                sequences[cid] = seq + 1
+                writer.add_message(
+                    channel_id=cid,
+                    log_time=raw.log_time_ns,
+                    data=raw.data,
+                    publish_time=raw.publish_time_ns
+                    if raw.publish_time_ns is not None
+                    else raw.log_time_ns,
+                    sequence=raw.sequence if raw.publish_time_ns is not None else seq,
+                )
+                tally = counts[raw.topic]
+                tally[0] += 1
+                tally[1] += len(raw.data)
+                summary.messages += 1
+            writer.finish()  # type: ignore[no-untyped-call]
+            target.commit()
         except BaseException as err:
-            with contextlib.suppress(OSError):
-                partial.unlink()
-            partials.untrack(partial)
+            target.discard()
             if isinstance(err, (OSError, McapError)):
                 raise LogWriteError(f"{out}: writing failed: {err}") from err
             raise

@@ -29,7 +29,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
-from ratkf_cli import __version__, partials
+from ratkf_cli import __version__
+from ratkf_cli.atomic import AtomicFile
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.conventions import StampRangeError
@@ -99,7 +100,7 @@ class OutputWriter:
             TypeError: a metadata key or value is not a ``str``.
         """
         self._path = Path(path)
-        self._partial = Path(f"{self._path}.partial")
+        self._target = AtomicFile(self._path)
         self._force = force
         self._file: IO[bytes] | None = None
         self._mcap: Writer | None = None
@@ -126,13 +127,11 @@ class OutputWriter:
             raise LogWriteError(f"{self._path}: output directory {str(parent)!r} does not exist")
         if not parent.is_dir():
             raise LogWriteError(f"{self._path}: {str(parent)!r} is not a directory")
-        partials.track(self._partial)  # removed by an interrupt from here on
         try:
-            self._file = open(self._partial, "wb")  # noqa: SIM115 (closed in close/abort)
+            self._file = self._target.open()
         except OSError as err:
-            partials.untrack(self._partial)
             raise LogWriteError(
-                f"{self._path}: cannot create {self._partial.name!r}: {_reason(err)}"
+                f"{self._path}: cannot create {self._target.partial.name!r}: {_reason(err)}"
             ) from err
         try:
             self._mcap = Writer(
@@ -177,7 +176,7 @@ class OutputWriter:
     @property
     def partial_path(self) -> Path:
         """The file written until :meth:`close` renames it to :attr:`path`."""
-        return self._partial
+        return self._target.partial
 
     @property
     def nonfinite_dropped(self) -> Mapping[str, int]:
@@ -373,26 +372,20 @@ class OutputWriter:
         """
         if self._closed:
             return
-        writer, file = self._open_parts()
+        writer, _file = self._open_parts()
         try:
             with self._writing("finishing"):
                 self._worker().call(writer.finish)
                 self._stop_thread()
-                file.flush()
-                os.fsync(file.fileno())
-                file.close()
-                if not self._force and os.path.lexists(self._path):
+                self._file = None
+                if not self._target.commit(overwrite=self._force):
                     self._discard()
                     raise LogWriteError(f"{self._path}: output exists (use --force to overwrite)")
-                os.replace(self._partial, self._path)
         except BaseException:  # a signal while finishing: __exit__ does not abort then
             self._discard()
             raise
-        partials.untrack(self._partial)
         self._closed = True
-        self._file = None
         self._mcap = None
-        _fsync_directory(self._path.parent)
 
     def abort(self) -> None:
         """Stop writing and remove the partial file; :attr:`path` is left untouched.
@@ -407,7 +400,7 @@ class OutputWriter:
         err = self._discard()
         if err is not None:
             raise LogWriteError(
-                f"{self._path}: cannot remove {self._partial.name!r}: {_reason(err)}"
+                f"{self._path}: cannot remove {self._target.partial.name!r}: {_reason(err)}"
             ) from err
 
     # -- internals -------------------------------------------------------------------
@@ -449,20 +442,8 @@ class OutputWriter:
         self._closed = True
         self._stop_thread()  # before the file is closed under its feet
         self._mcap = None
-        file, self._file = self._file, None
-        if file is not None:
-            # Closing flushes the buffer, which fails again on a full disk: the file is
-            # being thrown away, so that error carries no information.
-            with contextlib.suppress(OSError):
-                file.close()
-        try:
-            self._partial.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError as err:
-            return err
-        partials.untrack(self._partial)
-        return None
+        self._file = None
+        return self._target.discard()
 
     def _write_all(self, messages: list[Message], stamp: int, what: str) -> None:
         """Write ``messages`` at log and publish time ``stamp`` (ns), in order."""
@@ -514,17 +495,3 @@ class OutputWriter:
 def _reason(err: OSError) -> str:
     """The human part of an ``OSError`` (``"No space left on device"``)."""
     return err.strerror or str(err)
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Make the rename durable (best effort: some file systems refuse fsync on a directory)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # EINVAL on file systems without directory fsync; the data itself is synced
-    finally:
-        os.close(fd)

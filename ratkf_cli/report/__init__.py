@@ -7,10 +7,10 @@ adds ``ratkf eval``'s table and figures.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ratkf_cli.atomic import write_atomic
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.report.data import ReportData, read_report_data
 
@@ -104,11 +104,8 @@ def write_report(config: ReportConfig) -> ReportSummary:
             plt.close(fig)
     page = render_html(data, [(p, _CAPTIONS[p.name]) for p in written], eval_table, eval_figures)
     index = config.out_dir / "index.html"
-    partial = index.with_name(index.name + ".partial")
     try:
-        partial.write_text(page, encoding="utf-8")
-        os.replace(partial, index)
+        write_atomic(index, page)
     except OSError as err:
-        partial.unlink(missing_ok=True)
         raise LogWriteError(f"{index}: cannot write the report: {err}") from err
     return ReportSummary(index, tuple(written) + tuple(p for p, _ in eval_figures), data)

@@ -47,7 +47,7 @@ from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.rosbag2.metadata import dump_qos_v9
 from ruamel.yaml import YAML
 
-from ratkf_cli import __version__, partials
+from ratkf_cli import __version__, atomic, partials
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.simulate.messages import TYPESTORE
 from ratkf_cli.simulate.protobuf_sink import ProtobufMcapSink
@@ -317,7 +317,7 @@ def open_log_writer(
         staging = path.with_name(f".{path.name}.partial")
         tmp = staging / path.name
     else:
-        staging = path.with_name(f"{path.name}.partial")
+        staging = atomic.partial_path(path)
         tmp = staging
     partials.track(staging)  # removed by an interrupt from here on
     try:
@@ -335,7 +335,9 @@ def open_log_writer(
     try:
         yield sink
         sink.close()
+        atomic.sync_path(tmp)
         _replace(tmp, path)
+        atomic.fsync_directory(path.parent)
         if spec.is_directory:
             staging.rmdir()
         partials.untrack(staging)
@@ -357,16 +359,7 @@ def write_text_atomically(path: Path, text: str, *, overwrite: bool) -> None:
     """
     if path.exists() and not overwrite:
         raise LogWriteError(f"{path}: already exists (use --force to overwrite)")
-    tmp = path.with_name(f"{path.name}.partial")
-    partials.track(tmp)
     try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except BaseException as err:  # also an interrupt: no tmp file outlives it
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        partials.untrack(tmp)
-        if isinstance(err, OSError):
-            raise LogWriteError(f"{path}: cannot write: {err}") from err
-        raise
-    partials.untrack(tmp)
+        atomic.write_atomic(path, text)
+    except OSError as err:
+        raise LogWriteError(f"{path}: cannot write: {err}") from err
