@@ -30,3 +30,11 @@ def test_every_entry_point_imports() -> None:
         module = importlib.import_module(package)
         for entry in re.findall(r"`([A-Za-z_]+)(?:[(.][^`]*)?`", entries):
             assert hasattr(module, entry), f"{package}.{entry} named in docs/architecture.md"
+
+
+def test_every_output_module_is_on_the_page() -> None:
+    modules = {f"output/{p.name}" for p in (ROOT / "ratkf_cli" / "output").glob("*.py")} - {
+        "output/__init__.py"
+    }
+    named = set(re.findall(r"`(output/[a-z_]+\.py)`", DOC))
+    assert modules == named, (sorted(modules - named), sorted(named - modules))
