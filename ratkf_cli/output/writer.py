@@ -41,7 +41,8 @@ from ratkf_cli.output.frame_messages import (
     MethodFrame,
     TrackOverlay,
 )
-from ratkf_cli.output.typestore import output_typestore, schema_text
+from ratkf_cli.output.mcap_channels import McapChannels
+from ratkf_cli.output.typestore import output_typestore
 from ratkf_cli.output.writer_thread import WriterThread
 from ratkf_cli.topics import (
     CAMERA_POSE_TOPIC,
@@ -107,10 +108,7 @@ class OutputWriter:
         self._thread: WriterThread | None = None
         self._closed = False
         self._typestore = output_typestore()
-        self._schemas: dict[tuple[str, str], int] = {}
-        self._channels: dict[tuple[str, int], int] = {}
-        self._sequence: dict[int, int] = {}
-        self._own_schemas: dict[str, str] = {}
+        self._records = McapChannels(self._typestore)
         self._messages = FrameMessages(self._typestore)
 
         record = dict(metadata)
@@ -228,8 +226,8 @@ class OutputWriter:
             if not 0 <= int(value) < 2**64:
                 raise LogWriteError(f"{self._path}: {topic}: {name} {value!r} ns out of range")
         with self._writing(topic):
-            channel_id = self._channel(topic, msgtype, schema_text)
-            self._add(channel_id, int(log_time_ns), bytes(data), int(publish), topic)
+            message = (bytes(data), int(log_time_ns), int(publish))
+            self._add(topic, msgtype, schema_text, message, topic)
 
     def copy_metadata(self, name: str, metadata: Mapping[str, str]) -> None:
         """Copy one MCAP metadata record of the input, as stored.
@@ -449,47 +447,15 @@ class OutputWriter:
         """Write ``messages`` at log and publish time ``stamp`` (ns), in order."""
         with self._writing(what):
             for topic, msgtype, data in messages:
-                channel_id = self._channel(topic, msgtype, self._own_schema(msgtype))
-                self._add(channel_id, stamp, data, stamp, what)
-
-    def _own_schema(self, msgtype: str) -> str:
-        text = self._own_schemas.get(msgtype)
-        if text is None:
-            text = self._own_schemas[msgtype] = schema_text(self._typestore, msgtype)
-        return text
-
-    def _channel(self, topic: str, msgtype: str, text: str) -> int:
-        writer, _file = self._open_parts()
-        schema_id = self._schemas.get((msgtype, text))
-        if schema_id is None:
-            schema_id = self._worker().call(
-                writer.register_schema, name=msgtype, encoding="ros2msg", data=text.encode()
-            )
-            self._schemas[(msgtype, text)] = schema_id
-        channel_id = self._channels.get((topic, schema_id))
-        if channel_id is None:
-            channel_id = self._worker().call(
-                writer.register_channel, topic=topic, message_encoding="cdr", schema_id=schema_id
-            )
-            self._channels[(topic, schema_id)] = channel_id
-        return channel_id
+                text = self._records.own_schema(msgtype)
+                self._add(topic, msgtype, text, (data, stamp, stamp), what)
 
     def _add(
-        self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int, what: str
+        self, topic: str, msgtype: str, text: str, message: tuple[bytes, int, int], what: str
     ) -> None:
+        """Queue ``(cdr, log_time_ns, publish_time_ns)`` on ``topic`` (:class:`McapChannels`)."""
         writer, _file = self._open_parts()
-        sequence = self._sequence.get(channel_id, 0)
-        self._sequence[channel_id] = sequence + 1
-        self._worker().submit(
-            writer.add_message,
-            nbytes=len(data),
-            label=what,
-            channel_id=channel_id,
-            log_time=log_time_ns,
-            data=data,
-            publish_time=publish_time_ns,
-            sequence=sequence,
-        )
+        self._records.add(writer, self._worker(), topic, msgtype, text, message, what)
 
 
 def _reason(err: OSError) -> str:
