@@ -17,11 +17,13 @@ from numpy.typing import NDArray
 
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch
 from ratkf_cli.health.verdict import Health
+from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import style
 from ratkf_cli.output.conventions import PIXEL_CORNER_OFFSET, header_msg, pose_parts, time_msg
 from ratkf_cli.output.diagnostics import diagnostic_statuses, frame_means
 from ratkf_cli.output.ellipsoids import ELLIPSOID_SIGMAS, marker_ids
 from ratkf_cli.output.finite_rows import finite_landmark_mask, finite_update_mask
+from ratkf_cli.output.tf_message import finite_links
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
@@ -446,25 +448,9 @@ def diagnostics_array(
     skipped: Mapping[str, int] | None = None,
     health: Mapping[str, Health] | None = None,
 ) -> Any:
-    """Build the ``diagnostic_msgs/msg/DiagnosticArray`` of one image.
-
-    Args:
-        typestore: the output type store.
-        stamp_ns: image stamp, ns.
-        image_topic: input image topic (reported as key ``image_topic``).
-        entries: per method ``(method, counts, landmarks_total, nonfinite_dropped)``:
-            ``landmarks_total`` = landmarks created so far, ``nonfinite_dropped`` = rows
-            left out of the method's messages so far for a non-finite value.
-        skipped: input messages skipped so far, per reason; ``None`` writes no input status.
-        health: the health verdict per method (the last image of a run carries it), or
-            ``None``: see :func:`diagnostic_statuses`.
-
-    Returns:
-        The message: header frame_id empty, one status per method named ``ratkf/<method>``,
-        level by ``diagnostic_status_level``, hardware_id ``ratkf``; then, with
-        ``skipped``, a status ``ratkf/input`` (WARN when anything was skipped) whose values
-        are the skip counts per reason.
-    """
+    """Build the ``diagnostic_msgs/msg/DiagnosticArray`` of one image: header frame_id
+    empty, the statuses of ``diagnostic_statuses`` (same arguments but the type store and
+    stamp, ns)."""
     types = typestore.types
     status_cls: Any = types["diagnostic_msgs/msg/DiagnosticStatus"]
     kv_cls: Any = types["diagnostic_msgs/msg/KeyValue"]
@@ -483,3 +469,30 @@ def diagnostics_array(
     return types["diagnostic_msgs/msg/DiagnosticArray"](
         header=header_msg(typestore, stamp_ns, ""), status=statuses
     )
+
+
+def tf_links_message(typestore: Typestore, stamp_ns: int, links: Sequence[StaticTransform]) -> Any:
+    """Build a ``tf2_msgs/msg/TFMessage`` with one ``TransformStamped`` per link.
+
+    Args:
+        typestore: the output type store.
+        stamp_ns: header stamp of every transform, ns.
+        links: ``parent <- child`` links (translation ``(3,)`` m, ``quat_xyzw`` ``(4,)``);
+            non-finite ones are left out.
+    """
+    types = typestore.types
+    transforms = []
+    for lk in finite_links(links):
+        x, y, z = (float(v) for v in lk.translation)
+        qx, qy, qz, qw = (float(v) for v in lk.quat_xyzw)
+        transforms.append(
+            types["geometry_msgs/msg/TransformStamped"](
+                header=header_msg(typestore, stamp_ns, lk.parent),
+                child_frame_id=lk.child,
+                transform=types["geometry_msgs/msg/Transform"](
+                    translation=types["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+                    rotation=types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+                ),
+            )
+        )
+    return types["tf2_msgs/msg/TFMessage"](transforms=transforms)

@@ -17,7 +17,6 @@ from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import FrameOutput, OutputWriter, ellipsoids, finite_rows, output_typestore
 from ratkf_cli.output import cloud as output_cloud
-from ratkf_cli.output.tf_message import tf_links_message
 
 TS = output_typestore()
 
@@ -49,7 +48,7 @@ class ReferenceWriter:
                 out.append(("/tf", cdr(tf, "tf2_msgs/msg/TFMessage")))
             out.append(("/ratkf/camera_pose", cdr(pose, "geometry_msgs/msg/PoseStamped")))
         if frame.tf:
-            links = tf_links_message(TS, stamp, frame.tf)
+            links = refmsgs.tf_links_message(TS, stamp, frame.tf)
             self._count("/tf", len(frame.tf) - len(links.transforms))
             if links.transforms:
                 out.append(("/tf", cdr(links, "tf2_msgs/msg/TFMessage")))
