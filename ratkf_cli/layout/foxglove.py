@@ -17,13 +17,14 @@ Only channels present in the output are referred to (:mod:`ratkf_cli.layout.chan
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 from typing import Any
 
+from ratkf_cli.atomic import write_atomic
 from ratkf_cli.errors import LogWriteError
 from ratkf_cli.layout.channels import OutputChannels
+from ratkf_cli.topics import CAMERA_POSE_TOPIC, DIAGNOSTICS_TOPIC, TRACKS_TOPIC
 
 __all__ = [
     "CLOUD_DECAY_TIME_S",
@@ -97,8 +98,8 @@ def _three_d(ch: OutputChannels) -> dict[str, Any]:
             style = METHOD_3D_TOPICS.get(leaf, _DEFAULT_3D.get(msgtype))
             if style is not None:
                 topics[topic] = {"visible": i == 0, **style}
-    if "/ratkf/camera_pose" in ch.topics:
-        topics["/ratkf/camera_pose"] = {
+    if CAMERA_POSE_TOPIC in ch.topics:
+        topics[CAMERA_POSE_TOPIC] = {
             "visible": True,
             "type": "arrow",
             "arrowScale": [1.0, 0.15, 0.15],
@@ -144,7 +145,7 @@ def _three_d(ch: OutputChannels) -> dict[str, Any]:
 
 
 def _image(ch: OutputChannels) -> dict[str, Any]:
-    markers = ["/ratkf/tracks"] if "/ratkf/tracks" in ch.topics else []
+    markers = [TRACKS_TOPIC] if TRACKS_TOPIC in ch.topics else []
     return {
         "cameraTopic": ch.image_topic or "",
         "enabledMarkerTopics": markers,
@@ -203,12 +204,12 @@ def build_layout(ch: OutputChannels) -> dict[str, Any]:
         "minLevel": 0,
         "pinnedIds": [],
         "hardwareIdFilter": "",
-        "topicToRender": "/diagnostics",
+        "topicToRender": DIAGNOSTICS_TOPIC,
         "sortByLevel": True,
     }
     first_diag = ch.method_topics[ch.methods[0]].get("diagnostics") if ch.methods else None
     config["RawMessages!ratkf-raw"] = {
-        "topicPath": first_diag[0] if first_diag else "/diagnostics",
+        "topicPath": first_diag[0] if first_diag else DIAGNOSTICS_TOPIC,
         "diffEnabled": False,
         "diffMethod": "custom",
         "diffTopicPath": "",
@@ -233,11 +234,7 @@ def write_layout(layout: dict[str, Any], path: Path) -> None:
     Raises:
         LogWriteError: the file cannot be written.
     """
-    partial = path.with_name(path.name + ".partial")
     try:
-        partial.write_text(json.dumps(layout, indent=2) + "\n", encoding="utf-8")
-        partial.replace(path)
+        write_atomic(path, json.dumps(layout, indent=2) + "\n")
     except OSError as err:
-        with contextlib.suppress(OSError):
-            partial.unlink(missing_ok=True)
         raise LogWriteError(f"{path}: cannot write the layout ({err.strerror or err})") from err

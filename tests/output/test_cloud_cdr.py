@@ -1,14 +1,16 @@
-"""The cloud encoder writes the bytes of rosbags' serialize_cdr of messages.cloud."""
+"""The cloud encoder writes the bytes of rosbags' serialize_cdr of the reference cloud."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from output_helpers import STAMP_NS, random_table
+from reference_messages import cloud
 
 from ratkf_cli.estimation.records import LandmarkTable
-from ratkf_cli.output import messages, output_typestore
-from ratkf_cli.output.cloud_cdr import cloud_cdr, cloud_points
+from ratkf_cli.output import output_typestore
+from ratkf_cli.output.cloud import cloud_cdr, cloud_points
+from ratkf_cli.output.conventions import StampRangeError
 
 TS = output_typestore()
 
@@ -26,7 +28,7 @@ def test_cloud_bytes_equal_serialize_cdr(n: int, frame: str) -> None:
         sigma[4] = 1e300
         keep[3] = keep[4] = True
     for conv in (converged, None):
-        msg, dropped = messages.cloud(TS, STAMP_NS, frame, table, keep, sigma, conv)
+        msg, dropped = cloud(TS, STAMP_NS, frame, table, keep, sigma, conv)
         data, got_dropped = cloud_points(table, keep, sigma, conv)
         assert got_dropped == dropped
         assert data.tobytes() == bytes(msg.data)
@@ -54,5 +56,5 @@ def _rows(table: LandmarkTable, rows: slice) -> LandmarkTable:
 
 
 def test_cloud_stamp_out_of_range() -> None:
-    with pytest.raises(messages.StampRangeError):
+    with pytest.raises(StampRangeError):
         cloud_cdr(-1, "map", np.zeros(0, dtype=np.uint8))

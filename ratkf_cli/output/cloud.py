@@ -1,13 +1,12 @@
-"""CDR encoder of the landmark clouds (``sensor_msgs/PointCloud2``), a per-image hot path.
+"""The ``sensor_msgs/msg/PointCloud2`` of a map (``/ratkf/<m>/cloud``, ``map_cloud``).
 
-Every image writes one ``/ratkf/<m>/cloud`` per method (the landmarks retired there, a
-dozen points or so): built as rosbags message objects (seven ``PointField`` objects, a
-header) and serialised by ``serialize_cdr``, such a small cloud cost more than all its
-points. :func:`cloud_points` lays the points out (:data:`~ratkf_cli.output.messages.CLOUD_DTYPE`)
-exactly as :func:`ratkf_cli.output.messages.cloud` does, and :func:`cloud_cdr` writes
-the message around them with the CDR rules, its constant part (the field list) built
-once. rosbags stays the reference: ``tests/output/test_cloud_cdr.py`` checks the bytes
-against ``serialize_cdr`` of :func:`ratkf_cli.output.messages.cloud` byte for byte.
+Every image writes one cloud per method (the landmarks retired there, a dozen points or
+so); built as rosbags objects (seven ``PointField`` objects, a header) such a small cloud
+cost more than all its points. :func:`cloud_points` lays the points out
+(:data:`CLOUD_DTYPE`) and :func:`cloud_cdr` writes the message around them with the CDR
+rules, its constant part (the field list) built once. rosbags stays the reference:
+``tests/output/test_cloud_cdr.py`` checks the bytes against ``serialize_cdr`` of the
+rosbags builder in ``tests/output/reference_messages.py``.
 """
 
 from __future__ import annotations
@@ -19,9 +18,53 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.records import LandmarkTable
-from ratkf_cli.output import messages
+from ratkf_cli.output.conventions import split_stamp_ns
+from ratkf_cli.output.style import (
+    CLOUD_ALPHA_CONVERGED,
+    CLOUD_ALPHA_NOT_CONVERGED,
+    STATUS_RGBA,
+    UNKNOWN_STATUS_RGBA,
+)
 
-__all__ = ["cloud_cdr", "cloud_points"]
+__all__ = ["CLOUD_DTYPE", "cloud_cdr", "cloud_points", "cloud_rgba"]
+
+
+#: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 28 bytes, 3 zero pad bytes
+#: after ``status``). ``sigma`` is the square root of the largest covariance eigenvalue
+#: (m); ``id`` is the landmark id modulo 2³²; ``rgba`` the display colour packed
+#: ``0xAARRGGBB`` (Foxglove's and RViz's packed-colour convention, :func:`cloud_rgba`).
+CLOUD_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "id", "sigma", "status", "rgba"],
+        "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1", "<u4"],
+        "offsets": [0, 4, 8, 12, 16, 20, 24],
+        "itemsize": 28,
+    }
+)
+
+
+@functools.cache
+def _status_rgb_lut() -> NDArray[np.uint32]:
+    """``(256,)`` packed ``0x00RRGGBB`` status colour of every ``uint8`` value."""
+    lut = np.zeros(256, dtype=np.uint32)
+    for value in range(256):
+        r, g, b, _ = STATUS_RGBA.get(value, UNKNOWN_STATUS_RGBA)
+        lut[value] = (round(r * 255) << 16) | (round(g * 255) << 8) | round(b * 255)
+    return lut
+
+
+def cloud_rgba(status: NDArray[np.uint8], converged: NDArray[np.bool_]) -> NDArray[np.uint32]:
+    """Packed ``0xAARRGGBB`` cloud colours: the status colour of the plots (tracked green,
+    lost grey, diverged red, any other value magenta), opaque when ``converged``, faded
+    otherwise (``(N,)`` in, ``(N,)`` out)."""
+    lut = _status_rgb_lut()
+    alpha = np.where(
+        np.asarray(converged, dtype=bool),
+        np.uint32(round(CLOUD_ALPHA_CONVERGED * 255)),
+        np.uint32(round(CLOUD_ALPHA_NOT_CONVERGED * 255)),
+    )
+    return lut[np.asarray(status, dtype=np.uint8)] | (alpha.astype(np.uint32) << np.uint32(24))
+
 
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
@@ -67,12 +110,19 @@ def cloud_points(
     sigma_max: NDArray[np.float64],
     converged: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.uint8], int]:
-    """The point data of :func:`ratkf_cli.output.messages.cloud` (same arguments, no
-    type store, stamp or frame).
+    """The point data of a cloud of ``table``'s ``keep`` rows.
+
+    Args:
+        table: ``N`` landmarks.
+        keep: ``(N,)`` rows to consider (finite, from :func:`finite_landmark_mask`).
+        sigma_max: ``(N,)`` square root of the largest covariance eigenvalue, m (only the
+            ``keep`` rows are read).
+        converged: ``(N,)`` rows drawn opaque (:func:`converged_mask`); the others are
+            faded. ``None``: all opaque.
 
     Returns:
         ``(data, dropped)``: the points as ``(28 P,)`` bytes (layout
-        :data:`~ratkf_cli.output.messages.CLOUD_DTYPE`) and the kept rows left out
+        :data:`~ratkf_cli.output.CLOUD_DTYPE`) and the kept rows left out
         because a value is not finite in float32.
     """
     with np.errstate(over="ignore", invalid="ignore"):  # overflow to inf is detected below
@@ -80,7 +130,7 @@ def cloud_points(
         sigma32 = np.where(keep, sigma_max, 0.0).astype(np.float32)
     keep32 = keep & np.isfinite(positions32).all(axis=1) & np.isfinite(sigma32)
     idx = np.flatnonzero(keep32)
-    points = np.zeros(idx.size, dtype=messages.CLOUD_DTYPE)
+    points = np.zeros(idx.size, dtype=CLOUD_DTYPE)
     kept = positions32.take(idx, axis=0)
     points["x"] = kept[:, 0]
     points["y"] = kept[:, 1]
@@ -89,22 +139,22 @@ def cloud_points(
     points["sigma"] = sigma32.take(idx)
     status = table.status.take(idx)
     points["status"] = status
-    points["rgba"] = messages.cloud_rgba(
+    points["rgba"] = cloud_rgba(
         status, np.ones(idx.size, dtype=bool) if converged is None else converged.take(idx)
     )
     return points.view(np.uint8).reshape(-1), int(np.count_nonzero(keep)) - int(idx.size)
 
 
 def cloud_cdr(stamp_ns: int, world_frame: str, data: NDArray[np.uint8]) -> bytes:
-    """CDR bytes of the cloud of :func:`ratkf_cli.output.messages.cloud` whose points are
-    ``data`` (from :func:`cloud_points`, or several of them one after the other).
+    """CDR bytes of an unorganised cloud (height 1, ``is_dense``) in ``world_frame`` whose
+    points are ``data`` (from :func:`cloud_points`, or several of them one after another).
 
     Raises:
         StampRangeError: the stamp does not fit ``builtin_interfaces/Time``.
     """
-    sec, nanosec = messages.split_stamp_ns(stamp_ns)
+    sec, nanosec = split_stamp_ns(stamp_ns)
     frame = world_frame.encode("utf-8") + b"\0"
-    step = messages.CLOUD_DTYPE.itemsize
+    step = CLOUD_DTYPE.itemsize
     width = data.size // step
     pos = 12 + len(frame)  # after the header
     head = _pad(pos, 4)
