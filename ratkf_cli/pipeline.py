@@ -574,7 +574,7 @@ class _Run:
             for mf, bank, publication in zip(
                 self.held.methods, self.banks, self.publications, strict=True
             ):
-                active = bank.table()
+                active = bank.final_table()
                 parts = [t for t in (mf.retired, active) if t is not None and len(t)]
                 cloud = concat_tables(parts) if parts else mf.cloud
                 methods.append(dataclasses.replace(mf, cloud=cloud, ellipsoids=active))

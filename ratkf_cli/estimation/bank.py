@@ -447,6 +447,11 @@ class LandmarkFilterBank(LandmarkStorage):
             nis=self._nis.take(rows),
         )
 
+    def final_table(self) -> LandmarkTable:
+        """Every landmark's state for the final map, after the last image (ordered by id):
+        :meth:`table`, for a bank that may leave an intermediate table incomplete."""
+        return self.table()
+
     def frame_counts(self, batch: UpdateBatch, tracked: int, initialized: int) -> FrameCounts:
         """Per-image counts for ``FrameDiagnostics``.
 

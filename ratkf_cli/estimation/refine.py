@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.estimation.bank import LandmarkFilterBank
 from ratkf_cli.estimation.offline import (
     REASON_CONVERGED,
     REASON_FEW_SIGHTINGS,
@@ -41,6 +42,7 @@ from ratkf_cli.estimation.offline import (
     solve_landmarks,
 )
 from ratkf_cli.estimation.offline_bank import OfflineBank
+from ratkf_cli.estimation.records import LandmarkTable
 
 __all__ = [
     "MAX_RELATIVE_DEPTH_SIGMA",
@@ -65,6 +67,9 @@ MAX_RELATIVE_DEPTH_SIGMA = 0.02
 REJECTION_PASSES = 4
 #: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
 REASON_LOW_ANGLE = 5
+#: Growth of a tracked landmark's sightings since its last solve that makes an
+#: intermediate table solve it again (:class:`RefinedBank`).
+INTERMEDIATE_GROWTH = 2.0
 
 
 def reprojection_px(
@@ -141,6 +146,19 @@ def _worst_outliers(
     return out
 
 
+def _out_of_map(
+    X: NDArray[np.float64],
+    C: NDArray[np.float64],
+    s: Sightings,
+    cameras: Cameras,
+    min_triangulation_deg: float,
+    max_relative_depth_sigma: float,
+) -> NDArray[np.bool_]:
+    """``(M,)`` landmarks the angle or the precision check rejects at ``X``, ``C``."""
+    low = triangulation_angle_deg(X, s, cameras) < min_triangulation_deg
+    return low | (relative_depth_sigma(X, C, s, cameras) > max_relative_depth_sigma)
+
+
 def _resolve(
     rows: NDArray[np.intp],
     s: Sightings,
@@ -193,6 +211,10 @@ def refine_landmarks(
         err = reprojection_px(X, s, cameras)
         drop = _worst_outliers(err, s.landmark, m, max_reprojection_px)
         drop &= reason[s.landmark] == REASON_CONVERGED
+        # a landmark already out of the map is not solved again: dropping a sighting does
+        # not widen its triangulation angle nor shrink its depth sigma
+        out = _out_of_map(X, C, s, cameras, min_triangulation_deg, max_relative_depth_sigma)
+        drop &= ~out[s.landmark]
         if not drop.any():
             break
         keep = ~drop
@@ -222,9 +244,48 @@ def refine_landmarks(
 
 
 class RefinedBank(OfflineBank):
-    """``batch`` with outlier rejection: the refined final map (see the module)."""
+    """``batch`` with outlier rejection: the refined final map (see the module).
+
+    A retired track and the final map (:meth:`final_table`) are solved from all their
+    sightings. An intermediate table of every landmark (the ellipsoids, the display clouds,
+    ``--map-every``: several times a second) re-solves a tracked landmark only once its
+    sightings have grown by :data:`INTERMEDIATE_GROWTH` since its last solve, so a track
+    is solved a logarithmic number of times while it lasts, not at every table.
+    """
 
     METHODS = ("refined",)
+
+    def _allocate(self, capacity: int) -> None:
+        n = self._n
+        old = getattr(self, "_solved_at", None)
+        super()._allocate(capacity)
+        solved_at = np.zeros(capacity, dtype=np.uint32)
+        if old is not None:
+            solved_at[:n] = old[:n]
+        self._solved_at = solved_at
+
+    def _compact_rows(self, kept: NDArray[np.intp]) -> None:
+        self._solved_at[: kept.shape[0]] = self._solved_at.take(kept)
+        super()._compact_rows(kept)
+
+    def _solve(self, rows: NDArray[np.intp]) -> tuple[NDArray[np.intp], Solution]:
+        solved, sol = super()._solve(rows)
+        self._solved_at[solved] = self._sightings.take(solved)
+        return solved, sol
+
+    def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
+        """As :meth:`OfflineBank.table` for ``ids``; for every landmark (``None``) an
+        intermediate table (see the class)."""
+        if ids is not None:
+            return super().table(ids)
+        rows = self._sorted_rows
+        grown = np.ceil(INTERMEDIATE_GROWTH * self._solved_at.take(rows))
+        self._solve_dirty(rows[self._sightings.take(rows) >= np.maximum(grown, 2)])
+        return LandmarkFilterBank.table(self)
+
+    def final_table(self) -> LandmarkTable:
+        """Every landmark, each tracked one solved from all its sightings so far."""
+        return super().table()
 
     @staticmethod
     def _solver(
