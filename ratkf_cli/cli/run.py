@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -167,6 +168,17 @@ Examples:
     "klt at 5 Hz and above, orb below (the run summary says what it chose).",
 )
 @click.option(
+    "--reidentify",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    metavar="N",
+    help="klt: keep a lost track N images and continue it (same id, same landmark) when "
+    "its corner is detected again: on both epipolar lines of its sightings, with a close "
+    "ORB descriptor and a Lucas-Kanade check from the image it was last seen in. 0: a "
+    "track ends where its optical flow fails.",
+)
+@click.option(
     "--map-every",
     type=click.IntRange(min=1),
     default=None,
@@ -304,6 +316,7 @@ JOB_OPTION_NAMES = (
     "extrinsics",
     "max_features",
     "tracker",
+    "reidentify",
     "map_every",
     "max_pose_gap",
     "on_corrupt",
@@ -330,6 +343,7 @@ def build_run_config(
     max_features: int,
     map_every: int | None,
     tracker: str = "auto",
+    reidentify: int = 0,
     max_pose_gap: float,
     no_copy_input: bool,
     on_corrupt: str = "stop",
@@ -345,7 +359,9 @@ def build_run_config(
             pixel_sigma_px=pixel_sigma,
             tracker_drift_px=tracker_drift,
         ),
-        tracker=tracker_for_budget(max_features, kind=tracker),
+        tracker=dataclasses.replace(
+            tracker_for_budget(max_features, kind=tracker), reidentify_images=reidentify
+        ),
         camera_topic=camera_topic,
         pose_topic=pose_topic,
         extrinsics=parse_extrinsics(extrinsics) if extrinsics is not None else None,

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from ratkf_cli.errors import ConfigError
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.tracking.reid import KeptTracks, LostTracks
 
 if TYPE_CHECKING:
     from cv2.typing import MatLike
@@ -47,6 +48,9 @@ class TrackerParams:
             over its variance (one degree of freedom; 9 = 3 sigma).
         keypoint_sigma_px: descriptor tracks: pixel noise of a base-scale keypoint, px
             (scaled with the keypoint size).
+        reidentify_images: KLT: images a lost track is kept for and matched again when
+            its corner is detected again (``--reidentify``; :mod:`ratkf_cli.tracking.reid`);
+            0: a track ends at the first image its flow fails in.
     """
 
     max_features: int = 300
@@ -64,6 +68,7 @@ class TrackerParams:
     max_gap_images: int = 5
     gate_chi2: float = 9.0
     keypoint_sigma_px: float = 1.0
+    reidentify_images: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in TRACKER_KINDS:
@@ -79,6 +84,8 @@ class TrackerParams:
                 f"epipolar gate {self.gate_chi2!r} and keypoint sigma "
                 f"{self.keypoint_sigma_px!r} must be > 0"
             )
+        if self.reidentify_images < 0:
+            raise ConfigError(f"--reidentify must be >= 0 images, got {self.reidentify_images!r}")
         if self.max_features < 1:
             raise ConfigError(f"--max-features must be at least 1, got {self.max_features!r}")
         if self.grid_cols < 1 or self.grid_rows < 1:
@@ -135,38 +142,112 @@ class FeatureTracker:
         self._pts = np.zeros((0, 2), dtype=np.float32)
         self._tails = np.full((0, p.tail_length, 2), np.nan, dtype=np.float32)
         self._next_id = 0
+        # re-identification (``reidentify_images > 0``): each track's first sighting, the
+        # poses of the images still referred to, and the lost tracks kept
+        self._frame = -1
+        self._und = np.zeros((0, 2), dtype=np.float64)
+        self._first_frame = np.zeros(0, dtype=np.int64)
+        self._first_und = np.zeros((0, 2), dtype=np.float64)
+        self._poses: dict[int, CameraPose] = {}
+        self._lost: LostTracks | None = None
+        if p.reidentify_images > 0:
+            self._lost = LostTracks(
+                camera, p.reidentify_images, p.keypoint_sigma_px, p.gate_chi2, self._refine_lk
+            )
 
     def track(self, gray: NDArray[np.uint8], pose: CameraPose | None = None) -> TrackFrame:
         """Track the current tracks into ``gray`` and add new ones where the grid is sparse.
 
         Args:
             gray: ``(H, W)`` uint8 image of the camera's size.
-            pose: the camera pose (not used by KLT; the descriptor tracker's gate).
+            pose: the camera pose (KLT: only to re-identify lost tracks; the descriptor
+                tracker's gate).
 
         Returns:
-            The tracks of this image, new ones flagged.
+            The tracks of this image, new ones flagged; with ``reidentify_images`` a lost
+            track is in ``lost_ids`` only once it was not found again within that many
+            images, and a track found again keeps its id (``is_new`` False).
         """
+        self._frame += 1
+        frame = self._frame
+        if self._lost is not None and pose is not None:
+            self._poses[frame] = pose
         lost = np.zeros(0, dtype=np.uint64)
         if self._prev is not None and self._pts.shape[0]:
             good, new_pts = self._flow(self._prev, gray, self._pts)
             lost = self._ids[~good]
+            if self._lost is not None and (frame - 1) in self._poses:
+                lost = self._lost.keep(self._rows(~good), self._prev)
             self._ids = self._ids[good]
             self._pts = new_pts[good]
             self._tails = np.roll(self._tails[good], -1, axis=1)
             self._tails[:, -1] = self._pts
-        n_old = self._ids.shape[0]
-        self._replenish(gray)
+            self._first_frame = self._first_frame[good]
+            self._first_und = self._first_und[good]
+        if self._lost is not None:
+            lost = np.concatenate([lost, self._lost.expire(frame)])
+        n_old = self._replenish(gray, frame)
         self._prev = gray
         is_new = np.zeros(self._ids.shape[0], dtype=bool)
         is_new[n_old:] = True
+        self._und = self.camera.undistort_pixels(self._pts.astype(np.float64))
+        if self._lost is not None:
+            self._first_und[is_new] = self._und[is_new]
+            self._forget_poses()
         return TrackFrame(
             ids=self._ids.copy(),
             raw_px=self._pts.copy(),
-            undistorted_px=self.camera.undistort_pixels(self._pts.astype(np.float64)),
+            undistorted_px=self._und.copy(),
             is_new=is_new,
             tails_px=self._tails.copy(),
             lost_ids=lost,
         )
+
+    # -- re-identification ----------------------------------------------------------------
+    def _rows(self, rows: NDArray[np.bool_]) -> KeptTracks:
+        """The tracks ``rows`` as seen in the previous image (the one before this)."""
+        n = int(rows.sum())
+        return KeptTracks(
+            ids=self._ids[rows],
+            raw=self._pts[rows],
+            und=self._und[rows],
+            frame=np.full(n, self._frame - 1, dtype=np.int64),
+            first_frame=self._first_frame[rows],
+            first_und=self._first_und[rows],
+            tails=self._tails[rows],
+        )
+
+    def _refine_lk(
+        self,
+        a: NDArray[np.uint8],
+        b: NDArray[np.uint8],
+        pts: NDArray[np.float32],
+        guess: NDArray[np.float32],
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
+        """Lucas-Kanade of ``(N, 2)`` px from image a to b started at ``guess``, with the
+        forward-backward check of tracking."""
+        return self._flow(a, b, pts, guess)
+
+    def _revive(self, back: KeptTracks, px: NDArray[np.float32]) -> None:
+        """Append re-identified tracks at ``px`` and keep the rows in id order."""
+        tails = np.roll(back.tails, -1, axis=1)
+        tails[:, -1] = px
+        ids = np.concatenate([self._ids, back.ids])
+        order = np.argsort(ids, kind="stable")
+        self._ids = ids[order]
+        self._pts = np.concatenate([self._pts, px])[order]
+        self._tails = np.concatenate([self._tails, tails])[order]
+        self._first_frame = np.concatenate([self._first_frame, back.first_frame])[order]
+        self._first_und = np.concatenate([self._first_und, back.first_und])[order]
+
+    def _forget_poses(self) -> None:
+        """Drop the poses and images no track and no kept lost track refers to."""
+        used = set(self._first_frame.tolist()) | {self._frame}
+        if self._lost is not None and self._lost.kept is not None:
+            used |= set(self._lost.kept.frame.tolist())
+            used |= set(self._lost.kept.first_frame.tolist())
+        for f in [f for f in self._poses if f not in used]:
+            del self._poses[f]
 
     def _lk(self, a: MatLike, b: MatLike, pts: MatLike) -> tuple[MatLike, MatLike, MatLike]:
         """Pyramidal Lucas-Kanade of ``(N, 1, 2)`` float32 pixels ``pts`` from image a to b."""
@@ -181,10 +262,21 @@ class FeatureTracker:
         )
 
     def _flow(
-        self, prev: NDArray[np.uint8], cur: NDArray[np.uint8], pts: NDArray[np.float32]
+        self,
+        prev: NDArray[np.uint8],
+        cur: NDArray[np.uint8],
+        pts: NDArray[np.float32],
+        guess: NDArray[np.float32] | None = None,
     ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
         p0 = pts.reshape(-1, 1, 2)
-        p1, st1, _ = self._lk(prev, cur, p0)
+        if guess is None:
+            p1, st1, _ = self._lk(prev, cur, p0)
+        else:
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+                prev, cur, p0, guess.reshape(-1, 1, 2).copy(), winSize=self._lk_win,
+                maxLevel=self._lk_levels, criteria=self._lk_criteria,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )  # fmt: skip
         if p1 is None:
             return np.zeros(pts.shape[0], dtype=bool), pts
         p0b, st2, _ = self._lk(cur, prev, p1)
@@ -216,11 +308,12 @@ class FeatureTracker:
         row = np.clip((pts[:, 1] * p.grid_rows / h).astype(np.intp), 0, p.grid_rows - 1)
         return row * p.grid_cols + col
 
-    def _replenish(self, gray: NDArray[np.uint8]) -> None:
+    def _replenish(self, gray: NDArray[np.uint8], frame: int) -> int:
+        """Re-identify lost tracks and start new ones; the number of rows before the new."""
         p = self.params
         need = p.max_features - self._ids.shape[0]
         if need <= 0:
-            return
+            return self._ids.shape[0]
         h, w = gray.shape[:2]
         mask = self._free_mask((h, w))
         corners = cv2.goodFeaturesToTrack(
@@ -232,8 +325,16 @@ class FeatureTracker:
             blockSize=7,
         )
         if corners is None:
-            return
+            return self._ids.shape[0]
         cand = corners.reshape(-1, 2).astype(np.float32)
+        if self._lost is not None and len(self._lost):
+            back, px, used = self._lost.match(gray, self._poses, frame, cand, need)
+            if used.size:
+                self._revive(back, px)
+                cand = np.delete(cand, used, axis=0)
+                need = p.max_features - self._ids.shape[0]
+                if need <= 0:
+                    return self._ids.shape[0]
         n_cells = p.grid_cols * p.grid_rows
         quota = max(1, -(-p.max_features // n_cells))
         existing = np.bincount(self._cell_index(self._pts, (h, w)), minlength=n_cells)
@@ -246,8 +347,9 @@ class FeatureTracker:
         rank[order] = np.arange(order.shape[0]) - starts
         keep = rank < np.maximum(quota - existing[cells], 0)
         chosen = cand[keep][:need]
+        n_kept = self._ids.shape[0]
         if chosen.shape[0] == 0:
-            return
+            return n_kept
         new_ids = np.arange(self._next_id, self._next_id + chosen.shape[0], dtype=np.uint64)
         self._next_id += chosen.shape[0]
         tails = np.full((chosen.shape[0], p.tail_length, 2), np.nan, dtype=np.float32)
@@ -255,6 +357,10 @@ class FeatureTracker:
         self._ids = np.concatenate([self._ids, new_ids])
         self._pts = np.concatenate([self._pts, chosen])
         self._tails = np.concatenate([self._tails, tails])
+        n = chosen.shape[0]
+        self._first_frame = np.concatenate([self._first_frame, np.full(n, frame, np.int64)])
+        self._first_und = np.concatenate([self._first_und, np.zeros((n, 2))])
+        return n_kept
 
     def _free_mask(self, shape: tuple[int, int]) -> NDArray[np.uint8]:
         """255 where a new corner may go: inside the border and away from every track."""
