@@ -67,6 +67,8 @@ DEFAULT_RATKF = (
     "rational|--method rational",
     "rational+refined|--method rational --method refined",
     "rational+refined 4000|--method rational --method refined --max-features 4000",
+    "rational+refined 4000 reid|--method rational --method refined --max-features 4000 "
+    "--reidentify 5",
 )
 INSTALL_HINT = "pycolmap is missing: pip install 'ratkf[bench]' (or pip install pycolmap)"
 
@@ -116,14 +118,20 @@ def _digest(path: Path) -> str:
 
 
 # ----------------------------------------------------------------------------- ratkf
-def run_ratkf(log: Path, out: Path, args: list[str], repeats: int) -> float:
-    """Best wall time (s) of ``ratkf run LOG -o OUT ARGS`` (all outputs) over ``repeats``."""
+def run_ratkf(
+    log: Path, out: Path, args: list[str], repeats: int, root: Path = ROOT
+) -> float | None:
+    """Best wall time (s) of ``ratkf run LOG -o OUT ARGS`` (all outputs) over ``repeats``,
+    with the ``ratkf_cli`` of ``root`` (this checkout, or ``--baseline``: ``None`` when
+    that one fails, e.g. on an option it does not have)."""
     cmd = [sys.executable, "-m", "ratkf_cli", "run", str(log), "-o", str(out), "--force", "-q"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(root)}
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        subprocess.run([*cmd, *args], check=True, env=env)
+        done = subprocess.run([*cmd, *args], check=root == ROOT, env=env)
+        if done.returncode:  # a baseline without this configuration's options
+            return None
         best = min(best, time.perf_counter() - t0)
     return best
 
@@ -313,6 +321,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--ratkf", action="append", help="'label|ratkf run arguments' (repeat)", default=None
     )
     p.add_argument("--repeats", type=int, default=1, help="ratkf runs per configuration")
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="another checkout (e.g. git worktree of main): every configuration also runs "
+        "with its ratkf_cli, just before this one's (before/after in one run)",
+    )
     p.add_argument("--json", action="store_true", help="also print the figures as JSON")
     return p.parse_args(argv)
 
@@ -332,10 +347,13 @@ def main(argv: list[str] | None = None) -> int:
         figures: list[MapFigures] = []
         loads = []
         for label, extra in configs:
-            out = a.cache / f"{log.stem}-{label.replace(' ', '_').replace('+', '_')}.mcap"
-            loads.append(_load())
-            wall = run_ratkf(log, out, extra.split(), a.repeats)
-            figures += ratkf_figures(out, truth, label, wall)
+            roots = [("base " + label, a.baseline)] if a.baseline else []
+            for name, root in [*roots, (label, ROOT)]:
+                out = a.cache / f"{log.stem}-{name.replace(' ', '_').replace('+', '_')}.mcap"
+                loads.append(_load())
+                wall = run_ratkf(log, out, extra.split(), a.repeats, root)
+                if wall is not None:
+                    figures += ratkf_figures(out, truth, name, wall)
         ref_out = a.cache / f"{log.stem}-{configs[0][0].replace(' ', '_').replace('+', '_')}.mcap"
         result, colmap_wall, cached = cached_colmap(log, ref_out, a.cache)
         ref = colmap_figures(result, truth, colmap_wall)

@@ -250,7 +250,9 @@ class RefinedBank(OfflineBank):
     sightings. An intermediate table of every landmark (the ellipsoids, the display clouds,
     ``--map-every``: several times a second) re-solves a tracked landmark only once its
     sightings have grown by :data:`INTERMEDIATE_GROWTH` since its last solve, so a track
-    is solved a logarithmic number of times while it lasts, not at every table.
+    is solved a logarithmic number of times while it lasts, not at every table, and with
+    ``batch``'s plain solve (no rejection passes): a live track's view until it is
+    retired and refined.
     """
 
     METHODS = ("refined",)
@@ -280,15 +282,21 @@ class RefinedBank(OfflineBank):
             return super().table(ids)
         rows = self._sorted_rows
         grown = np.ceil(INTERMEDIATE_GROWTH * self._solved_at.take(rows))
-        self._solve_dirty(rows[self._sightings.take(rows) >= np.maximum(grown, 2)])
+        self._intermediate = True
+        try:
+            self._solve_dirty(rows[self._sightings.take(rows) >= np.maximum(grown, 2)])
+        finally:
+            self._intermediate = False
         return LandmarkFilterBank.table(self)
 
     def final_table(self) -> LandmarkTable:
         """Every landmark, each tracked one solved from all its sightings so far."""
         return super().table()
 
-    @staticmethod
+    _intermediate = False
+
     def _solver(
+        self,
         n: int,
         sightings: Sightings,
         cameras: Cameras,
@@ -296,6 +304,10 @@ class RefinedBank(OfflineBank):
         fallback_cov: NDArray[np.float64],
         min_depth_m: float,
     ) -> Solution:
+        if self._intermediate:  # a view of a live track: the plain solve
+            return solve_landmarks(
+                n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
+            )
         return refine_landmarks(
             n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
         )
