@@ -124,12 +124,23 @@ def run_ratkf(
     """Best wall time (s) of ``ratkf run LOG -o OUT ARGS`` (all outputs) over ``repeats``,
     with the ``ratkf_cli`` of ``root`` (this checkout, or ``--baseline``: ``None`` when
     that one fails, e.g. on an option it does not have)."""
-    cmd = [sys.executable, "-m", "ratkf_cli", "run", str(log), "-o", str(out), "--force", "-q"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "ratkf_cli",
+        "run",
+        str(log.resolve()),
+        "-o",
+        str(out.resolve()),
+        "--force",
+        "-q",
+    ]
     env = {**os.environ, "PYTHONPATH": str(root)}
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        done = subprocess.run([*cmd, *args], check=root == ROOT, env=env)
+        # from root: ``python -m`` imports the package of its working directory first
+        done = subprocess.run([*cmd, *args], check=root == ROOT, env=env, cwd=root)
         if done.returncode:  # a baseline without this configuration's options
             return None
         best = min(best, time.perf_counter() - t0)
