@@ -295,7 +295,8 @@ class RefinedBank(OfflineBank):
 
     _intermediate = False
 
-    def _solver(
+    # an instance method where OfflineBank has a static one: it is only called on self
+    def _solver(  # type: ignore[override]
         self,
         n: int,
         sightings: Sightings,

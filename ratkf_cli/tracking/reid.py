@@ -29,7 +29,8 @@ then and ``/retired`` still carries each landmark once, when its track has ended
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
@@ -50,6 +51,12 @@ PATCH_PX = 31
 EDGE_PX = PATCH_PX // 2 + 2
 #: Largest move (px) of the Lucas-Kanade refinement away from the matched corner.
 MAX_REFINE_SHIFT_PX = 2.0
+
+#: ``(image a, image b, (N, 2) px in a, (N, 2) guesses in b) -> (good (N,), px in b)``.
+LucasKanade = Callable[
+    [NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32], NDArray[np.float32]],
+    tuple[NDArray[np.bool_], NDArray[np.float32]],
+]
 
 
 @dataclass(slots=True)
@@ -77,13 +84,13 @@ class KeptTracks:
 
     def take(self, rows: NDArray[np.intp] | NDArray[np.bool_]) -> KeptTracks:
         """The rows ``rows`` (indices or a mask)."""
-        return KeptTracks(*(getattr(self, f)[rows] for f in self.__slots__))  # type: ignore[attr-defined]
+        return KeptTracks(*(getattr(self, f.name)[rows] for f in fields(self)))
 
     @staticmethod
     def concat(a: KeptTracks, b: KeptTracks) -> KeptTracks:
         """``a``'s rows, then ``b``'s."""
         return KeptTracks(
-            *(np.concatenate([getattr(a, f), getattr(b, f)]) for f in a.__slots__)  # type: ignore[attr-defined]
+            *(np.concatenate([getattr(a, f.name), getattr(b, f.name)]) for f in fields(a))
         )
 
 
@@ -95,12 +102,12 @@ class LostTracks:
         images: images a lost track is kept for (``--reidentify``).
         sigma_px: pixel noise of a sighting in the gate, px.
         chi2: the gate on the squared line distance over its variance.
-        lk: a function ``(image a, image b, (N, 1, 2) px, initial guess) -> (good, px)``
-            running the tracker's Lucas-Kanade with its forward-backward check.
+        lk: the tracker's Lucas-Kanade with its forward-backward check, started at a
+            guess (:data:`LucasKanade`).
     """
 
     def __init__(
-        self, camera: CameraModel, images: int, sigma_px: float, chi2: float, lk: object
+        self, camera: CameraModel, images: int, sigma_px: float, chi2: float, lk: LucasKanade
     ) -> None:
         self.camera = camera
         self.images = images
@@ -129,7 +136,7 @@ class LostTracks:
         """``(N, 32)`` ORB descriptors at ``(N, 2)`` raw pixels (all :meth:`describable`)."""
         if raw.shape[0] == 0:
             return np.zeros((0, 32), dtype=np.uint8)
-        kps = cv2.KeyPoint_convert(np.ascontiguousarray(raw, np.float32), size=float(PATCH_PX))
+        kps = cv2.KeyPoint.convert(raw.astype(np.float64).tolist(), size=float(PATCH_PX))
         out, desc = self._orb.compute(gray, kps)
         if desc is None or len(out) != raw.shape[0]:  # cannot happen inside the edge
             raise RuntimeError("ORB dropped a keypoint inside its edge")
@@ -181,23 +188,25 @@ class LostTracks:
             ``(R, 2)`` in this image, and the candidate rows they used ``(R,)``.
         """
         none = np.zeros(0, dtype=np.intp)
-        empty = (self.kept.take(none) if self.kept is not None else None, cand_raw[:0], none)
         pose = poses.get(frame)
-        if self.kept is None or not len(self) or pose is None or cand_raw.shape[0] == 0:
-            return empty  # type: ignore[return-value]
+        if self.kept is None or pose is None:
+            return _no_tracks(), cand_raw[:0], none
         k = self.kept
+        empty = (k.take(none), cand_raw[:0], none)
+        if not len(self) or cand_raw.shape[0] == 0:
+            return empty
         posed = np.array([int(f) in poses for f in k.frame]) & np.array(
             [int(f) in poses for f in k.first_frame]
         )
         ok_cand = self.describable(cand_raw, gray.shape[:2])
         rows_t, rows_c = np.flatnonzero(posed), np.flatnonzero(ok_cand)
         if rows_t.size == 0 or rows_c.size == 0:
-            return empty  # type: ignore[return-value]
+            return empty
         cand_und = self.camera.undistort_pixels(cand_raw[rows_c].astype(np.float64))
         allowed = self._gate(poses, pose, k.take(rows_t), cand_und)
         hit_c = allowed.any(axis=0)
         if not hit_c.any():
-            return empty  # type: ignore[return-value]
+            return empty
         allowed, rows_c, cand_und = allowed[:, hit_c], rows_c[hit_c], cand_und[hit_c]
         dist = _hamming(self._desc[rows_t], self.describe(gray, cand_raw[rows_c]))
         t, c = _best_matches(np.where(allowed, dist, 1 << 20))
@@ -214,7 +223,7 @@ class LostTracks:
         rows, refined, used = self._refine(gray, rows_t[t], rows_c[c], cand_raw)
         rows, refined, used = rows[:limit], refined[:limit], used[:limit]
         if not rows.size:
-            return empty  # type: ignore[return-value]
+            return empty
         found = np.zeros(len(self), dtype=bool)
         found[rows] = True
         out = k.take(rows)
@@ -259,7 +268,7 @@ class LostTracks:
             sel = np.flatnonzero(self.kept.frame[rows] == f)
             src = self.kept.raw[rows[sel]]
             guess = cand_raw[cand[sel]]
-            good, px = self._lk(self.grays[f], gray, src, guess)  # type: ignore[operator]
+            good, px = self._lk(self.grays[f], gray, src, guess)
             good &= np.linalg.norm(px - guess, axis=1) <= MAX_REFINE_SHIFT_PX
             keep_rows.append(rows[sel[good]])
             keep_px.append(px[good])
@@ -267,6 +276,19 @@ class LostTracks:
         if not keep_rows:
             return rows[:0], cand_raw[:0], cand[:0]
         return np.concatenate(keep_rows), np.concatenate(keep_px), np.concatenate(keep_c)
+
+
+def _no_tracks() -> KeptTracks:
+    """No rows."""
+    return KeptTracks(
+        ids=np.zeros(0, dtype=np.uint64),
+        raw=np.zeros((0, 2), dtype=np.float32),
+        und=np.zeros((0, 2)),
+        frame=np.zeros(0, dtype=np.int64),
+        first_frame=np.zeros(0, dtype=np.int64),
+        first_und=np.zeros((0, 2)),
+        tails=np.zeros((0, 0, 2), dtype=np.float32),
+    )
 
 
 def _hamming(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int32]:
