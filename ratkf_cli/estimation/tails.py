@@ -84,32 +84,46 @@ def update_tails(
             H = jacobian_from_projection(ND[:, :2] * inv_d[:, None], inv_d, KR)
             age = sightings[applied].astype(np.float64) - 1.0
             bank._drift_B[done] = drift_sensitivity_step(bank._drift_B[done], P0, P, H, age)
-    P_model = prior[1]
-    P_out = reported_covariances(bank, rows, P_model)
+    trace_model, trace_out = _traces(bank, rows, prior[1])
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.trace(P_out, axis1=1, axis2=2) / np.trace(P_model, axis1=1, axis2=2)
+        ratio = trace_out / trace_model
     return np.asarray(
         step.sigma_depth * np.sqrt(np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0))
     )
+
+
+def _traces(bank: Any, rows: NDArray[np.intp], P: F64) -> tuple[F64, F64]:
+    """``(M,)`` traces of ``P`` and of :func:`reported_covariances` of it, without forming the
+    latter: the same sums of the same diagonal entries (``λ (Pᵢᵢ + δ² Σⱼ Bᵢⱼ²)``)."""
+    p = bank.params
+    diag = [P[:, i, i] for i in range(3)]
+    trace_model = diag[0] + diag[1] + diag[2]
+    if p.drift_consider and float(p.tracker_drift_px) > 0.0:
+        B = bank._drift_B.take(rows, axis=0)
+        d2 = float(p.tracker_drift_px) ** 2
+        diag = [
+            diag[i] + d2 * (B[:, i, 0] * B[:, i, 0] + B[:, i, 1] * B[:, i, 1]) for i in range(3)
+        ]
+    if p.residual_scaling:
+        lam = bank._lam.take(rows)
+        diag = [d * lam for d in diag]
+    return trace_model, diag[0] + diag[1] + diag[2]
 
 
 def reported_covariances(bank: Any, rows: NDArray[np.intp], P: F64) -> F64:
     """The covariances a bank reports for ``rows`` from their own ``(M, 3, 3)`` ``P``:
     ``λ (P + δ² B Bᵀ)``, m²."""
     p = bank.params
-    out = P
     if not tails_on(p):
         return P
+    out = P
     if p.drift_consider and float(p.tracker_drift_px) > 0.0:
         B = bank._drift_B.take(rows, axis=0)
-        d2 = float(p.tracker_drift_px) ** 2
-        out = P.copy()
-        for i in range(3):  # + δ² B Bᵀ, entry by entry (small matrices)
-            for j in range(i, 3):
-                v = d2 * (B[:, i, 0] * B[:, j, 0] + B[:, i, 1] * B[:, j, 1])
-                out[:, i, j] += v
-                if j != i:
-                    out[:, j, i] += v
+        # δ² B Bᵀ, each entry δ² (Bᵢ₀ Bⱼ₀ + Bᵢ₁ Bⱼ₁) (the same number at (i, j) and (j, i))
+        BBt = B[:, :, 0, None] * B[:, None, :, 0]
+        BBt += B[:, :, 1, None] * B[:, None, :, 1]
+        BBt *= float(p.tracker_drift_px) ** 2
+        out = P + BBt
     if p.residual_scaling:
         out = out * bank._lam.take(rows)[:, None, None]
     return np.asarray(out, dtype=np.float64)
