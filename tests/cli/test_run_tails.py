@@ -14,7 +14,9 @@ from ratkf_cli.evaluation import read_run_output
 def test_tail_terms_widen_covariances_and_keep_estimates(tmp_path: Path) -> None:
     log = tmp_path / "sim.mcap"
     runner = CliRunner()
-    sim = runner.invoke(main, ["simulate", str(log), "--seconds", "1.0", "--seed", "3"])
+    # 10 images at 320x240: tracks long enough (>= 6 sightings), a few seconds of CPU
+    sim_args = ["--seconds", "1.0", "--seed", "3", "--resolution", "320x240"]
+    sim = runner.invoke(main, ["simulate", str(log), *sim_args])
     assert sim.exit_code == 0, sim.output
     maps = {}
     for name, flags in (("on", []), ("off", ["--no-drift-consider", "--no-residual-scaling"])):
