@@ -176,13 +176,18 @@ def white_residual_sq(
     return np.where(np.isfinite(q) & (ND[:, 2] > 0) & (q >= 0), q, 0.0)
 
 
+def _rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(M, a, b)`` stack as contiguous ``(a, b, M)`` entry rows."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+
+
 def _mm(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``A B`` of ``(M, a, k)`` and ``(M, k, b)`` stacks as ``k`` broadcast products summed
-    in order (``A[:, :, 0] B[:, 0] + A[:, :, 1] B[:, 1] + …``): small matrices, so a few
-    whole-stack operations beat stacked matmul, and each entry is the same sum every time."""
-    out = A[:, :, 0, None] * B[:, None, 0, :]
-    for n in range(1, A.shape[2]):
-        out += A[:, :, n, None] * B[:, None, n, :]
+    """``A B`` of entry rows ``(a, k, M)`` and ``(k, b, M)``: ``k`` whole-matrix broadcast
+    products summed in order (``A[:, 0] B[0] + A[:, 1] B[1] + …``), each over rows of ``M``
+    (small matrices: a few long operations beat stacked matmul and per-entry loops)."""
+    out = A[:, 0, None, :] * B[None, 0, :, :]
+    for n in range(1, A.shape[1]):
+        out += A[:, n, None, :] * B[None, n, :, :]
     return out
 
 
@@ -208,26 +213,27 @@ def drift_sensitivity_step(
     Returns:
         ``(M, 3, 2)`` ``B⁺``; ``B`` unchanged where a value is not finite.
     """
+    Pr, Hr, Br = _rows(P_prior), _rows(H), _rows(B)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        L = _mm(H, P_prior)  # (M, 2, 3)
-        Lt = L.transpose(0, 2, 1)
-        DLt = _mm(P_prior - P_post, Lt)  # (M, 3, 2)
-        A = _mm(L, Lt)  # (M, 2, 2)
-        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+        L = _mm(Hr, Pr)  # (2, 3, M)
+        Lt = L.transpose(1, 0, 2)
+        DLt = _mm(Pr - _rows(P_post), Lt)  # (3, 2, M)
+        A = _mm(L, Lt)  # (2, 2, M)
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         Ai = np.empty_like(A)  # (L Lᵀ)⁻¹ = adj / det
-        Ai[:, 0, 0], Ai[:, 1, 1] = A[:, 1, 1], A[:, 0, 0]
-        np.negative(A[:, 0, 1], out=Ai[:, 0, 1])
-        np.negative(A[:, 1, 0], out=Ai[:, 1, 0])
-        Ai /= det[:, None, None]
-        E = _mm(H, B)
+        Ai[0, 0], Ai[1, 1] = A[1, 1], A[0, 0]
+        np.negative(A[0, 1], out=Ai[0, 1])
+        np.negative(A[1, 0], out=Ai[1, 0])
+        Ai /= det
+        E = _mm(Hr, Br)
         np.negative(E, out=E)  # k I − H B
         k = np.asarray(age, dtype=np.float64)
-        E[:, 0, 0] += k
-        E[:, 1, 1] += k
+        E[0, 0] += k
+        E[1, 1] += k
         out = _mm(_mm(DLt, Ai), E)
-        out += B
-    good: NDArray[np.bool_] = np.asarray(np.isfinite(out).all(axis=(1, 2)))
-    return np.where(good[:, None, None], out, B)
+        out += Br
+    good: NDArray[np.bool_] = np.asarray(np.isfinite(out).all(axis=(0, 1)))
+    return np.where(good[:, None, None], np.moveaxis(out, -1, 0), B)
 
 
 def drift_sensitivity_batch(

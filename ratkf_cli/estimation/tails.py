@@ -66,24 +66,28 @@ def update_tails(
         return step.sigma_depth
     z, K, pose = image
     applied = step.applied
-    done = rows[applied]
+    every = bool(applied.all())  # the usual case: no gathers of the applied rows
+    done = rows if every else rows[applied]
     p = bank.params
     if done.shape[0]:
         R, t, cov, pivot = check_pose(pose)
         KR = check_intrinsics(K) @ R.T
         X, P = bank._positions_covariances(done)
         if p.residual_scaling:
-            q = white_residual_sq(z[applied], X, KR, t, cov, pivot, float(p.pixel_sigma_px))
-            bank._res_sq[done] += q
-            bank._lam[done] = variance_factor(bank._res_sq[done], bank._updates[done] + 1)
+            z_done = z if every else z[applied]
+            q = white_residual_sq(z_done, X, KR, t, cov, pivot, float(p.pixel_sigma_px))
+            res_sq = bank._res_sq.take(done) + q  # rows are unique: as += on them
+            bank._res_sq[done] = res_sq
+            bank._lam[done] = variance_factor(res_sq, bank._updates.take(done) + 1)
         if p.drift_consider and float(p.tracker_drift_px) > 0.0:
-            X0, P0 = prior[0][applied], prior[1][applied]
+            X0, P0 = prior if every else (prior[0][applied], prior[1][applied])
             ND = (X0 - t) @ KR.T
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv_d = 1.0 / ND[:, 2]
             H = jacobian_from_projection(ND[:, :2] * inv_d[:, None], inv_d, KR)
-            age = sightings[applied].astype(np.float64) - 1.0
-            bank._drift_B[done] = drift_sensitivity_step(bank._drift_B[done], P0, P, H, age)
+            age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
+            B = bank._drift_B.take(done, axis=0)
+            bank._drift_B[done] = drift_sensitivity_step(B, P0, P, H, age)
     trace_model, trace_out = _traces(bank, rows, prior[1])
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = trace_out / trace_model
