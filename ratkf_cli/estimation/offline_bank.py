@@ -258,23 +258,18 @@ class OfflineBank(LandmarkFilterBank):
         lm = np.searchsorted(rows, self._obs_row[sel])
         cam = self._obs_cam[sel]
         cov = self._cam_cov[cam] if self._any_cov else None
+        # each sighting's camera and point, gathered once for the three uses below
+        KR, center, pivot = self._cam_KR[cam], self._cam_t[cam], self._cam_pivot[cam]
+        X = sol.positions_xyz[lm]
         q = white_residual_sq(
-            self._obs_z[sel],
-            sol.positions_xyz[lm],
-            self._cam_KR[cam],
-            self._cam_t[cam],
-            cov,
-            self._cam_pivot[cam],
-            float(self.params.pixel_sigma_px),
+            self._obs_z[sel], X, KR, center, cov, pivot, float(self.params.pixel_sigma_px)
         )
         conv = sol.converged
         C = sol.covariances
         if self.params.drift_consider and float(self.params.tracker_drift_px) > 0.0:
             age = self._obs_age[sel]
-            W = self._obs_noise(sel, sol.positions_xyz[lm], cov)
-            B = drift_sensitivity_batch(
-                sol.positions_xyz, C, lm, self._cam_KR[cam], self._cam_t[cam], W, age
-            )
+            W = self._obs_noise(KR, center, pivot, self._pixel_var(age), X, cov)
+            B = drift_sensitivity_batch(sol.positions_xyz, C, lm, KR, center, W, age)
             consider = float(self.params.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
             C = np.where(conv[:, None, None], C + consider, C)
         if self.params.residual_scaling:
@@ -287,25 +282,30 @@ class OfflineBank(LandmarkFilterBank):
         return replace(sol, covariances=C, sigma_depth_last=sol.sigma_depth_last * np.sqrt(ratio))
 
     def _obs_noise(
-        self, sel: NDArray[np.intp], X: NDArray[np.float64], cov: NDArray[np.float64] | None
+        self,
+        KR: NDArray[np.float64],
+        center: NDArray[np.float64],
+        pivot: NDArray[np.float64],
+        var: NDArray[np.float64],
+        X: NDArray[np.float64],
+        cov: NDArray[np.float64] | None,
     ) -> NDArray[np.float64]:
-        """``(S, 2, 2)`` inverse observation noise of the sightings ``sel`` at the points
-        ``X`` ``(S, 3)``: pixel variance by age and the pose covariance (the solver's)."""
-        cam = self._obs_cam[sel]
-        KR = self._cam_KR[cam]
-        var = self._pixel_var(self._obs_age[sel])
-        Wm = np.zeros((sel.shape[0], 2, 2))
+        """``(S, 2, 2)`` inverse observation noise of ``S`` sightings at the points ``X``
+        ``(S, 3)``, seen by cameras ``K Rᵀ`` ``(S, 3, 3)`` at ``center`` / ``pivot`` ``(S, 3)``
+        with pose covariances ``cov`` ``(S, 6, 6)`` or ``None``: pixel variance by age
+        ``var`` ``(S,)`` and the pose covariance (the solver's)."""
+        Wm = np.zeros((X.shape[0], 2, 2))
         Wm[:, 0, 0] = var
         Wm[:, 1, 1] = var
         if cov is not None:
-            ND = np.einsum("sij,sj->si", KR, X - self._cam_t[cam])
+            ND = np.einsum("sij,sj->si", KR, X - center)
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv_d = 1.0 / ND[:, 2]
                 h = ND[:, :2] * inv_d[:, None]
                 H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
-                J = np.empty((sel.shape[0], 2, 6))
+                J = np.empty((X.shape[0], 2, 6))
                 J[:, :, :3] = -H
-                J[:, :, 3:] = np.cross(H, (X - self._cam_pivot[cam])[:, None, :])
+                J[:, :, 3:] = np.cross(H, (X - pivot)[:, None, :])
                 Wm = Wm + J @ cov @ J.transpose(0, 2, 1)
         det = Wm[:, 0, 0] * Wm[:, 1, 1] - Wm[:, 0, 1] ** 2
         inv = np.empty_like(Wm)
