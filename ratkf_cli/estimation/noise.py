@@ -155,7 +155,9 @@ def white_residual_sq(
         w00: NDArray[np.float64] | float = var
         w11: NDArray[np.float64] | float = var
         w01: NDArray[np.float64] | float = 0.0
-        if pose_cov is not None:
+        if pose_cov is not None and KR_a.ndim == 2:  # one camera: entry rows over M
+            J = _pose_jacobian_one_camera(KR_a, hu, hv, inv_d, X - pivot_w)
+        elif pose_cov is not None:
             K3 = KR_a[..., 2, :]
             H = np.empty((M, 2, 3))
             H[:, 0] = (KR_a[..., 0, :] - hu[:, None] * K3) * inv_d[:, None]
@@ -166,6 +168,7 @@ def white_residual_sq(
             J[:, :, 3] = H[:, :, 1] * a[:, None, 2] - H[:, :, 2] * a[:, None, 1]  # H × a
             J[:, :, 4] = H[:, :, 2] * a[:, None, 0] - H[:, :, 0] * a[:, None, 2]
             J[:, :, 5] = H[:, :, 0] * a[:, None, 1] - H[:, :, 1] * a[:, None, 0]
+        if pose_cov is not None:
             C = np.asarray(pose_cov, dtype=np.float64)
             JS = (J.reshape(2 * M, 6) @ C).reshape(M, 2, 6) if C.ndim == 2 else J @ C
             w00 = var + np.einsum("mk,mk->m", JS[:, 0], J[:, 0])
@@ -174,6 +177,29 @@ def white_residual_sq(
         det = w00 * w11 - w01 * w01
         q = (w11 * eu * eu - 2.0 * w01 * eu * ev + w00 * ev * ev) / det
     return np.where(np.isfinite(q) & (ND[:, 2] > 0) & (q >= 0), q, 0.0)
+
+
+def _pose_jacobian_one_camera(
+    KR: NDArray[np.float64],
+    hu: NDArray[np.float64],
+    hv: NDArray[np.float64],
+    inv_d: NDArray[np.float64],
+    a: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(M, 2, 6)`` pose Jacobian ``[−H, H × a]`` of one camera (``KR`` ``(3, 3)``) at
+    projections ``hu``, ``hv`` ``(M,)`` with ``1/D`` ``inv_d`` and lever arms ``a`` ``(M, 3)``:
+    the entries of :func:`white_residual_sq`'s stacked form, built as rows over ``M``."""
+    K3 = KR[2][:, None]
+    Ht = np.empty((2, 3, hu.shape[0]))
+    Ht[0] = (KR[0][:, None] - hu * K3) * inv_d
+    Ht[1] = (KR[1][:, None] - hv * K3) * inv_d
+    at = a.T
+    Jt = np.empty((2, 6, hu.shape[0]))
+    np.negative(Ht, out=Jt[:, :3])
+    Jt[:, 3] = Ht[:, 1] * at[2] - Ht[:, 2] * at[1]  # H × a
+    Jt[:, 4] = Ht[:, 2] * at[0] - Ht[:, 0] * at[2]
+    Jt[:, 5] = Ht[:, 0] * at[1] - Ht[:, 1] * at[0]
+    return np.ascontiguousarray(Jt.transpose(2, 0, 1))
 
 
 def _rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
