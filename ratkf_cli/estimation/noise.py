@@ -57,10 +57,12 @@ from ratkf_cli.estimation.shared import content_key, shared
 
 __all__ = [
     "drift_sensitivity_batch",
+    "drift_sensitivity_rows",
     "drift_sensitivity_step",
     "initial_ray_noise",
     "initial_ray_state",
     "pixel_variance",
+    "projection_jacobian_rows",
     "variance_factor",
     "white_residual_sq",
     "shared_ray_noise",
@@ -202,6 +204,24 @@ def _pose_jacobian_one_camera(
     return np.ascontiguousarray(Jt.transpose(2, 0, 1))
 
 
+def projection_jacobian_rows(
+    KR: NDArray[np.float64], ND: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``∂h/∂X`` of one camera as entry rows ``(2, 3, M)``, px / m: the numbers of
+    :func:`~ratkf_cli.estimation.observation.jacobian_from_projection` at ``h = ND[:, :2] / D``.
+
+    Args:
+        KR: ``(3, 3)`` ``K Rᵀ``; ``ND``: ``(M, 3)`` ``K Rᵀ (X − t)`` (``D = ND[:, 2]``).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_d = 1.0 / ND[:, 2]
+        K3 = KR[2][:, None]
+        Hr = np.empty((2, 3, ND.shape[0]))
+        Hr[0] = (KR[0][:, None] - (ND[:, 0] * inv_d) * K3) * inv_d
+        Hr[1] = (KR[1][:, None] - (ND[:, 1] * inv_d) * K3) * inv_d
+    return Hr
+
+
 def _rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(M, a, b)`` stack as contiguous ``(a, b, M)`` entry rows."""
     return np.ascontiguousarray(np.moveaxis(a, 0, -1))
@@ -239,7 +259,19 @@ def drift_sensitivity_step(
     Returns:
         ``(M, 3, 2)`` ``B⁺``; ``B`` unchanged where a value is not finite.
     """
-    Pr, Hr, Br = _rows(P_prior), _rows(H), _rows(B)
+    return drift_sensitivity_rows(B, P_prior, P_post, _rows(H), age)
+
+
+def drift_sensitivity_rows(
+    B: NDArray[np.float64],
+    P_prior: NDArray[np.float64],
+    P_post: NDArray[np.float64],
+    Hr: NDArray[np.float64],
+    age: NDArray[np.floating],
+) -> NDArray[np.float64]:
+    """:func:`drift_sensitivity_step` with the Jacobian as entry rows ``Hr`` ``(2, 3, M)``
+    (``Hr[i, j, m] = H[m, i, j]``, as :func:`projection_jacobian_rows` gives it)."""
+    Pr, Br = _rows(P_prior), _rows(B)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         L = _mm(Hr, Pr)  # (2, 3, M)
         Lt = L.transpose(1, 0, 2)

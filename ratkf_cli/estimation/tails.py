@@ -16,14 +16,14 @@ from numpy.typing import NDArray
 
 from ratkf_cli.estimation.kernel import StepDiagnostics
 from ratkf_cli.estimation.noise import (
-    drift_sensitivity_step,
+    drift_sensitivity_rows,
+    projection_jacobian_rows,
     variance_factor,
     white_residual_sq,
 )
 from ratkf_cli.estimation.observation import (
     check_intrinsics,
     check_pose,
-    jacobian_from_projection,
 )
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.geometry.pose import CameraPose
@@ -81,13 +81,10 @@ def update_tails(
             bank._lam[done] = variance_factor(res_sq, bank._updates.take(done) + 1)
         if p.drift_consider and float(p.tracker_drift_px) > 0.0:
             X0, P0 = prior if every else (prior[0][applied], prior[1][applied])
-            ND = (X0 - t) @ KR.T
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv_d = 1.0 / ND[:, 2]
-            H = jacobian_from_projection(ND[:, :2] * inv_d[:, None], inv_d, KR)
+            Hr = projection_jacobian_rows(KR, (X0 - t) @ KR.T)
             age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
             B = bank._drift_B.take(done, axis=0)
-            bank._drift_B[done] = drift_sensitivity_step(B, P0, P, H, age)
+            bank._drift_B[done] = drift_sensitivity_rows(B, P0, P, Hr, age)
     trace_model, trace_out = _traces(bank, rows, prior[1])
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = trace_out / trace_model
