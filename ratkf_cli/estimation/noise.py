@@ -57,10 +57,12 @@ from ratkf_cli.estimation.shared import content_key, shared
 
 __all__ = [
     "drift_sensitivity_batch",
+    "drift_sensitivity_rows",
     "drift_sensitivity_step",
     "initial_ray_noise",
     "initial_ray_state",
     "pixel_variance",
+    "projection_jacobian_rows",
     "variance_factor",
     "white_residual_sq",
     "shared_ray_noise",
@@ -155,7 +157,9 @@ def white_residual_sq(
         w00: NDArray[np.float64] | float = var
         w11: NDArray[np.float64] | float = var
         w01: NDArray[np.float64] | float = 0.0
-        if pose_cov is not None:
+        if pose_cov is not None and KR_a.ndim == 2:  # one camera: entry rows over M
+            J = _pose_jacobian_one_camera(KR_a, hu, hv, inv_d, X - pivot_w)
+        elif pose_cov is not None:
             K3 = KR_a[..., 2, :]
             H = np.empty((M, 2, 3))
             H[:, 0] = (KR_a[..., 0, :] - hu[:, None] * K3) * inv_d[:, None]
@@ -166,6 +170,7 @@ def white_residual_sq(
             J[:, :, 3] = H[:, :, 1] * a[:, None, 2] - H[:, :, 2] * a[:, None, 1]  # H × a
             J[:, :, 4] = H[:, :, 2] * a[:, None, 0] - H[:, :, 0] * a[:, None, 2]
             J[:, :, 5] = H[:, :, 0] * a[:, None, 1] - H[:, :, 1] * a[:, None, 0]
+        if pose_cov is not None:
             C = np.asarray(pose_cov, dtype=np.float64)
             JS = (J.reshape(2 * M, 6) @ C).reshape(M, 2, 6) if C.ndim == 2 else J @ C
             w00 = var + np.einsum("mk,mk->m", JS[:, 0], J[:, 0])
@@ -176,24 +181,59 @@ def white_residual_sq(
     return np.where(np.isfinite(q) & (ND[:, 2] > 0) & (q >= 0), q, 0.0)
 
 
+def _pose_jacobian_one_camera(
+    KR: NDArray[np.float64],
+    hu: NDArray[np.float64],
+    hv: NDArray[np.float64],
+    inv_d: NDArray[np.float64],
+    a: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(M, 2, 6)`` pose Jacobian ``[−H, H × a]`` of one camera (``KR`` ``(3, 3)``) at
+    projections ``hu``, ``hv`` ``(M,)`` with ``1/D`` ``inv_d`` and lever arms ``a`` ``(M, 3)``:
+    the entries of :func:`white_residual_sq`'s stacked form, built as rows over ``M``."""
+    K3 = KR[2][:, None]
+    Ht = np.empty((2, 3, hu.shape[0]))
+    Ht[0] = (KR[0][:, None] - hu * K3) * inv_d
+    Ht[1] = (KR[1][:, None] - hv * K3) * inv_d
+    at = a.T
+    Jt = np.empty((2, 6, hu.shape[0]))
+    np.negative(Ht, out=Jt[:, :3])
+    Jt[:, 3] = Ht[:, 1] * at[2] - Ht[:, 2] * at[1]  # H × a
+    Jt[:, 4] = Ht[:, 2] * at[0] - Ht[:, 0] * at[2]
+    Jt[:, 5] = Ht[:, 0] * at[1] - Ht[:, 1] * at[0]
+    return np.ascontiguousarray(Jt.transpose(2, 0, 1))
+
+
+def projection_jacobian_rows(
+    KR: NDArray[np.float64], ND: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``∂h/∂X`` of one camera as entry rows ``(2, 3, M)``, px / m: the numbers of
+    :func:`~ratkf_cli.estimation.observation.jacobian_from_projection` at ``h = ND[:, :2] / D``.
+
+    Args:
+        KR: ``(3, 3)`` ``K Rᵀ``; ``ND``: ``(M, 3)`` ``K Rᵀ (X − t)`` (``D = ND[:, 2]``).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_d = 1.0 / ND[:, 2]
+        K3 = KR[2][:, None]
+        Hr = np.empty((2, 3, ND.shape[0]))
+        Hr[0] = (KR[0][:, None] - (ND[:, 0] * inv_d) * K3) * inv_d
+        Hr[1] = (KR[1][:, None] - (ND[:, 1] * inv_d) * K3) * inv_d
+    return Hr
+
+
 def _rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(M, a, b)`` stack as contiguous ``(a, b, M)`` entry rows."""
     return np.ascontiguousarray(np.moveaxis(a, 0, -1))
 
 
-def _mm(A: NDArray[np.float64], B: NDArray[np.float64], bt: bool = False) -> NDArray[np.float64]:
-    """Element-wise ``A B`` (``A Bᵀ`` with ``bt``) of entry rows ``(a, k, M)``, ``(k, b, M)``:
-    small matrices, so per-entry row arithmetic beats stacked matmul."""
-    if bt:
-        B = B.transpose(1, 0, 2)
-    a, k, b = A.shape[0], A.shape[1], B.shape[1]
-    out = np.empty((a, b, A.shape[2]))
-    for i in range(a):
-        for j in range(b):
-            acc = A[i, 0] * B[0, j]
-            for n in range(1, k):
-                acc += A[i, n] * B[n, j]
-            out[i, j] = acc
+def _mm(A: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A B`` of entry rows ``(a, k, M)`` and ``(k, b, M)``: ``k`` whole-matrix broadcast
+    products summed in order (``A[:, 0] B[0] + A[:, 1] B[1] + …``), each over rows of ``M``
+    (small matrices: a few long operations beat stacked matmul and per-entry loops)."""
+    out = A[:, 0, None, :] * B[None, 0, :, :]
+    for n in range(1, A.shape[1]):
+        out += A[:, n, None, :] * B[None, n, :, :]
     return out
 
 
@@ -219,18 +259,37 @@ def drift_sensitivity_step(
     Returns:
         ``(M, 3, 2)`` ``B⁺``; ``B`` unchanged where a value is not finite.
     """
-    Pr, Hr, Br = _rows(P_prior), _rows(H), _rows(B)
+    return drift_sensitivity_rows(B, P_prior, P_post, _rows(H), age)
+
+
+def drift_sensitivity_rows(
+    B: NDArray[np.float64],
+    P_prior: NDArray[np.float64],
+    P_post: NDArray[np.float64],
+    Hr: NDArray[np.float64],
+    age: NDArray[np.floating],
+) -> NDArray[np.float64]:
+    """:func:`drift_sensitivity_step` with the Jacobian as entry rows ``Hr`` ``(2, 3, M)``
+    (``Hr[i, j, m] = H[m, i, j]``, as :func:`projection_jacobian_rows` gives it)."""
+    Pr, Br = _rows(P_prior), _rows(B)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         L = _mm(Hr, Pr)  # (2, 3, M)
-        DLt = _mm(Pr - _rows(P_post), L, bt=True)  # (3, 2, M)
-        A = _mm(L, L, bt=True)  # (2, 2, M)
+        Lt = L.transpose(1, 0, 2)
+        DLt = _mm(Pr - _rows(P_post), Lt)  # (3, 2, M)
+        A = _mm(L, Lt)  # (2, 2, M)
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        Ai = np.stack([np.stack([A[1, 1], -A[0, 1]]), np.stack([-A[1, 0], A[0, 0]])]) / det
-        E = -_mm(Hr, Br)  # k I − H B
+        Ai = np.empty_like(A)  # (L Lᵀ)⁻¹ = adj / det
+        Ai[0, 0], Ai[1, 1] = A[1, 1], A[0, 0]
+        np.negative(A[0, 1], out=Ai[0, 1])
+        np.negative(A[1, 0], out=Ai[1, 0])
+        Ai /= det
+        E = _mm(Hr, Br)
+        np.negative(E, out=E)  # k I − H B
         k = np.asarray(age, dtype=np.float64)
         E[0, 0] += k
         E[1, 1] += k
-        out = Br + _mm(_mm(DLt, Ai), E)
+        out = _mm(_mm(DLt, Ai), E)
+        out += Br
     good: NDArray[np.bool_] = np.asarray(np.isfinite(out).all(axis=(0, 1)))
     return np.where(good[:, None, None], np.moveaxis(out, -1, 0), B)
 
