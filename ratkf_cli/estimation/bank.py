@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.errors import ConfigError
+from ratkf_cli.estimation.bank_inputs import as_ids, as_px, empty_batch, first_occurrences
 from ratkf_cli.estimation.bank_storage import LandmarkStorage
 from ratkf_cli.estimation.kernel import UPPER
 from ratkf_cli.estimation.observation import CheckedPose, check_intrinsics, check_pose
@@ -32,27 +33,6 @@ _INITIAL_CAPACITY = 256
 #: The direct id → row table is kept while the largest id is below this many times the
 #: number of landmarks (plus the initial capacity): at most 8 bytes × that per landmark.
 _DENSE_FACTOR = 8
-
-
-def _as_ids(ids: NDArray[np.uint64]) -> NDArray[np.uint64]:
-    return np.asarray(ids, dtype=np.uint64).reshape(-1)
-
-
-def _as_px(name: str, px: NDArray[np.floating], m: int) -> NDArray[np.float64]:
-    a = np.asarray(px, dtype=np.float64)
-    if a.shape != (m, 2):
-        raise ValueError(f"{name} must have shape ({m}, 2), got {a.shape!r}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name} contains non-finite pixels")
-    return a
-
-
-def _first_occurrences(ids: NDArray[np.uint64]) -> tuple[NDArray[np.intp], bool]:
-    """Indices of the first occurrence of each id, in input order; ids strictly increasing."""
-    if ids.shape[0] < 2 or bool((ids[1:] > ids[:-1]).all()):
-        return np.arange(ids.shape[0]), True
-    _, first = np.unique(ids, return_index=True)
-    return np.sort(first), False
 
 
 class LandmarkFilterBank(LandmarkStorage):
@@ -185,9 +165,9 @@ class LandmarkFilterBank(LandmarkStorage):
             ValueError: for mis-shaped or non-finite inputs.
         """
         # Long: undelayed initialisation, column by column into one contiguous slice of rows
-        ids_a = _as_ids(ids)
+        ids_a = as_ids(ids)
         m = ids_a.shape[0]
-        z = _as_px("z_px", z_px, m)
+        z = as_px("z_px", z_px, m)
         raw = np.asarray(raw_px)
         if raw.shape != (m, 2):
             raise ValueError(f"raw_px must have shape ({m}, 2), got {raw.shape!r}")
@@ -196,7 +176,7 @@ class LandmarkFilterBank(LandmarkStorage):
         R, t, _, _ = checked
         if m == 0:
             return 0
-        keep, in_order = _first_occurrences(ids_a)
+        keep, in_order = first_occurrences(ids_a)
         known, _ = self._lookup(ids_a if keep.shape[0] == m else ids_a[keep])
         if known.any():
             keep = keep[~known]
@@ -281,10 +261,10 @@ class LandmarkFilterBank(LandmarkStorage):
             ValueError: for mis-shaped or non-finite inputs.
         """
         # Long: the vectorised update; its fast path and the compaction share the row bookkeeping
-        ids_a = _as_ids(ids)
+        ids_a = as_ids(ids)
         m = ids_a.shape[0]
-        z = _as_px("z_px", z_px, m)
-        keep, _ = _first_occurrences(ids_a)
+        z = as_px("z_px", z_px, m)
+        keep, _ = first_occurrences(ids_a)
         # every id given is new to this image, known and TRACKED (the usual case): no
         # compaction, and ids_a is the id of every row
         every = keep.shape[0] == m
@@ -307,7 +287,7 @@ class LandmarkFilterBank(LandmarkStorage):
         if rows.shape[0] == 0:
             check_intrinsics(K)
             check_pose(pose)
-            return _empty_batch()
+            return empty_batch()
 
         n_upd = None if self.params.gate_nis is None else self._updates.take(rows)
         prior = self._positions_covariances(rows) if tails_on(self.params) else None
@@ -348,7 +328,7 @@ class LandmarkFilterBank(LandmarkStorage):
         Args:
             ids: ``(M,)`` uint64 track ids; unknown ids are ignored.
         """
-        ids_a = _as_ids(ids)
+        ids_a = as_ids(ids)
         if ids_a.shape[0] == 0:
             return
         known, rows = self._lookup(ids_a)
@@ -371,9 +351,9 @@ class LandmarkFilterBank(LandmarkStorage):
         Returns:
             The retired landmarks' final state, in the order of ``ids`` (each id once).
         """
-        ids_a = _as_ids(ids)
+        ids_a = as_ids(ids)
         if ids_a.shape[0]:
-            keep, _ = _first_occurrences(ids_a)
+            keep, _ = first_occurrences(ids_a)
             ids_a = ids_a[keep]
         known, rows = self._lookup(ids_a)
         rows = rows[known]
@@ -438,7 +418,7 @@ class LandmarkFilterBank(LandmarkStorage):
         if ids is None:
             rows = self._sorted_rows
         else:
-            ids_a = _as_ids(ids)
+            ids_a = as_ids(ids)
             known, rows = self._lookup(ids_a)
             if not known.all():
                 missing = ids_a[~known][:5].tolist()
@@ -498,17 +478,3 @@ class LandmarkFilterBank(LandmarkStorage):
             mean_nis=mean_nis,
             mean_r=mean_r,
         )
-
-
-def _empty_batch() -> UpdateBatch:
-    return UpdateBatch(
-        landmark_ids=np.empty(0, dtype=np.uint64),
-        innovation=np.empty((0, 2)),
-        nis=np.empty(0),
-        r_dims=np.empty((0, 2)),
-        r=np.empty(0),
-        depth_before=np.empty(0),
-        depth_after=np.empty(0),
-        sigma_depth=np.empty(0),
-        flags=np.empty(0, dtype=np.uint8),
-    )

@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.estimation.bank import LandmarkFilterBank, _as_ids, _as_px, _first_occurrences
+from ratkf_cli.estimation.bank import LandmarkFilterBank
+from ratkf_cli.estimation.bank_inputs import as_ids, as_px, first_occurrences
 from ratkf_cli.estimation.noise import (
     drift_sensitivity_batch,
     pixel_variance,
@@ -354,11 +355,11 @@ class OfflineBank(LandmarkFilterBank):
             The diagnostics of the landmarks solved since the last call (the tracks that
             ended at this image, :meth:`mark_lost`), one row each.
         """
-        ids_a = _as_ids(ids)
-        z = _as_px("z_px", z_px, ids_a.shape[0])
+        ids_a = as_ids(ids)
+        z = as_px("z_px", z_px, ids_a.shape[0])
         Kc = check_intrinsics(K)
         check_pose(pose)
-        keep, _ = _first_occurrences(ids_a)
+        keep, _ = first_occurrences(ids_a)
         known, rows = self._lookup(ids_a[keep])
         keep, rows = keep[known], rows[known]
         status = self._status.take(rows)
@@ -384,7 +385,7 @@ class OfflineBank(LandmarkFilterBank):
     def mark_lost(self, ids: NDArray[np.uint64]) -> None:
         """The tracks ended: ``TRACKED`` → ``LOST``, and each is solved from all its
         sightings (the diagnostics come with the next :meth:`update`)."""
-        ids_a = _as_ids(ids)
+        ids_a = as_ids(ids)
         if ids_a.shape[0] == 0:
             return
         known, rows = self._lookup(ids_a)
@@ -425,7 +426,7 @@ class OfflineBank(LandmarkFilterBank):
         if ids is None:
             rows = self._sorted_rows
         else:
-            known, rows = self._lookup(_as_ids(ids))
+            known, rows = self._lookup(as_ids(ids))
             rows = rows[known]
         self._solve_dirty(rows)
         return super().table(ids)
