@@ -7,14 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from rewritten_logs import rewrite_log
 from rosbags.rosbag1 import Writer as Bag1Writer
-from rosbags.rosbag2 import Writer as Bag2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ratkf_cli.cli import main
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import ConfigError
-from ratkf_cli.logio import open_log
 from ratkf_cli.logio.adapters import MessageError, gray_from_image, pose_from_message
 from ratkf_cli.logio.intrinsics import load_intrinsics
 from ratkf_cli.pipeline import run
@@ -32,53 +31,6 @@ def corridor(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
-def _rewrite(
-    src: Path, dst: Path, *, odom_as_tf: bool, drop_info: bool, pose_stamped: bool
-) -> None:
-    """Copy ``src`` into a rosbag2, /odom turned into dynamic /tf odom -> base_link."""
-    with open_log(src) as log, Bag2Writer(dst, version=9) as writer:
-        conns = {}
-        for t in log.topics():
-            if (t.topic == "/odom" and odom_as_tf and not pose_stamped) or (
-                t.topic == "/camera/camera_info" and drop_info
-            ):
-                continue
-            conns[t.topic] = writer.add_connection(t.topic, t.msgtype, typestore=STORE)
-        if odom_as_tf:
-            conns["/tf"] = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=STORE)
-        if pose_stamped:
-            conns["/pose"] = writer.add_connection(
-                "/pose", "geometry_msgs/msg/PoseStamped", typestore=STORE
-            )
-        for raw in log.messages():
-            if raw.topic in conns:
-                writer.write(conns[raw.topic], raw.log_time_ns, raw.data)
-            if raw.topic != "/odom":
-                continue
-            odom = STORE.deserialize_cdr(raw.data, raw.msgtype)
-            p = odom.pose.pose
-            if odom_as_tf:
-                tf = T["geometry_msgs/msg/TransformStamped"](
-                    header=odom.header,
-                    child_frame_id=odom.child_frame_id,
-                    transform=T["geometry_msgs/msg/Transform"](
-                        translation=T["geometry_msgs/msg/Vector3"](
-                            x=p.position.x, y=p.position.y, z=p.position.z
-                        ),
-                        rotation=p.orientation,
-                    ),
-                )
-                msg = T["tf2_msgs/msg/TFMessage"](transforms=[tf])
-                writer.write(
-                    conns["/tf"], raw.log_time_ns, STORE.serialize_cdr(msg, msg.__msgtype__)
-                )
-            if pose_stamped:
-                msg = T["geometry_msgs/msg/PoseStamped"](header=odom.header, pose=p)
-                writer.write(
-                    conns["/pose"], raw.log_time_ns, STORE.serialize_cdr(msg, msg.__msgtype__)
-                )
-
-
 def _map(log: Path, out: Path, **kw: object) -> tuple[np.ndarray, np.ndarray]:
     from test_camera_models import final_map
 
@@ -89,7 +41,7 @@ def _map(log: Path, out: Path, **kw: object) -> tuple[np.ndarray, np.ndarray]:
 
 def test_pose_from_a_tf_frame_pair_matches_odometry(corridor: Path, tmp_path: Path) -> None:
     tf_log = tmp_path / "tf_bag"
-    _rewrite(corridor, tf_log, odom_as_tf=True, drop_info=False, pose_stamped=True)
+    rewrite_log(corridor, tf_log, odom=True, tf=True, pose_stamped=True, tf_static=True)
     # /odom, /pose and a dynamic /tf: an error naming the candidates and both flags
     result = CliRunner().invoke(main, ["run", str(tf_log), "-o", str(tmp_path / "x.mcap")])
     assert result.exit_code == 1
@@ -105,7 +57,15 @@ def test_pose_from_a_tf_frame_pair_matches_odometry(corridor: Path, tmp_path: Pa
 
 def test_intrinsics_file_replaces_camera_info(corridor: Path, tmp_path: Path) -> None:
     no_info = tmp_path / "no_info_bag"
-    _rewrite(corridor, no_info, odom_as_tf=False, drop_info=True, pose_stamped=False)
+    rewrite_log(
+        corridor,
+        no_info,
+        odom=True,
+        tf=False,
+        pose_stamped=False,
+        tf_static=True,
+        camera_info=False,
+    )
     result = CliRunner().invoke(main, ["run", str(no_info), "-o", str(tmp_path / "x.mcap")])
     assert result.exit_code == 1 and "--intrinsics FILE" in result.output
     cam = CorridorScenario().camera_model()

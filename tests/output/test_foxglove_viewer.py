@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from tf_logs import rewrite_log
+from rewritten_logs import rewrite_log
 
 from ratkf_cli.cli import main
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from tf_logs import assert_one_tf_tree, rewrite_log
+from rewritten_logs import rewrite_log
+from tf_logs import assert_one_tf_tree
 
 from ratkf_cli.cli import main
 from ratkf_cli.logio import adapters, open_log

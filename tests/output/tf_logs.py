@@ -1,4 +1,4 @@
-"""Logs with the tf layouts of issue 17, and a check of an output's whole tf tree."""
+"""A check of an output's whole tf tree (issue 17); the logs come from ``rewritten_logs``."""
 
 from __future__ import annotations
 
@@ -10,66 +10,9 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from numpy.typing import NDArray
-from rosbags.rosbag2 import Writer as Bag2Writer
-from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation, Slerp
 
-from ratkf_cli.logio import open_log
-
-STORE = get_typestore(Stores.ROS2_HUMBLE)
-T = STORE.types
 TF_TYPE = "tf2_msgs/msg/TFMessage"
-
-
-def rewrite_log(
-    src: Path, dst: Path, *, odom: bool, tf: bool, pose_stamped: bool, tf_static: bool
-) -> Path:
-    """Copy the simulated ``src`` into the rosbag2 directory ``dst``.
-
-    Args:
-        odom: keep ``/odom`` (``nav_msgs/Odometry``, ``odom <- base_link``).
-        tf: add a dynamic ``/tf`` holding ``odom -> base_link`` (the odometry pose).
-        pose_stamped: add ``/pose`` (``PoseStamped`` of the odometry, no child frame).
-        tf_static: keep ``/tf_static`` (``base_link -> camera_link -> camera_optical_frame``).
-    """
-    with open_log(src) as log, Bag2Writer(dst, version=9) as writer:
-        conns = {}
-        for t in log.topics():
-            if (t.topic == "/odom" and not odom) or (t.topic == "/tf_static" and not tf_static):
-                continue
-            conns[t.topic] = writer.add_connection(t.topic, t.msgtype, typestore=STORE)
-        if tf:
-            conns["/tf"] = writer.add_connection("/tf", TF_TYPE, typestore=STORE)
-        if pose_stamped:
-            conns["/pose"] = writer.add_connection(
-                "/pose", "geometry_msgs/msg/PoseStamped", typestore=STORE
-            )
-        for raw in log.messages():
-            if raw.topic in conns:
-                writer.write(conns[raw.topic], raw.log_time_ns, raw.data)
-            if raw.topic != "/odom":
-                continue
-            msg = STORE.deserialize_cdr(raw.data, raw.msgtype)
-            p = msg.pose.pose
-            if tf:
-                transform = T["geometry_msgs/msg/TransformStamped"](
-                    header=msg.header,
-                    child_frame_id=msg.child_frame_id,
-                    transform=T["geometry_msgs/msg/Transform"](
-                        translation=T["geometry_msgs/msg/Vector3"](
-                            x=p.position.x, y=p.position.y, z=p.position.z
-                        ),
-                        rotation=p.orientation,
-                    ),
-                )
-                out = T[TF_TYPE](transforms=[transform])
-                writer.write(conns["/tf"], raw.log_time_ns, STORE.serialize_cdr(out, TF_TYPE))
-            if pose_stamped:
-                out = T["geometry_msgs/msg/PoseStamped"](header=msg.header, pose=p)
-                writer.write(
-                    conns["/pose"], raw.log_time_ns, STORE.serialize_cdr(out, out.__msgtype__)
-                )
-    return dst
 
 
 def _decoded(path: Path, topics: list[str] | None = None) -> list[tuple[object, object, object]]:
