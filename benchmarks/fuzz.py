@@ -4,7 +4,8 @@ Usage: python benchmarks/fuzz.py [--long] [--cases N] [--seed S]
 
 Default 2,000 cases; ``--long`` runs 20,000. Prints the counts per exit status and per
 mutation, and every case that ended otherwise than with exit 0 or 1 and no traceback.
-The same generator runs 500 cases in the test suite (tests/faults/test_fuzz.py).
+The same generator runs 120 cases in the test suite (tests/faults/test_fuzz.py; 500 with
+``RATKF_SLOW_TESTS=1``).
 """
 
 from __future__ import annotations

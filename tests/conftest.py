@@ -1,7 +1,9 @@
-"""Shared fixtures: paths to the bundled sample and to the external logs."""
+"""Shared fixtures: paths to the bundled sample and to the external logs; the ``slow``
+marker (run with ``RATKF_SLOW_TESTS=1``)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -21,6 +23,19 @@ TUM_FOLDER = next(
     ),
     ROOT.parent / "shared" / "external_datasets" / "tum_fr3_long_office_household_1hz",
 )
+
+#: ``RATKF_SLOW_TESTS=1`` runs the tests marked ``slow`` (the long variants of quick ones)
+RUN_SLOW = os.environ.get("RATKF_SLOW_TESTS") == "1"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Skip the tests marked ``slow``, with the reason, unless ``RATKF_SLOW_TESTS=1``."""
+    if RUN_SLOW:
+        return
+    skip = pytest.mark.skip(reason="slow (the long variant of a quick test): RATKF_SLOW_TESTS=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")

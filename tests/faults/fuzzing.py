@@ -1,8 +1,8 @@
 """Seeded fuzzing of ``ratkf info``, ``convert`` and ``run`` with truncated and bit-flipped
 logs.
 
-Every case must end with exit status 0 or 1 and no traceback. Used by the CI test (500
-cases) and by ``benchmarks/fuzz.py --long`` (20,000 cases).
+Every case must end with exit status 0 or 1 and no traceback. Used by the CI test (120
+cases; 500 with ``RATKF_SLOW_TESTS=1``) and by ``benchmarks/fuzz.py --long`` (20,000 cases).
 """
 
 from __future__ import annotations
@@ -69,20 +69,27 @@ def _invoke(args: list[str]) -> None:
         raise RuntimeError(result.output)
 
 
+#: The ways :func:`mutate` damages a log.
+MUTATIONS = ("truncate", "flip", "truncate+flip", "zero-block")
+
+
 @dataclass
 class FuzzReport:
-    """Counts of a fuzz run: cases per exit status and per mutation, and the failures."""
+    """Counts of a fuzz run: cases per exit status, mutation, source log (name) and
+    command, and the failures."""
 
     cases: int = 0
     exit_codes: Counter[int] = field(default_factory=Counter)
     mutations: Counter[str] = field(default_factory=Counter)
+    sources: Counter[str] = field(default_factory=Counter)
+    commands: Counter[str] = field(default_factory=Counter)
     failures: list[str] = field(default_factory=list)
 
 
 def mutate(data: bytes, rng: random.Random) -> tuple[bytes, str]:
     """Truncate, flip bits, or both (seeded); returns the bytes and the mutation name."""
     out = bytearray(data)
-    kind = rng.choice(["truncate", "flip", "truncate+flip", "zero-block"])
+    kind = rng.choice(MUTATIONS)
     if "truncate" in kind:
         out = out[: rng.randrange(len(out))]
     if "flip" in kind and out:
@@ -131,6 +138,8 @@ def fuzz(
             report.cases += 1
             report.exit_codes[result.exit_code] += 1
             report.mutations[kind] += 1
+            report.sources[src.name] += 1
+            report.commands[command] += 1
             escaped = result.exception is not None and not isinstance(result.exception, SystemExit)
             if result.exit_code not in (0, 1) or escaped or "Traceback" in result.output:
                 report.failures.append(
