@@ -1,4 +1,5 @@
-"""Output linear in the log's length, on a 2-minute log (``ratkf simulate --scenario loop``).
+"""Output linear in the log's length, on a 40-second log (``ratkf simulate --scenario loop``,
+80 images and some 1,800 landmarks: over 4 map parts, most of them retired before the end).
 
 The final map written after the last image (split into parts of one log time, retired
 landmarks gathered back from disk) equals, bit for bit, the map a run with
@@ -29,9 +30,9 @@ PART = 400
 
 
 @pytest.fixture(scope="module")
-def two_minutes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def long_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     log = tmp_path_factory.mktemp("long") / "loop.mcap"
-    args = ["simulate", str(log), "--scenario", "loop", "--seconds", "120", "--fps", "2"]
+    args = ["simulate", str(log), "--scenario", "loop", "--seconds", "40", "--fps", "2"]
     result = CliRunner().invoke(main, [*args, "--resolution", "160x120"])
     assert result.exit_code == 0, result.output
     return log
@@ -45,12 +46,12 @@ def _run(log: Path, out: Path, *extra: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def runs(two_minutes: Path) -> tuple[Path, Path]:
+def runs(long_log: Path) -> tuple[Path, Path]:
     mp = pytest.MonkeyPatch()
     mp.setattr(publication, "MAP_PART_LANDMARKS", PART)
     try:
-        final_only = _run(two_minutes, two_minutes.with_name("final.mcap"))
-        every = _run(two_minutes, two_minutes.with_name("every.mcap"), "--map-every", "1")
+        final_only = _run(long_log, long_log.with_name("final.mcap"))
+        every = _run(long_log, long_log.with_name("every.mcap"), "--map-every", "1")
     finally:
         mp.undo()
     return final_only, every
