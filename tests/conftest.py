@@ -62,6 +62,24 @@ def sample_log() -> Path:
     return SAMPLE
 
 
+@pytest.fixture(scope="session")
+def short_sample_log(sample_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The first 3 s of the bundled sample (30 of its 100 images, copied by ``ratkf
+    convert``), with the sample's truth file beside it (it covers these images): for
+    tests that run the pipeline several times and need a real log, not a long one."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from ratkf_cli.cli import main
+
+    out = tmp_path_factory.mktemp("short_sample") / "corridor_3s.mcap"
+    result = CliRunner().invoke(main, ["convert", str(sample_log), str(out), "--end", "3"])
+    assert result.exit_code == 0, result.output
+    shutil.copyfile(f"{sample_log}.truth.json", f"{out}.truth.json")
+    return out
+
+
 #: ``(name, metadata)`` of an MCAP metadata record to add
 MetadataSpec = tuple[str, dict[str, str]]
 #: ``(name, media_type, log_time_ns, create_time_ns, data)`` of an MCAP attachment to add

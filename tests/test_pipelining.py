@@ -35,16 +35,16 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
 
 
 def test_output_is_the_same_whatever_the_tracking_lookahead(
-    sample_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    short_sample_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     outputs = {}
     for ahead in (0, 1, 3):  # 0: track, then estimate, image by image
         monkeypatch.setattr(pipeline, "TRACK_AHEAD", ahead)
         out = tmp_path / f"ahead{ahead}.mcap"
-        summary = pipeline.run(_config(sample_log, out))
-        assert summary.images_processed == 100
+        summary = pipeline.run(_config(short_sample_log, out))
+        assert summary.images_processed == 30
         outputs[ahead] = _messages(out)
-    assert len(outputs[0]) > 800  # 8 topics per image and 3 per map
+    assert len(outputs[0]) > 8 * 30  # 8 topics per image and 3 per map
     assert outputs[1] == outputs[0]
     assert outputs[3] == outputs[0]
 

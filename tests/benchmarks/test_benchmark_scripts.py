@@ -12,20 +12,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "sample_logs" / "corridor.mcap"
 
 
-@pytest.fixture(scope="module")
-def short_sample(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The first 3 s of the bundled sample (30 of its 100 images; its truth file covers
-    them): the scripts run end to end on it in a third of the time."""
-    from click.testing import CliRunner
-
-    from ratkf_cli.cli import main
-
-    out = tmp_path_factory.mktemp("short") / "corridor_3s.mcap"
-    result = CliRunner().invoke(main, ["convert", str(SAMPLE), str(out), "--end", "3"])
-    assert result.exit_code == 0, result.output
-    return out
-
-
 def _run(*args: str, timeout: float = 120) -> str:
     res = subprocess.run(
         [sys.executable, *args],
@@ -123,9 +109,9 @@ def test_offline_script_prints_its_figures() -> None:
     assert "converged 1.0000" in out
 
 
-def test_trackers_script_prints_the_cost_ratio_to_klt(short_sample: Path) -> None:
-    out = _run("benchmarks/trackers.py", str(short_sample), "--repeats", "1")
-    assert f"{short_sample}: 30 images 640x480" in out
+def test_trackers_script_prints_the_cost_ratio_to_klt(short_sample_log: Path) -> None:
+    out = _run("benchmarks/trackers.py", str(short_sample_log), "--repeats", "1")
+    assert f"{short_sample_log}: 30 images 640x480" in out
     assert "klt" in out and "\norb " in out and "x klt" in out
 
 
@@ -175,7 +161,7 @@ def _colmap_bench():
     return bench
 
 
-def test_colmap_benchmark_camera_and_ratkf_figures(short_sample: Path, tmp_path: Path) -> None:
+def test_colmap_benchmark_camera_and_ratkf_figures(short_sample_log: Path, tmp_path: Path) -> None:
     """COLMAP's camera gets the (0.5, 0.5) pixel centre; ratkf's side is scored from a run."""
     import numpy as np
 
@@ -190,7 +176,9 @@ def test_colmap_benchmark_camera_and_ratkf_figures(short_sample: Path, tmp_path:
     fish = CameraModel(640, 480, K, [0.1, 0.01, 0.0, 0.0], distortion_model="equidistant")
     assert bench.colmap_camera(fish)[0] == "OPENCV_FISHEYE"
     out = tmp_path / "out.mcap"
-    wall = bench.run_ratkf(short_sample, out, ["--method", "rational", "--method", "refined"], 1)
+    wall = bench.run_ratkf(
+        short_sample_log, out, ["--method", "rational", "--method", "refined"], 1
+    )
     figs = bench.ratkf_figures(out, SceneTruth.load(Path(f"{SAMPLE}.truth.json")), "x", wall)
     by = {f.tool: f for f in figs}
     assert set(by) == {"ratkf x: rational", "ratkf x: refined"}

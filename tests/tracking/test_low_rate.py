@@ -91,10 +91,10 @@ def test_descriptor_tracks_at_low_frame_rates(
     assert orb["scored"] > klt["scored"]  # KLT loses its tracks between distant images
 
 
-def test_auto_at_10_hz_is_klt(sample_log: Path, tmp_path: Path) -> None:
-    truth = default_truth_path(sample_log)
-    auto_doc, auto = _run_and_eval(sample_log, tmp_path / "auto.mcap", truth)
-    klt_doc, klt = _run_and_eval(sample_log, tmp_path / "klt.mcap", truth, "--tracker", "klt")
+def test_auto_at_10_hz_is_klt(short_sample_log: Path, tmp_path: Path) -> None:
+    log, truth = short_sample_log, default_truth_path(short_sample_log)
+    auto_doc, auto = _run_and_eval(log, tmp_path / "auto.mcap", truth)
+    klt_doc, klt = _run_and_eval(log, tmp_path / "klt.mcap", truth, "--tracker", "klt")
     assert auto_doc["tracker"] == klt_doc["tracker"] == "klt"
     assert "10 Hz" in auto_doc["tracker_reason"] and klt_doc["tracker_reason"] == ""
     a = read_run_output(tmp_path / "auto.mcap").methods["rational"].final_map
