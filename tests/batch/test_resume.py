@@ -281,12 +281,19 @@ def test_interrupted_batch_resumes_to_the_uninterrupted_summary(
 def test_the_dask_executor_resumes_and_reruns_like_the_pool(
     fleet: list[Path], tmp_path: Path
 ) -> None:
-    """Kept results, a changed manifest option, an interrupted batch: on ``--scheduler local``
-    (one test, as each batch that runs a job starts a LocalCluster)."""
-    pytest.importorskip("distributed", reason="Dask distributed is not installed")
-    manifest = tmp_path / "fleet.toml"
+    """Kept results, a changed manifest option, an interrupted batch, on Dask (one test).
 
-    def write(west_depth: float) -> list[str]:
+    The batches connect to one LocalCluster started here, as starting one takes seconds;
+    the interrupted batch starts its own (``--scheduler local``), whose workers stop with it.
+    """
+    distributed = pytest.importorskip("distributed", reason="Dask distributed is not installed")
+    manifest = tmp_path / "fleet.toml"
+    cluster = distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
+    address = cluster.scheduler_address
+
+    def write(west_depth: float, scheduler: str = address) -> list[str]:
         manifest.write_text(
             "[defaults]\nmax-features = 40\n"
             + "".join(
@@ -294,25 +301,30 @@ def test_the_dask_executor_resumes_and_reruns_like_the_pool(
                 for p in fleet
             )
         )
-        return ["--manifest", str(manifest), "--scheduler", "local", "--workers", "1"]
+        return ["--manifest", str(manifest), "--scheduler", scheduler, "--workers", "1"]
 
-    out = tmp_path / "out"
-    _, first = batch_json(*write(3.0), "-o", str(out))
-    assert first["counts"] == {"ok": 3, "skipped": 0, "failed": 0}
-    assert first["executor"] == "dask local cluster (1 workers)"
-    _, kept = batch_json(*write(3.0), "-o", str(out))
-    for name, job in jobs_by_name(kept).items():
-        assert job["status"] == "skipped" and job["reason"] == "complete"
-        before = jobs_by_name(first)[name]
-        assert without(job, "status", "reason") == without(before, "status", "reason")
-    _, changed = batch_json(*write(5.0), "-o", str(out))
-    assert [j["status"] for j in changed["jobs"]] == ["skipped", "skipped", "ok"]
-    assert changed["jobs"][2]["reason"].startswith("options changed: filter.init_depth_m 3.0")
+    try:
+        out = tmp_path / "out"
+        _, first = batch_json(*write(3.0), "-o", str(out))
+        assert first["counts"] == {"ok": 3, "skipped": 0, "failed": 0}
+        assert first["executor"] == f"dask {address}"
+        _, kept = batch_json(*write(3.0), "-o", str(out))
+        for name, job in jobs_by_name(kept).items():
+            assert job["status"] == "skipped" and job["reason"] == "complete"
+            before = jobs_by_name(first)[name]
+            assert without(job, "status", "reason") == without(before, "status", "reason")
+        _, changed = batch_json(*write(5.0), "-o", str(out))
+        assert [j["status"] for j in changed["jobs"]] == ["skipped", "skipped", "ok"]
+        assert changed["jobs"][2]["reason"].startswith("options changed: filter.init_depth_m 3.0")
 
-    # back to the first options, everything forced, stopped after one job, resumed
-    _interrupt_after_first_job(out, [*write(3.0), "--force"])
-    _, resumed = batch_json(*write(3.0), "-o", str(out))
-    assert_same_results(resumed, first)
+        # back to the first options, everything forced, stopped after one job, resumed
+        _interrupt_after_first_job(out, [*write(3.0, "local"), "--force"])
+        stopped = json.loads((out / "summary.json").read_text())
+        assert stopped["executor"] == "dask local cluster (1 workers)"
+        _, resumed = batch_json(*write(3.0), "-o", str(out))
+        assert_same_results(resumed, first)
+    finally:
+        cluster.close()
 
 
 def test_interrupted_records_are_pending(fleet: list[Path], tmp_path: Path) -> None:

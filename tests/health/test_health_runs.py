@@ -128,9 +128,9 @@ def test_ekf_with_an_initial_depth_20_times_the_scene_diverges_and_is_caught(
     assert "--init-depth" in diverged["message"]
 
 
-def test_batch_reports_health_and_fail_on(sample_log: Path, tmp_path: Path) -> None:
+def test_batch_reports_health_and_fail_on(short_sample_log: Path, tmp_path: Path) -> None:
     runner = CliRunner()
-    args = ["batch", str(sample_log), "--workers", "1", "--no-copy-input"]
+    args = ["batch", str(short_sample_log), "--workers", "1", "--no-copy-input"]
     good = runner.invoke(main, [*args, "-o", str(tmp_path / "good"), "--fail-on", "warn"])
     assert good.exit_code == 0, good.output
     assert "rational health" in good.output.splitlines()[0]
