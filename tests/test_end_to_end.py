@@ -75,13 +75,21 @@ def _decoded(path: Path) -> dict[str, list[object]]:
     return topics
 
 
-def test_every_topic_decodes_independently_with_contract_schema_names(corridor_run: Path) -> None:
+@pytest.fixture(scope="module")
+def corridor_topics(corridor_run: Path) -> dict[str, list[object]]:
+    """Every message of :func:`corridor_run`, decoded once for the tests that read them."""
+    return _decoded(corridor_run)
+
+
+def test_every_topic_decodes_independently_with_contract_schema_names(
+    corridor_run: Path, corridor_topics: dict[str, list[object]]
+) -> None:
     with corridor_run.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
     found = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
     assert found == EXPECTED_TYPES
-    topics = _decoded(corridor_run)
+    topics = corridor_topics
     assert set(topics) == set(EXPECTED_TYPES)
     assert len(topics["/ratkf/camera_pose"]) == 100
     assert all(len(v) > 0 for v in topics.values())
@@ -117,11 +125,11 @@ def _final_map(topics: dict[str, list[object]], method: str) -> dict[str, np.nda
 
 
 def test_map_cloud_grows_at_doubling_images_and_ends_with_the_final_map(
-    corridor_run: Path,
+    corridor_topics: dict[str, list[object]],
 ) -> None:
     """What a viewer shows after a seek: every landmark so far at images 1, 2, 4, ... 64
     and at the last (100th) one."""
-    topics = _decoded(corridor_run)
+    topics = corridor_topics
     stamps = [
         c.header.stamp.sec * 10**9 + c.header.stamp.nanosec  # type: ignore[attr-defined]
         for c in topics["/ratkf/camera_pose"]
@@ -162,9 +170,9 @@ def _camera_poses(topics: dict[str, list[object]]) -> dict[int, tuple[np.ndarray
 
 
 def test_rational_never_diverges_ekf_does_and_rational_is_accurate(
-    corridor_run: Path, sample_log: Path
+    corridor_topics: dict[str, list[object]], sample_log: Path
 ) -> None:
-    topics = _decoded(corridor_run)
+    topics = corridor_topics
     truth = SceneTruth.load(default_truth_path(sample_log))
     poses = _camera_poses(topics)
     figures = {}
@@ -193,13 +201,13 @@ def test_rational_never_diverges_ekf_does_and_rational_is_accurate(
     assert behind_ekf > 0
 
 
-def test_summary_table_lists_both_methods(sample_log: Path, tmp_path: Path) -> None:
+def test_summary_table_lists_both_methods(short_sample_log: Path, tmp_path: Path) -> None:
     out = tmp_path / "o.mcap"
     result = CliRunner().invoke(
         main,
         [
             "run",
-            str(sample_log),
+            str(short_sample_log),
             "-o",
             str(out),
             "--method",
@@ -233,14 +241,14 @@ def test_summary_table_lists_both_methods(sample_log: Path, tmp_path: Path) -> N
     assert "/odom" not in {c.topic for c in summary.channels.values()}
 
 
-def test_json_summary(sample_log: Path, tmp_path: Path) -> None:
+def test_json_summary(short_sample_log: Path, tmp_path: Path) -> None:
     import json
 
     result = CliRunner().invoke(
         main,
         [
             "run",
-            str(sample_log),
+            str(short_sample_log),
             "-o",
             str(tmp_path / "o.mcap"),
             "--json",
@@ -251,6 +259,6 @@ def test_json_summary(sample_log: Path, tmp_path: Path) -> None:
     )
     assert result.exit_code == 0
     data = json.loads(result.output)
-    assert data["images_processed"] == 100
+    assert data["images_processed"] == 30
     assert data["methods"][0]["method"] == "rational"
     assert data["topics"]["pose_topic"] == "/odom"
