@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from rosbags.rosbag2 import Writer as Bag2Writer
 from rosbags.typesys import Stores, get_typestore
@@ -55,7 +56,7 @@ def rewrite_log(
                 writer.write(conns[raw.topic], raw.log_time_ns, raw.data)
             if raw.topic != "/odom":
                 continue
-            msg = STORE.deserialize_cdr(raw.data, raw.msgtype)
+            msg: Any = STORE.deserialize_cdr(raw.data, raw.msgtype)
             p = msg.pose.pose
             if tf:
                 transform = T["geometry_msgs/msg/TransformStamped"](
