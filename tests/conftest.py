@@ -1,7 +1,9 @@
-"""Shared fixtures: paths to the bundled sample and to the external logs."""
+"""Shared fixtures: paths to the bundled sample and to the external logs; the ``slow``
+marker (run with ``RATKF_SLOW_TESTS=1``)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -21,6 +23,19 @@ TUM_FOLDER = next(
     ),
     ROOT.parent / "shared" / "external_datasets" / "tum_fr3_long_office_household_1hz",
 )
+
+#: ``RATKF_SLOW_TESTS=1`` runs the tests marked ``slow`` (the long variants of quick ones)
+RUN_SLOW = os.environ.get("RATKF_SLOW_TESTS") == "1"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Skip the tests marked ``slow``, with the reason, unless ``RATKF_SLOW_TESTS=1``."""
+    if RUN_SLOW:
+        return
+    skip = pytest.mark.skip(reason="slow (the long variant of a quick test): RATKF_SLOW_TESTS=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")
@@ -45,6 +60,24 @@ def sample_log() -> Path:
     if not SAMPLE.exists():
         pytest.fail(f"bundled sample {SAMPLE} is missing: run sample_logs/make_samples.py")
     return SAMPLE
+
+
+@pytest.fixture(scope="session")
+def short_sample_log(sample_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The first 3 s of the bundled sample (30 of its 100 images, copied by ``ratkf
+    convert``), with the sample's truth file beside it (it covers these images): for
+    tests that run the pipeline several times and need a real log, not a long one."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from ratkf_cli.cli import main
+
+    out = tmp_path_factory.mktemp("short_sample") / "corridor_3s.mcap"
+    result = CliRunner().invoke(main, ["convert", str(sample_log), str(out), "--end", "3"])
+    assert result.exit_code == 0, result.output
+    shutil.copyfile(f"{sample_log}.truth.json", f"{out}.truth.json")
+    return out
 
 
 #: ``(name, metadata)`` of an MCAP metadata record to add
