@@ -156,7 +156,7 @@ def convert(config: ConvertConfig) -> ConvertSummary:
         log; LogWriteError: the output exists (without ``force``) or cannot be written.
         The output path is never left half-written.
     """
-    # Long: one copy pass with its .partial handling (the atomic-write helper is to shorten it)
+    # Long: one copy pass (messages, attachments, metadata) with its write-error handling
     out = config.output_path
     if out.exists() and not config.force:
         raise LogWriteError(f"{out}: already exists (use --force to overwrite)")

@@ -266,7 +266,7 @@ def simulate(
         LogWriteError: existing output without ``overwrite``, or a write failure.
         ConfigError: invalid scenario parameters.
     """
-    # Long: render-and-write loop of every container (the atomic-write helper is to shorten it)
+    # Long: one render-and-write loop serves every container and truth source
     sc = config.scenario
     truth_path = config.resolved_truth_path
     check_target(config.out, overwrite=config.overwrite)
