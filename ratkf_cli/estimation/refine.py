@@ -16,9 +16,16 @@ point triangulator makes on a point with known poses, with its default threshold
    pair that spans the track), so it is at most the largest pairwise angle and never above.
 3. **Precision.** A landmark whose depth standard deviation along the ray of its first
    sighting is above :data:`MAX_RELATIVE_DEPTH_SIGMA` of that depth is not in the map
-   (``short_baseline``): 2 %, the output's own "converged" line
-   (``CONVERGED_SIGMA_FRACTION``, the ellipsoid drawn as a converged landmark), so the
-   refined map holds the points its own covariance calls converged.
+   (``short_baseline``): 1/16 (6.25 %, a 2σ depth interval within ±12.5 %), taken in the
+   honest covariance the map reports (:class:`RefinedBank`: the solve's covariance with
+   the tracker drift as a consider parameter and scaled by the residual variance factor,
+   :mod:`~ratkf_cli.estimation.tails`), never smaller than the solve's own. It is looser
+   than the output's 2 % "converged" ellipsoid line because that covariance is wider: the
+   honest σ of the landmarks the solve's own σ put under 2 % is 1.5-2× theirs. The level
+   is the one that keeps at least half of COLMAP's points at a median error at most
+   1.5× COLMAP's on both benchmark logs (``benchmarks/README.md``, issue 25); on those
+   logs the depth σ ranks the landmarks by their true error better than the
+   triangulation angle, the track length or the residuals do.
 
 A landmark that fails either check keeps its undelayed initial state with ``updates = 0``
 (as a ``batch`` solve that did not converge), so the final map of ``refined`` holds the
@@ -27,6 +34,8 @@ which are unchanged.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,9 +69,9 @@ __all__ = [
 MAX_REPROJECTION_PX = 4.0
 #: Smallest triangulation angle (degrees) of a landmark kept (COLMAP's ``min_angle``).
 MIN_TRIANGULATION_DEG = 1.5
-#: Largest depth σ / depth (first sighting's ray) of a landmark kept: the output's
-#: ``CONVERGED_SIGMA_FRACTION`` (:mod:`ratkf_cli.output.ellipsoids`).
-MAX_RELATIVE_DEPTH_SIGMA = 0.02
+#: Largest depth σ / depth (first sighting's ray) of a landmark kept, in the reported
+#: (honest) covariance: 1/16, a 2σ interval within ±12.5 % of the depth (see the module).
+MAX_RELATIVE_DEPTH_SIGMA = 0.0625
 #: Rounds of drop-the-outliers-and-solve-again at most.
 REJECTION_PASSES = 4
 #: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
@@ -274,6 +283,39 @@ class RefinedBank(OfflineBank):
         solved, sol = super()._solve(rows)
         self._solved_at[solved] = self._sightings.take(solved)
         return solved, sol
+
+    def _tail_covariances(
+        self, sol: Solution, sel: NDArray[np.intp], rows: NDArray[np.intp]
+    ) -> Solution:
+        """The honest covariances of :meth:`OfflineBank._tail_covariances`, then the
+        precision check of the module in them: a refined landmark whose honest depth σ is
+        above :data:`MAX_RELATIVE_DEPTH_SIGMA` keeps its initial state (``short_baseline``).
+        A live track's intermediate view is not checked (as it is not refined)."""
+        sol = super()._tail_covariances(sol, sel, rows)
+        if self._intermediate:
+            return sol
+        c = self._n_cam
+        rel = relative_depth_sigma(
+            sol.positions_xyz,
+            sol.covariances,
+            Sightings(
+                landmark=np.searchsorted(rows, self._obs_row[sel]),
+                camera=self._obs_cam[sel],
+                z_px=self._obs_z[sel],
+                pixel_var=np.ones(sel.shape[0]),
+            ),
+            Cameras(self._cam_KR[:c], self._cam_t[:c], None, self._cam_pivot[:c]),
+        )
+        vague = sol.converged & (rel > MAX_RELATIVE_DEPTH_SIGMA)
+        if not vague.any():
+            return sol
+        return replace(
+            sol,
+            positions_xyz=np.where(vague[:, None], self._x0[rows], sol.positions_xyz),
+            covariances=np.where(vague[:, None, None], self._P0[rows], sol.covariances),
+            reason=np.where(vague, REASON_SHORT_BASELINE, sol.reason),
+            cost=np.where(vague, 0.0, sol.cost),
+        )
 
     def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
         """As :meth:`OfflineBank.table` for ``ids``; for every landmark (``None``) an
