@@ -269,19 +269,25 @@ class RefinedBank(OfflineBank):
     def _allocate(self, capacity: int) -> None:
         n = self._n
         old = getattr(self, "_solved_at", None)
+        old_plain = getattr(self, "_plain", None)
         super()._allocate(capacity)
         solved_at = np.zeros(capacity, dtype=np.uint32)
-        if old is not None:
+        plain = np.zeros(capacity, dtype=bool)
+        if old is not None and old_plain is not None:
             solved_at[:n] = old[:n]
+            plain[:n] = old_plain[:n]
         self._solved_at = solved_at
+        self._plain = plain
 
     def _compact_rows(self, kept: NDArray[np.intp]) -> None:
         self._solved_at[: kept.shape[0]] = self._solved_at.take(kept)
+        self._plain[: kept.shape[0]] = self._plain.take(kept)
         super()._compact_rows(kept)
 
     def _solve(self, rows: NDArray[np.intp]) -> tuple[NDArray[np.intp], Solution]:
         solved, sol = super()._solve(rows)
         self._solved_at[solved] = self._sightings.take(solved)
+        self._plain[solved] = self._intermediate
         return solved, sol
 
     def _tail_covariances(
@@ -332,7 +338,11 @@ class RefinedBank(OfflineBank):
         return LandmarkFilterBank.table(self)
 
     def final_table(self) -> LandmarkTable:
-        """Every landmark, each tracked one solved from all its sightings so far."""
+        """Every landmark, each tracked one solved from all its sightings so far, with
+        the rejection and the checks (a live track whose latest solve was an intermediate
+        view's plain solve is solved again)."""
+        rows = self._sorted_rows
+        self._dirty[rows[self._plain.take(rows)]] = True
         return super().table()
 
     _intermediate = False

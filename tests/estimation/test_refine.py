@@ -20,6 +20,7 @@ from ratkf_cli.estimation.offline import (
     solve_landmarks,
 )
 from ratkf_cli.estimation.refine import (
+    MAX_RELATIVE_DEPTH_SIGMA,
     MAX_REPROJECTION_PX,
     REASON_LOW_ANGLE,
     refine_landmarks,
@@ -114,6 +115,20 @@ def test_refined_is_a_method_with_the_batch_interface() -> None:
     assert bank.method == "refined"
 
 
+def _reported_relative_sigma(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Depth σ / depth along the first sighting's ray in the covariance ``refined``'s map
+    reports, and whether each landmark is in the map (``updates > 0``)."""
+    run = read_run_output(out)
+    t = run.methods["refined"].final_map
+    rows, exact = run.camera_track.indices(t.first_stamp_ns)
+    assert exact.all()
+    ray = t.positions_xyz - run.camera_track.positions[rows]
+    dist = np.linalg.norm(ray, axis=1)
+    a = ray / dist[:, None]
+    rel = np.sqrt(np.einsum("mi,mij,mj->m", a, t.covariances, a)) / dist
+    return rel, t.updates > 0
+
+
 def test_run_with_refined_writes_its_own_map(tmp_path: Path) -> None:
     log, out = tmp_path / "short.mcap", tmp_path / "out.mcap"
     sim = ["simulate", str(log), "--seconds", "3", "--fps", "10", "--seed", "4"]
@@ -129,6 +144,27 @@ def test_run_with_refined_writes_its_own_map(tmp_path: Path) -> None:
     # a refined landmark uses at most the sightings batch used (inliers only)
     both = solved_b & solved_r
     assert (refined.updates[both] <= batch.updates[both]).all()
+    # the precision line holds in the covariance the map reports (the honest one)
+    rel, in_map = _reported_relative_sigma(out)
+    assert (rel[in_map] <= MAX_RELATIVE_DEPTH_SIGMA * (1 + 1e-6)).all()
     ev = CliRunner().invoke(main, ["eval", str(out), "--truth", f"{log}.truth.json"])
     assert ev.exit_code == 0, ev.output
     assert "refined" in ev.output
+
+
+def test_the_final_map_does_not_depend_on_intermediate_tables(tmp_path: Path) -> None:
+    """A live track whose latest solve was an intermediate view's (``--map-every 1``: one
+    at every image, the last included) is refined again for the final map."""
+    log = tmp_path / "short.mcap"
+    sim = ["simulate", str(log), "--seconds", "2", "--fps", "10", "--seed", "5"]
+    assert CliRunner().invoke(main, sim).exit_code == 0
+    maps = []
+    for name, extra in (("plain", []), ("every", ["--map-every", "1"])):
+        out = tmp_path / f"{name}.mcap"
+        args = ["run", str(log), "-o", str(out), "--method", "refined", "-q", *extra]
+        result = CliRunner().invoke(main, args)
+        assert result.exit_code == 0, result.output
+        maps.append(read_run_output(out).methods["refined"].final_map)
+    np.testing.assert_array_equal(maps[0].ids, maps[1].ids)
+    np.testing.assert_array_equal(maps[0].updates, maps[1].updates)
+    np.testing.assert_allclose(maps[0].positions_xyz, maps[1].positions_xyz, rtol=0, atol=1e-9)
