@@ -20,8 +20,8 @@ point triangulator makes on a point with known poses, with its default threshold
    honest covariance the map reports (:class:`RefinedBank`: the solve's covariance with
    the tracker drift as a consider parameter and scaled by the residual variance factor,
    :mod:`~ratkf_cli.estimation.tails`), never smaller than the solve's own. It is looser
-   than the output's 2 % "converged" ellipsoid line because that covariance is wider: the
-   honest σ of the landmarks the solve's own σ put under 2 % is 1.5-2× theirs. The level
+   than the output's 2 % "converged" ellipsoid line because that covariance is wider (at
+   2 % it keeps 2,521 of the corridor's points where the solve's own kept 4,461). The level
    is the one that keeps at least half of COLMAP's points at a median error at most
    1.5× COLMAP's on both benchmark logs (``benchmarks/README.md``, issue 25); on those
    logs the depth σ ranks the landmarks by their true error better than the
