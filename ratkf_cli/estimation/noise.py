@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.shared import content_key, shared
+from ratkf_cli.geometry.transforms import skew
 
 __all__ = [
     "drift_sensitivity_batch",
@@ -67,7 +68,6 @@ __all__ = [
     "white_residual_sq",
     "shared_ray_noise",
     "shared_ray_state",
-    "skew_rows",
 ]
 
 #: ``K⁻¹`` of the last few intrinsics (one camera per run, so usually one entry): the same
@@ -350,15 +350,6 @@ def variance_factor(
     return np.where(lam > 1.0, lam, 1.0)
 
 
-def skew_rows(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(M, 3, 3)`` skew matrices ``[a]×`` of ``(M, 3)`` vectors (``[a]× b = a × b``)."""
-    S = np.zeros((a.shape[0], 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = -a[:, 2], a[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = a[:, 2], -a[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = -a[:, 1], a[:, 0]
-    return S
-
-
 def initial_ray_noise(
     z_px: NDArray[np.float64],
     K: NDArray[np.float64],
@@ -407,7 +398,7 @@ def initial_ray_noise(
     if pose_cov is not None:
         Jp = np.empty((k, 3, 6))
         Jp[:, :, :3] = np.eye(3)
-        Jp[:, :, 3:] = -skew_rows(x0 - pivot)  # δX₀ = δt − [X₀ − pivot]× δθ
+        Jp[:, :, 3:] = -skew(x0 - pivot)  # δX₀ = δt − [X₀ − pivot]× δθ
         C += Jp @ pose_cov @ Jp.transpose(0, 2, 1)
     return x0, e, C, ray_c
 

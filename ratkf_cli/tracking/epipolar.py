@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.geometry.pose import CameraPose
+from ratkf_cli.geometry.transforms import skew
 
 __all__ = ["epipolar_gate", "in_front", "relative_covariance"]
 
@@ -47,19 +48,6 @@ def relative_covariance(a: CameraPose, b: CameraPose) -> NDArray[np.float64] | N
     return ca + cb
 
 
-def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
-    z = np.zeros(v.shape[:-1])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
-            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
-            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
-        ],
-        axis=-2,
-    )
-
-
 def _maps(
     rot_a: NDArray, c_a: NDArray, rot_b: NDArray, c_b: NDArray, K: NDArray, Kinv: NDArray
 ) -> tuple[NDArray, NDArray]:
@@ -69,7 +57,7 @@ def _maps(
     R = rot_bt @ rot_a
     t = np.einsum("...ij,...j->...i", rot_bt, c_a - c_b)
     still = np.linalg.norm(t, axis=-1) < MIN_BASELINE_M
-    F = Kinv.T @ _skew(t) @ R @ Kinv
+    F = Kinv.T @ skew(t) @ R @ Kinv
     H = K @ R @ Kinv
     return np.where(still[..., None, None], H, F), still
 
