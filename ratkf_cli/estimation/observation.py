@@ -117,7 +117,8 @@ def pose_jacobian(
     Args:
         H: ``(M, 2, 3)`` ``∂h/∂X``, pixels per metre.
         points_w: ``(M, 3)`` world points, metres.
-        pivot_w: ``(3,)`` pivot of the rotation perturbation, metres.
+        pivot_w: ``(3,)`` pivot of the rotation perturbation (or ``(M, 3)``, one per row),
+            metres.
 
     Returns:
         ``(M, 2, 6)`` Jacobian: pixels per metre (``δt``), then pixels per radian (``δθ``).

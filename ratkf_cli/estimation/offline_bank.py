@@ -45,7 +45,7 @@ from ratkf_cli.estimation.noise import (
     variance_factor,
     white_residual_sq,
 )
-from ratkf_cli.estimation.observation import check_intrinsics, check_pose
+from ratkf_cli.estimation.observation import check_intrinsics, check_pose, pose_jacobian
 from ratkf_cli.estimation.offline import (
     REASON_BEHIND_CAMERA,
     Cameras,
@@ -304,9 +304,7 @@ class OfflineBank(LandmarkFilterBank):
                 inv_d = 1.0 / ND[:, 2]
                 h = ND[:, :2] * inv_d[:, None]
                 H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
-                J = np.empty((X.shape[0], 2, 6))
-                J[:, :, :3] = -H
-                J[:, :, 3:] = np.cross(H, (X - pivot)[:, None, :])
+                J = pose_jacobian(H, X, pivot)
                 Wm = Wm + J @ cov @ J.transpose(0, 2, 1)
         det = Wm[:, 0, 0] * Wm[:, 1, 1] - Wm[:, 0, 1] ** 2
         inv = np.empty_like(Wm)
