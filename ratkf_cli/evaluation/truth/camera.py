@@ -8,6 +8,7 @@ from pathlib import Path
 from ratkf_cli.errors import RatkfError
 from ratkf_cli.evaluation.errors import TruthSourceError
 from ratkf_cli.geometry.camera import CameraModel
+from ratkf_cli.topics import is_output_topic
 
 __all__ = [
     "CAMERA_INFO_TYPE",
@@ -58,7 +59,7 @@ def camera_model_from_log(path: Path, camera_topic: str | None = None) -> Camera
 
     try:
         with open_log(path) as log:
-            topics = [t for t in log.topics() if t.count > 0 and not t.topic.startswith("/ratkf/")]
+            topics = [t for t in log.topics() if t.count > 0 and not is_output_topic(t.topic)]
             images = [t.topic for t in topics if t.msgtype in (IMAGE_TYPE, COMPRESSED_TYPE)]
             images = [t for t in images if "depth" not in t.lower()]
             infos = [t.topic for t in topics if t.msgtype == CAMERA_INFO_TYPE]

@@ -28,6 +28,7 @@ from ratkf_cli.evaluation.truth.common import (
     truth_points,
 )
 from ratkf_cli.geometry.camera import CameraModel
+from ratkf_cli.topics import is_output_topic
 
 __all__ = ["DEPTH_ENCODINGS", "depth_truth"]
 
@@ -123,7 +124,7 @@ def depth_truth(
     n = s.ids.size
     try:
         with open_log(path) as log:
-            topics = [t for t in log.topics() if t.count > 0 and not t.topic.startswith("/ratkf/")]
+            topics = [t for t in log.topics() if t.count > 0 and not is_output_topic(t.topic)]
             raw_images = [t.topic for t in topics if t.msgtype == IMAGE_TYPE]
             infos = [t.topic for t in topics if t.msgtype == CAMERA_INFO_TYPE]
             depth_topic = _choose_depth_topic(path, raw_images, depth_topic)
