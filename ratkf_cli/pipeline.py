@@ -38,7 +38,6 @@ from ratkf_cli import __version__
 from ratkf_cli.config import RunConfig
 from ratkf_cli.errors import MissingInputError, SyncError
 from ratkf_cli.estimation import LandmarkFilterBank, make_filter
-from ratkf_cli.estimation.records import FLAG_CORRECTED
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.collect import RunHealth
@@ -189,7 +188,7 @@ class _Run:
             counts = bank.frame_counts(batch, tracked=len(tracks), initialized=n_new)
             totals = self.summary.methods[bank.method]
             totals.updates += counts.updated  # the applied ones
-            totals.corrected += int(np.count_nonzero(batch.flags & FLAG_CORRECTED))
+            totals.corrected += counts.corrected
             totals.rejected += len(batch.r) - counts.updated
             totals.r_sum += float(np.add.reduce(batch.r[applied]))
             active = bank.table() if map_due or draw or display_due else None
