@@ -1,12 +1,12 @@
 """Multi-view triangulation of tracks with known camera poses: the offline reference.
 
 Given every sighting of a track (undistorted pixel and camera pose of each image), the
-point minimising the reprojection error over all views (a linear DLT solution refined
-by Gauss-Newton) is what any estimator could at best find from the same sightings with
-those poses. With ground-truth poses (a TUM folder's ``groundtruth.txt``, a simulation's
-true poses) it scores the filters on real images, where no true landmark position exists.
-Collect the sightings of a run with :class:`SightingLog` (``ratkf_cli.pipeline.run``'s
-``on_tracks`` callback).
+point minimising the reprojection error over all views is what any estimator could at
+best find from the same sightings with those poses (the ``batch`` method's solver,
+:func:`ratkf_cli.estimation.offline.solve_landmarks`). With ground-truth poses (a TUM
+folder's ``groundtruth.txt``, a simulation's true poses) it scores the filters on real
+images, where no true landmark position exists. Collect the sightings of a run with
+:class:`SightingLog` (``ratkf_cli.pipeline.run``'s ``on_tracks`` callback).
 """
 
 from __future__ import annotations
@@ -17,6 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.estimation.offline import (
+    REASON_CONVERGED,
+    Cameras,
+    Sightings,
+    solve_landmarks,
+)
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.tracking.klt import TrackFrame
 
@@ -68,49 +74,15 @@ class Triangulated:
     parallax_deg: NDArray[np.float64]
 
 
-def _project(
-    R_cw: NDArray, c: NDArray, K: NDArray, X: NDArray
-) -> tuple[NDArray, NDArray]:  # fmt: skip
-    """Pixels ``(V, 2)`` and camera-frame points ``(V, 3)`` of ``X`` in ``V`` cameras."""
-    Xc = np.einsum("vij,vj->vi", R_cw, X[None, :] - c)
-    uv = Xc @ K.T
-    return uv[:, :2] / uv[:, 2:3], Xc
-
-
-def _one(
-    R_wc: NDArray, c: NDArray, K: NDArray, px: NDArray, iterations: int
-) -> tuple[NDArray, float]:  # fmt: skip
-    """One track: DLT then Gauss-Newton on the reprojection error; point and RMS px."""
-    R_cw = np.transpose(R_wc, (0, 2, 1))
-    P = K[None] @ np.concatenate([R_cw, -(R_cw @ c[:, :, None])], axis=2)  # (V, 3, 4)
-    A = np.concatenate([px[:, 0:1] * P[:, 2] - P[:, 0], px[:, 1:2] * P[:, 2] - P[:, 1]])
-    _, _, vt = np.linalg.svd(A)
-    h = vt[-1]
-    X = h[:3] / h[3] if abs(h[3]) > 1e-12 else np.full(3, np.nan)
-    fx, fy = K[0, 0], K[1, 1]
-    for _ in range(iterations):
-        if not np.isfinite(X).all():
-            break
-        uv, Xc = _project(R_cw, c, K, X)
-        z = Xc[:, 2:3]
-        if (z <= 0).any():
-            break
-        # d(u, v)/d(Xc) times d(Xc)/dX = R_cw
-        J_c = np.zeros((len(z), 2, 3))
-        J_c[:, 0, 0] = fx / z[:, 0]
-        J_c[:, 0, 2] = -fx * Xc[:, 0] / z[:, 0] ** 2
-        J_c[:, 1, 1] = fy / z[:, 0]
-        J_c[:, 1, 2] = -fy * Xc[:, 1] / z[:, 0] ** 2
-        J = (J_c @ R_cw).reshape(-1, 3)
-        r = (px - uv).reshape(-1)
-        step, *_ = np.linalg.lstsq(J, r, rcond=None)
-        X = X + step
-        if np.linalg.norm(step) < 1e-9:
-            break
-    uv, Xc = _project(R_cw, c, K, X)
-    if (Xc[:, 2] <= 0).any():
-        return np.full(3, np.nan), float("inf")
-    return X, float(np.sqrt(np.mean(np.sum((px - uv) ** 2, axis=1))))
+def _parallax_deg(rays: NDArray[np.float64], track: NDArray[np.intp], n: int) -> NDArray:
+    """``(n,)`` largest angle between two unit ``rays`` ``(S, 3)`` of each track, degrees."""
+    counts = np.bincount(track, minlength=n)
+    slot = np.arange(track.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    padded = np.full((n, max(int(counts.max(initial=1)), 1), 3), np.nan)
+    padded[track, slot] = rays
+    with np.errstate(invalid="ignore"):
+        cosines = np.einsum("tvi,twi->tvw", padded, padded)
+    return np.degrees(np.arccos(np.clip(np.nanmin(cosines, axis=(1, 2)), -1.0, 1.0)))
 
 
 def triangulate(
@@ -118,9 +90,11 @@ def triangulate(
     K: NDArray[np.float64],
     min_views: int = 2,
     min_parallax_deg: float = 1.0,
-    iterations: int = 10,
 ) -> Triangulated:
     """Triangulate every track with at least ``min_views`` sightings and enough parallax.
+
+    The offline reference's solver (:func:`ratkf_cli.estimation.offline.solve_landmarks`)
+    with 1 px² white pixel noise and exact poses: the least-squares reprojection optimum.
 
     Args:
         log: the sightings and camera poses.
@@ -128,42 +102,50 @@ def triangulate(
         min_views: fewest sightings of a track to triangulate it.
         min_parallax_deg: smallest angle between two viewing rays of the track, degrees
             (below, depth is unobservable: the track is left out).
-        iterations: Gauss-Newton steps after the DLT solution.
 
     Returns:
-        The triangulated tracks in front of every camera (points behind one are left out).
+        The tracks the solver converged on (in front of every camera that saw them, depth
+        determined: a point 4 km away seen over 0.6 m is left out even with no parallax
+        line).
     """
-    Kinv = np.linalg.inv(K)
+    ids = np.fromiter(log.sightings, dtype=np.uint64, count=len(log.sightings))
+    seen = [log.sightings[int(i)] for i in ids]
+    track = np.repeat(np.arange(ids.size), [len(v) for v in seen])
+    camera = np.array([i for v in seen for i, _ in v], dtype=np.intp)
+    px = np.array([uv for v in seen for _, uv in v], dtype=np.float64).reshape(-1, 2)
     rot = np.array([p[0] for p in log.poses]).reshape(-1, 3, 3)
     ctr = np.array([p[1] for p in log.poses]).reshape(-1, 3)
-    out: dict[str, list] = defaultdict(list)
-    for track_id, seen in log.sightings.items():
-        if len(seen) < min_views:
-            continue
-        idx = np.array([i for i, _ in seen])
-        px = np.array([uv for _, uv in seen])
-        rays = np.einsum("vij,vj->vi", rot[idx], np.c_[px, np.ones(len(px))] @ Kinv.T)
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        cosines = np.clip(rays @ rays.T, -1.0, 1.0)
-        parallax = float(np.degrees(np.arccos(cosines.min())))
-        if parallax < min_parallax_deg:
-            continue
-        X, rms = _one(rot[idx], ctr[idx], K, px, iterations)
-        if not np.isfinite(X).all():
-            continue
-        out["ids"].append(track_id)
-        out["points"].append(X)
-        out["depth"].append(float(rot[idx[0]][:, 2] @ (X - ctr[idx[0]])))
-        out["rms"].append(rms)
-        out["views"].append(len(seen))
-        out["parallax"].append(parallax)
+    rays = np.einsum("sij,sj->si", rot[camera], np.c_[px, np.ones(len(px))] @ np.linalg.inv(K).T)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    first = np.searchsorted(track, np.arange(ids.size))
+    cameras = Cameras(K @ np.transpose(rot, (0, 2, 1)), ctr, None, ctr)
+    sol = solve_landmarks(
+        ids.size,
+        Sightings(track, camera, px, np.ones(len(px))),
+        cameras,
+        ctr[camera[first]] + rays[first],  # 1 m along the first ray where the DLT fails
+        np.zeros((ids.size, 3, 3)),
+        max_relative_depth_sigma=np.inf,
+    )
+    parallax = _parallax_deg(rays, track, ids.size)
+    keep = (
+        (sol.sightings >= min_views)
+        & (parallax >= min_parallax_deg)
+        & (sol.reason == REASON_CONVERGED)
+    )
+    X = sol.positions_xyz
+    r_cw = np.transpose(rot[camera], (0, 2, 1))
+    uvw = np.einsum("ij,sjk,sk->si", K, r_cw, X[track] - ctr[camera])
+    sq = np.sum((px - uvw[:, :2] / uvw[:, 2:3]) ** 2, axis=1)
+    rms = np.sqrt(np.bincount(track, sq, minlength=ids.size) / np.maximum(sol.sightings, 1))
+    depth = np.einsum("si,si->s", rot[camera[first]][:, :, 2], X - ctr[camera[first]])
     return Triangulated(
-        ids=np.asarray(out["ids"], dtype=np.uint64),
-        points_w=np.asarray(out["points"], dtype=np.float64).reshape(-1, 3),
-        depth_m=np.asarray(out["depth"], dtype=np.float64),
-        rms_px=np.asarray(out["rms"], dtype=np.float64),
-        views=np.asarray(out["views"], dtype=np.int64),
-        parallax_deg=np.asarray(out["parallax"], dtype=np.float64),
+        ids=ids[keep],
+        points_w=X[keep],
+        depth_m=depth[keep],
+        rms_px=rms[keep],
+        views=sol.sightings[keep],
+        parallax_deg=parallax[keep],
     )
 
 

@@ -1,8 +1,8 @@
 """The real TUM sequence (issue 22, Done-when 2): 16 real frames at 1 Hz with motion-capture
 poses, scored against a multi-view triangulation of the same tracks with those poses.
 
-Until ``--method batch`` lands, the reference is :mod:`ratkf_cli.evaluation.triangulation`
-(DLT + Gauss-Newton over every sighting). The figures are printed by
+The reference is :mod:`ratkf_cli.evaluation.triangulation` (the ``batch`` method's solver
+over every sighting, exact poses). The figures are printed by
 ``benchmarks/tum_sequence.py``; the thresholds are the issue's.
 """
 
