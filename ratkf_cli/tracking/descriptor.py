@@ -24,6 +24,7 @@ from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.tracking.epipolar import epipolar_gate, in_front
 from ratkf_cli.tracking.klt import TrackerParams, TrackFrame
+from ratkf_cli.tracking.matching import closest_claims, ratio_matches
 
 __all__ = ["DESCRIPTORS", "DescriptorTracker"]
 
@@ -203,21 +204,11 @@ class DescriptorTracker:
                     p.gate_chi2,
                 )
         # the two closest allowed keypoints of each track: Lowe's ratio among them
-        knn = self._matcher.knnMatch(self._desc, desc, k=2, mask=allowed.view(np.uint8))
-        tracks_l, kps_l, d1_l = [], [], []
-        for pair in knn:
-            if not pair:
-                continue
-            d2 = pair[1].distance if len(pair) > 1 else np.inf
-            if pair[0].distance <= self._max_distance and pair[0].distance < p.ratio_test * d2:
-                tracks_l.append(pair[0].queryIdx)
-                kps_l.append(pair[0].trainIdx)
-                d1_l.append(pair[0].distance)
-        if not tracks_l:
+        tracks, kps, d1 = ratio_matches(
+            self._matcher, self._desc, desc, allowed, self._max_distance, p.ratio_test
+        )
+        if not tracks.size:
             return none, none
-        tracks = np.asarray(tracks_l, dtype=np.intp)
-        kps = np.asarray(kps_l, dtype=np.intp)
-        d1 = np.asarray(d1_l)
         # a match on the epipolar lines but behind a camera is no match
         front = np.ones(tracks.shape[0], dtype=bool)
         if pose is not None and frames:
@@ -233,11 +224,7 @@ class DescriptorTracker:
                 )
         tracks, kps, d1 = tracks[front], kps[front], d1[front]
         # a keypoint claimed by several tracks goes to the closest descriptor
-        order = np.lexsort((d1, kps))
-        tracks, kps = tracks[order], kps[order]
-        first = np.ones(kps.shape[0], dtype=bool)
-        first[1:] = kps[1:] != kps[:-1]
-        return tracks[first], kps[first]
+        return closest_claims(tracks, kps, d1)
 
     # -- track bookkeeping ----------------------------------------------------------------
     def _new_tracks(

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.tracking.epipolar import epipolar_gate, in_front
+from ratkf_cli.tracking.matching import closest_claims, ratio_matches
 
 __all__ = ["MAX_HAMMING", "RATIO", "LostTracks"]
 
@@ -115,6 +116,7 @@ class LostTracks:
         self.chi2 = chi2
         self._lk = lk
         self._orb = cv2.ORB.create(nlevels=1, edgeThreshold=EDGE_PX - 1, patchSize=PATCH_PX)
+        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.kept: KeptTracks | None = None
         self._desc = np.zeros((0, 32), dtype=np.uint8)
         self.grays: dict[int, NDArray[np.uint8]] = {}
@@ -208,8 +210,11 @@ class LostTracks:
         if not hit_c.any():
             return empty
         allowed, rows_c, cand_und = allowed[:, hit_c], rows_c[hit_c], cand_und[hit_c]
-        dist = _hamming(self._desc[rows_t], self.describe(gray, cand_raw[rows_c]))
-        t, c = _best_matches(np.where(allowed, dist, 1 << 20))
+        t, c, d = ratio_matches(
+            self._matcher, self._desc[rows_t], self.describe(gray, cand_raw[rows_c]),
+            allowed, MAX_HAMMING, RATIO,
+        )  # fmt: skip
+        t, c = closest_claims(t, c, d)
         if t.size:
             t_front = k.take(rows_t[t])
             front = np.ones(t.size, dtype=bool)
@@ -289,32 +294,3 @@ def _no_tracks() -> KeptTracks:
         first_und=np.zeros((0, 2)),
         tails=np.zeros((0, 0, 2), dtype=np.float32),
     )
-
-
-def _hamming(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int32]:
-    """``(T, N)`` Hamming distances between ``(T, 32)`` and ``(N, 32)`` ORB descriptors."""
-    ab = np.unpackbits(a, axis=1).astype(np.float32)
-    bb = np.unpackbits(b, axis=1).astype(np.float32)
-    same = ab @ bb.T + (1.0 - ab) @ (1.0 - bb).T
-    return (256 - np.rint(same)).astype(np.int32)
-
-
-def _best_matches(dist: NDArray[np.int32]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Rows and columns of ``(T, N)`` distances that pass the ratio test and the distance
-    limit, each column used once (by its closest row)."""
-    if dist.shape[1] == 0:
-        none = np.zeros(0, dtype=np.intp)
-        return none, none
-    best = np.argmin(dist, axis=1)
-    d1 = dist[np.arange(dist.shape[0]), best]
-    if dist.shape[1] > 1:
-        d2 = np.partition(dist, 1, axis=1)[:, 1]
-    else:
-        d2 = np.full(dist.shape[0], 1 << 20)
-    ok = (d1 <= MAX_HAMMING) & (d1 < RATIO * d2)
-    t, c, d = np.flatnonzero(ok), best[ok], d1[ok]
-    order = np.lexsort((d, c))
-    t, c = t[order], c[order]
-    first = np.ones(c.shape[0], dtype=bool)
-    first[1:] = c[1:] != c[:-1]
-    return t[first], c[first]
