@@ -163,6 +163,7 @@ class _Run:
         # the same sightings go to every method
         old = ~tracks.is_new
         old_ids, old_px = tracks.ids[old], tracks.undistorted_px[old]
+        old_misfit = None if tracks.misfit is None else tracks.misfit[old]
         new = tracks.is_new
         new_ids, new_px, new_raw = tracks.ids[new], tracks.undistorted_px[new], tracks.raw_px[new]
         frames = []
@@ -176,6 +177,8 @@ class _Run:
         for bank, publication in zip(self.banks, self.publications, strict=True):
             retired = bank.retire(tracks.lost_ids)  # final: out of the bank, onto disk
             publication.retire(retired)
+            if old_misfit is not None and bank.params.misfit_scaling:
+                bank.add_misfits(old_ids, old_misfit)
             batch = bank.update(old_ids, old_px, K, pose)
             self.health.methods[bank.method].add(batch, pose, focal_px)
             n_new = bank.initialize(new_ids, new_px, new_raw, K, pose)

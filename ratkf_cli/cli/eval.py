@@ -30,7 +30,9 @@ TRUTH is one of:
                  nearest each landmark's first viewing ray
 Errors are in cm and % of the true depth in the first camera; gross = over
 25 %; integrity = NEES within the chi-square(3) 99.7 % bound; ANEES = mean NEES
-(3 if consistent); corr % = updates with r < 1.""",
+(3 if consistent); q4/q1 = ANEES of the landmarks first seen in the last quarter
+of the log over that of the first quarter (1 if consistency does not drift);
+corr % = updates with r < 1.""",
 )
 @click.argument("output", type=click.Path(path_type=Path))
 @click.option(

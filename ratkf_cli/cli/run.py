@@ -129,6 +129,14 @@ Examples:
     help="Report covariances with the tracker drift as a velocity shared by a track's "
     "sightings (prior N(0, tracker-drift^2), a consider parameter). Estimates are unchanged.",
 )
+@click.option(
+    "--misfit-scaling/--no-misfit-scaling",
+    default=True,
+    show_default=True,
+    help="Scale each landmark's covariance by its tracker misfit factor: how much worse its "
+    "KLT patch matched than its image's typical tracks (a corner on a depth edge). "
+    "Descriptor tracks (orb, sift) have no patch error: factor 1. Estimates are unchanged.",
+)
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(
     "--pose-topic",
@@ -325,6 +333,7 @@ JOB_OPTION_NAMES = (
     "tracker_drift",
     "residual_scaling",
     "drift_consider",
+    "misfit_scaling",
     "camera_topic",
     "pose_topic",
     "pose_tf",
@@ -353,6 +362,7 @@ def build_run_config(
     tracker_drift: float = 0.2,
     residual_scaling: bool = True,
     drift_consider: bool = True,
+    misfit_scaling: bool = True,
     camera_topic: str | None,
     pose_topic: str | None,
     pose_tf: str | None = None,
@@ -379,6 +389,7 @@ def build_run_config(
             tracker_drift_px=tracker_drift,
             residual_scaling=residual_scaling,
             drift_consider=drift_consider,
+            misfit_scaling=misfit_scaling,
         ),
         tracker=dataclasses.replace(
             tracker_for_budget(max_features, kind=tracker), reidentify_images=reidentify

@@ -21,7 +21,12 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
-from ratkf_cli.estimation.tails import reported_covariances, tails_on, update_tails
+from ratkf_cli.estimation.tails import (
+    add_misfits,
+    reported_covariances,
+    tails_on,
+    update_tails,
+)
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["METHODS", "LandmarkFilterBank"]
@@ -207,6 +212,7 @@ class LandmarkFilterBank(LandmarkStorage):
         self._last_r[new] = 1.0
         self._nis[new] = 0.0
         self._res_sq[new], self._lam[new], self._drift_B[new] = 0.0, 1.0, 0.0
+        self._misfit_sq[new], self._misfit_n[new] = 0.0, 0.0
         self._anchor_center_c[:, new] = t[:, None]
         a = R[:, 2]
         self._anchor_axis_c[:, new] = a[:, None]
@@ -322,6 +328,18 @@ class LandmarkFilterBank(LandmarkStorage):
             flags=res.flags,
         )
 
+    def add_misfits(self, ids: NDArray[np.uint64], misfit: NDArray[np.floating]) -> None:
+        """Record the tracker's misfit of these sightings, before their :meth:`update`.
+
+        Read only with ``params.misfit_scaling`` (the covariance is then scaled by
+        :func:`~ratkf_cli.estimation.tails.misfit_factor`); the estimates never depend on it.
+
+        Args:
+            ids: ``(M,)`` uint64 track ids (unknown, not ``TRACKED``: ignored).
+            misfit: ``(M,)`` :attr:`~ratkf_cli.tracking.TrackFrame.misfit` (NaN: ignored).
+        """
+        add_misfits(self, ids, misfit)
+
     def mark_lost(self, ids: NDArray[np.uint64]) -> None:
         """The tracker dropped these tracks: ``TRACKED`` → ``LOST`` (others unchanged).
 
@@ -379,7 +397,7 @@ class LandmarkFilterBank(LandmarkStorage):
             "_first_uv",
             "_last_r",
             "_nis",
-            *("_res_sq", "_lam", "_drift_B"),
+            *("_res_sq", "_lam", "_drift_B", "_misfit_sq", "_misfit_n"),
         ):
             arr = getattr(self, name)
             arr[:k] = arr.take(kept, axis=0)

@@ -120,6 +120,14 @@ class LandmarkStorage:
         self._drift_B: NDArray[np.float64] = grow(
             None if first else self._drift_B, (3, 2), np.float64
         )
+        # tracker misfit (tails.misfit_factor): the sum of the squared misfits of the
+        # sightings, and how many sightings had one
+        self._misfit_sq: NDArray[np.float64] = grow(
+            None if first else self._misfit_sq, (), np.float64
+        )
+        self._misfit_n: NDArray[np.float64] = grow(
+            None if first else self._misfit_n, (), np.float64
+        )
 
     def _get_P(self, rows: NDArray[np.intp]) -> NDArray[np.float64]:
         """``(M, 3, 3)`` copy of the stored covariances of ``rows`` (symmetric)."""

@@ -45,6 +45,18 @@ covariances"):
   together, so the estimates are those of the model and only the covariance (and the
   NIS read against it) reflect the track's own residuals. ``batch`` applies the same
   factor to its inverse information, from the residuals of all sightings at the optimum.
+- **Tracker misfit factor** (``--misfit-scaling``, on by default): what neither term above
+  sees is a track that follows the wrong thing consistently, e.g. a KLT corner made by two
+  surfaces at different depths (a depth edge): the corner slides along the edge, its
+  sightings fit one (wrong) point, so its residuals are small. The tracker sees it: the
+  patch no longer moves as one piece, so its matching error grows. The tracker reports
+  per sighting its *misfit* ``m`` (:attr:`~ratkf_cli.tracking.TrackFrame.misfit`: the KLT
+  patch error over the 90th percentile of the patch errors of the same image, so 1 is a
+  poorly fitting but ordinary track of that image, whatever the camera's noise and
+  contrast); each landmark's covariance is scaled by ``μ = max(1, mean m²)³``
+  (:func:`~ratkf_cli.estimation.tails.misfit_factor`), 1 for the ~90 % of tracks that fit
+  as well as their image's typical ones. Trackers without a patch error (ORB, SIFT
+  descriptor tracks) report no misfit: ``μ = 1``. Like ``λ`` it changes no estimate.
 """
 
 from __future__ import annotations

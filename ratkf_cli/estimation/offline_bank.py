@@ -63,6 +63,7 @@ from ratkf_cli.estimation.records import (
     LandmarkTable,
     UpdateBatch,
 )
+from ratkf_cli.estimation.tails import misfit_factor, tails_on
 from ratkf_cli.geometry.pose import CameraPose
 
 __all__ = ["OfflineBank"]
@@ -237,7 +238,7 @@ class OfflineBank(LandmarkFilterBank):
             self._P0[rows],
             float(self.params.min_depth_m),
         )
-        if self.params.residual_scaling or self.params.drift_consider:
+        if tails_on(self.params):
             sol = self._tail_covariances(sol, sel, rows)
         conv = sol.converged
         self._x[rows] = sol.positions_xyz
@@ -252,7 +253,8 @@ class OfflineBank(LandmarkFilterBank):
     def _tail_covariances(
         self, sol: Solution, sel: NDArray[np.intp], rows: NDArray[np.intp]
     ) -> Solution:
-        """``sol`` with each converged landmark's covariance ``λ (C + δ² B Bᵀ)``: the drift
+        """``sol`` with each converged landmark's covariance ``λ (C + δ² B Bᵀ)`` (its depth σ
+        also with the misfit factor ``μ``, which the bank's tables apply): the drift
         as a consider parameter (:func:`~ratkf_cli.estimation.noise.drift_sensitivity_batch`)
         and the residual variance factor (:func:`~ratkf_cli.estimation.noise.variance_factor`)
         over the sightings ``sel`` it was solved from (``rows``: the landmarks, sorted)."""
@@ -280,6 +282,8 @@ class OfflineBank(LandmarkFilterBank):
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.trace(C, axis1=1, axis2=2) / np.trace(sol.covariances, axis1=1, axis2=2)
         ratio = np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0)
+        if self.params.misfit_scaling:  # the table's covariance gets μ (tails.reported_covariances)
+            ratio = ratio * misfit_factor(self._misfit_sq.take(rows), self._misfit_n.take(rows))
         return replace(sol, covariances=C, sigma_depth_last=sol.sigma_depth_last * np.sqrt(ratio))
 
     def _obs_noise(

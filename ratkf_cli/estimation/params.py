@@ -56,6 +56,10 @@ class FilterParams:
             parameter: a velocity ``N(0, tracker_drift_px²)`` shared by a track's
             sightings (:func:`~ratkf_cli.estimation.noise.drift_sensitivity_step`). The
             estimates do not change.
+        misfit_scaling: scale each landmark's covariance by its tracker misfit factor
+            (:func:`~ratkf_cli.estimation.tails.misfit_factor`): tracks whose patch fits
+            worse than their image's typical ones (a corner on a depth edge). Needs the
+            misfits the update is given; the estimates do not change.
         init_inverse_depth_sigma: initial standard deviation of the inverse depth ``ρ``
             (``idp``, ``idp-rational``), 1/m; ``None`` = ``1 / init_depth_m`` (the ±2σ
             interval of ``ρ`` then spans depths from a third of the initial depth to
@@ -80,6 +84,7 @@ class FilterParams:
     tracker_drift_px: float = 0.0
     residual_scaling: bool = False
     drift_consider: bool = False
+    misfit_scaling: bool = False
     init_inverse_depth_sigma: float | None = None
     ukf_alpha: float = 1.0
     ukf_beta: float = 2.0
@@ -125,7 +130,7 @@ class FilterParams:
             or d < 0.0
         ):
             raise ConfigError(f"tracker_drift_px must be a finite number >= 0, got {d!r}")
-        for name in ("residual_scaling", "drift_consider"):
+        for name in ("residual_scaling", "drift_consider", "misfit_scaling"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.init_inverse_depth_sigma is not None:

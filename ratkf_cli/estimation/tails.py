@@ -4,7 +4,8 @@ A bank keeps, per landmark, the drift sensitivity ``B`` (``_drift_B``, ``(N, 3, 
 sum of its white-noise residuals (``_res_sq``) and its variance factor ``λ`` (``_lam``);
 its own covariance ``P`` is the filter's, and what it reports is ``λ (P + δ² B Bᵀ)``
 (:mod:`~ratkf_cli.estimation.noise`: "Drift as a consider parameter", "Residual
-variance factor"). Neither changes a gain or an estimate.
+variance factor"), times the tracker misfit factor ``μ`` of ``_misfit_sq`` / ``_misfit_n``
+("Tracker misfit factor"). None changes a gain or an estimate.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.estimation.bank_inputs import as_ids, first_occurrences
 from ratkf_cli.estimation.kernel import StepDiagnostics
 from ratkf_cli.estimation.noise import (
     drift_sensitivity_rows,
@@ -26,16 +28,70 @@ from ratkf_cli.estimation.observation import (
     check_pose,
 )
 from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.records import STATUS_TRACKED
 from ratkf_cli.geometry.pose import CameraPose
 
-__all__ = ["reported_covariances", "tails_on", "update_tails"]
+__all__ = [
+    "MISFIT_POWER",
+    "add_misfits",
+    "misfit_factor",
+    "reported_covariances",
+    "tails_on",
+    "update_tails",
+]
 
 F64 = NDArray[np.float64]
 
 
+#: Power of :func:`misfit_factor` on a track's mean squared misfit (measured on two
+#: simulated logs, README "The tails, measured": 2 leaves the depth-edge tracks
+#: overconfident, 4 halfway).
+MISFIT_POWER = 3.0
+
+
+def misfit_factor(
+    misfit_sq_sum: NDArray[np.float64], counted: NDArray[np.integer] | NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """Tracker misfit factor ``μ = max(1, Σ m² / n)³`` per landmark
+    (:mod:`~ratkf_cli.estimation.noise`, "Tracker misfit factor").
+
+    Args:
+        misfit_sq_sum: ``(M,)`` sums of the squared misfits ``m²`` of a landmark's
+            sightings (dimensionless; :attr:`~ratkf_cli.tracking.TrackFrame.misfit`).
+        counted: ``(M,)`` how many sightings had a misfit (0: none, ``μ = 1``).
+
+    Returns:
+        ``(M,)`` factors ``≥ 1`` that scale the landmark's reported covariance.
+    """
+    n = np.asarray(counted, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_sq = np.asarray(misfit_sq_sum, dtype=np.float64) / n
+    mu = np.where((n > 0) & (mean_sq > 1.0), mean_sq, 1.0) ** MISFIT_POWER
+    return np.asarray(mu, dtype=np.float64)
+
+
+def add_misfits(bank: Any, ids: NDArray[np.uint64], misfit: NDArray[np.floating]) -> None:
+    """Add the squares of the tracker misfits of these sightings to their landmarks' sums
+    (:meth:`~ratkf_cli.estimation.bank.LandmarkFilterBank.add_misfits`)."""
+    ids_a = as_ids(ids)
+    m = np.asarray(misfit, dtype=np.float64).reshape(-1)
+    if m.shape != ids_a.shape:
+        raise ValueError(f"misfit must have shape {ids_a.shape!r}, got {m.shape!r}")
+    if not bank.params.misfit_scaling or ids_a.shape[0] == 0:
+        return
+    keep, _ = first_occurrences(ids_a)
+    known, rows = bank._lookup(ids_a[keep])
+    use = known & np.isfinite(m[keep])
+    rows = rows[use]
+    tracked = bank._status.take(rows) == STATUS_TRACKED
+    rows, values = rows[tracked], m[keep][use][tracked]
+    bank._misfit_sq[rows] += values * values  # rows are unique
+    bank._misfit_n[rows] += 1.0
+
+
 def tails_on(params: FilterParams) -> bool:
-    """Whether ``params`` asks for either tail term (a bank then carries them)."""
-    return bool(params.residual_scaling or params.drift_consider)
+    """Whether ``params`` asks for any tail term (a bank then carries them)."""
+    return bool(params.residual_scaling or params.drift_consider or params.misfit_scaling)
 
 
 def update_tails(
@@ -105,15 +161,25 @@ def _traces(bank: Any, rows: NDArray[np.intp], P: F64) -> tuple[F64, F64]:
         diag = [
             diag[i] + d2 * (B[:, i, 0] * B[:, i, 0] + B[:, i, 1] * B[:, i, 1]) for i in range(3)
         ]
-    if p.residual_scaling:
-        lam = bank._lam.take(rows)
+    if p.residual_scaling or p.misfit_scaling:
+        lam = _scale(bank, rows)
         diag = [d * lam for d in diag]
     return trace_model, diag[0] + diag[1] + diag[2]
 
 
+def _scale(bank: Any, rows: NDArray[np.intp]) -> F64:
+    """``(M,)`` the factor the covariances of ``rows`` are scaled by: ``λ μ`` (each 1 when
+    its term is off)."""
+    p = bank.params
+    lam = bank._lam.take(rows) if p.residual_scaling else np.ones(rows.shape[0])
+    if p.misfit_scaling:
+        lam = lam * misfit_factor(bank._misfit_sq.take(rows), bank._misfit_n.take(rows))
+    return np.asarray(lam, dtype=np.float64)
+
+
 def reported_covariances(bank: Any, rows: NDArray[np.intp], P: F64) -> F64:
     """The covariances a bank reports for ``rows`` from their own ``(M, 3, 3)`` ``P``:
-    ``λ (P + δ² B Bᵀ)``, m²."""
+    ``λ μ (P + δ² B Bᵀ)``, m²."""
     p = bank.params
     if not tails_on(p):
         return P
@@ -125,6 +191,6 @@ def reported_covariances(bank: Any, rows: NDArray[np.intp], P: F64) -> F64:
         BBt += B[:, :, 1, None] * B[:, None, :, 1]
         BBt *= float(p.tracker_drift_px) ** 2
         out = P + BBt
-    if p.residual_scaling:
-        out = out * bank._lam.take(rows)[:, None, None]
+    if p.residual_scaling or p.misfit_scaling:
+        out = out * _scale(bank, rows)[:, None, None]
     return np.asarray(out, dtype=np.float64)

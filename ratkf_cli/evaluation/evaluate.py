@@ -183,6 +183,7 @@ class EvalReport:
             "behind",
             "integ %",
             "ANEES",
+            "q4/q1",
             "corr %",
             "mean r",
         )
@@ -200,6 +201,7 @@ class EvalReport:
                 m.behind_camera,
                 pct(m.integrity),
                 num(m.anees),
+                "-" if m.nees_rise is None else f"{m.nees_rise:.2f}",
                 pct(m.correction_rate),
                 "-" if m.mean_r is None else f"{m.mean_r:.3f}",
             )

@@ -9,6 +9,9 @@ Definitions (``formats/README.md`` ``ratkf eval`` section documents the JSON key
 - NEES ``dᵀ P⁻¹ d`` (``d = X̂ − X``, ``P`` the 3×3 covariance); integrity: the fraction of scored
   landmarks with NEES ≤ ``chi2.ppf(0.997, 3)`` (13.93), which a consistent filter meets 99.7 %
   of the time; ANEES: mean NEES (3 for a consistent filter).
+- NEES rise: the ANEES of the scored landmarks first seen in the last quarter of the log
+  over that of those first seen in the first quarter (quarters by the quantiles 0.25 and
+  0.75 of their first-sighting stamps; 1 when consistency does not change over the log).
 - diverged: ``STATUS_DIVERGED`` landmarks; behind camera: final estimate at or behind the first
   camera (depth ≤ 0 in the run's camera at the first stamp); both over all landmarks.
 - correction rate: applied updates with r < 1 over applied updates; mean r over applied updates.
@@ -35,6 +38,7 @@ __all__ = [
     "first_camera_depth",
     "nees",
     "nees_threshold",
+    "quarter_anees",
     "score_landmarks",
     "summarise",
 ]
@@ -157,6 +161,9 @@ class MethodMetrics:
         behind_camera: final estimates at or behind the first camera (all landmarks).
         integrity: fraction of scored landmarks with NEES ≤ the χ²₃ bound.
         anees: mean NEES of the scored landmarks; median_nees their median.
+        anees_first_quarter, anees_last_quarter: the ANEES of the scored landmarks first
+            seen in the first / last quarter of their first-sighting stamps;
+            nees_rise the second over the first.
         updates: applied updates (r > 0); corrected: those with r < 1.
         correction_rate: corrected / updates; mean_r: mean applied r.
     """
@@ -177,6 +184,9 @@ class MethodMetrics:
     integrity: float | None = None
     anees: float | None = None
     median_nees: float | None = None
+    anees_first_quarter: float | None = None
+    anees_last_quarter: float | None = None
+    nees_rise: float | None = None
     updates: int = 0
     corrected: int = 0
     correction_rate: float | None = None
@@ -195,6 +205,28 @@ class MethodMetrics:
 
 def _q(x: NDArray[np.float64], q: float) -> float | None:
     return float(np.quantile(x, q)) if x.size else None
+
+
+def quarter_anees(
+    nees_values: NDArray[np.float64], first_stamp_ns: NDArray[np.int64]
+) -> tuple[float | None, float | None]:
+    """ANEES of the landmarks first seen in the first and in the last quarter of the log.
+
+    Args:
+        nees_values: ``(N,)`` NEES of the scored landmarks.
+        first_stamp_ns: ``(N,)`` their first-sighting stamps, ns.
+
+    Returns:
+        ``(first, last)``: the mean NEES of those at or before the 0.25 quantile of the
+        stamps and of those at or after the 0.75 quantile (``None`` without landmarks).
+    """
+    if nees_values.size == 0:
+        return None, None
+    lo, hi = np.quantile(first_stamp_ns.astype(np.float64), [0.25, 0.75])
+    with np.errstate(invalid="ignore", over="ignore"):
+        first = float(np.mean(nees_values[first_stamp_ns <= lo]))
+        last = float(np.mean(nees_values[first_stamp_ns >= hi]))
+    return first, last
 
 
 def summarise(
@@ -222,6 +254,7 @@ def summarise(
     n = int(s.sum())
     with np.errstate(invalid="ignore", over="ignore"):
         anees = float(np.mean(ne)) if n else None
+    first_q, last_q = quarter_anees(ne, table.first_stamp_ns[s])
     return MethodMetrics(
         method=method,
         landmarks=int(table.ids.size),
@@ -239,6 +272,9 @@ def summarise(
         integrity=float((ne <= nees_threshold(integrity_probability)).mean()) if n else None,
         anees=anees,
         median_nees=_q(ne, 0.5),
+        anees_first_quarter=first_q,
+        anees_last_quarter=last_q,
+        nees_rise=last_q / first_q if first_q and last_q is not None else None,
         updates=n_upd,
         corrected=n_corr,
         correction_rate=n_corr / n_upd if n_upd else None,

@@ -22,6 +22,10 @@ __all__ = ["TRACKER_KINDS", "FeatureTracker", "TrackFrame", "TrackerParams"]
 #: ``--tracker`` choices: KLT, descriptor tracks (ORB, SIFT), or chosen by the frame rate.
 TRACKER_KINDS = ("auto", "klt", "orb", "sift")
 
+#: :attr:`TrackFrame.misfit` is a track's KLT patch error over this quantile of the patch
+#: errors of the tracks of the same image.
+MISFIT_QUANTILE = 0.9
+
 
 @dataclass(frozen=True, slots=True)
 class TrackerParams:
@@ -109,6 +113,13 @@ class TrackFrame:
         is_new: ``(M,)`` bool, True at a track's first sighting.
         tails_px: ``(M, K, 2)`` float32 recent raw positions, oldest first, NaN padded.
         lost_ids: ``(L,)`` uint64 tracks that ended at this image.
+        misfit: ``(M,)`` float64 how badly each track's patch matched from the previous
+            image: the KLT patch error (mean absolute intensity difference of the window)
+            over the :data:`MISFIT_QUANTILE` quantile of those of this image's tracks
+            (dimensionless; above 1 for the worst tenth). NaN at a track's first sighting
+            and after a re-identification; ``None`` for a tracker without a patch error
+            (ORB, SIFT). It feeds the misfit factor of
+            :func:`~ratkf_cli.estimation.tails.misfit_factor`.
     """
 
     ids: NDArray[np.uint64]
@@ -117,6 +128,7 @@ class TrackFrame:
     is_new: NDArray[np.bool_]
     tails_px: NDArray[np.float32]
     lost_ids: NDArray[np.uint64]
+    misfit: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -173,8 +185,10 @@ class FeatureTracker:
         if self._lost is not None and pose is not None:
             self._poses[frame] = pose
         lost = np.zeros(0, dtype=np.uint64)
+        flowed = (self._ids[:0], np.zeros(0))  # ids and misfits of the tracks flowed here
         if self._prev is not None and self._pts.shape[0]:
-            good, new_pts = self._flow(self._prev, gray, self._pts)
+            good, new_pts, err = self._flow(self._prev, gray, self._pts)
+            flowed = (self._ids[good], _misfits(err[good]))
             lost = self._ids[~good]
             if self._lost is not None and (frame - 1) in self._poses:
                 lost = self._lost.keep(self._rows(~good), self._prev)
@@ -201,6 +215,7 @@ class FeatureTracker:
             is_new=is_new,
             tails_px=self._tails.copy(),
             lost_ids=lost,
+            misfit=_by_id(self._ids, *flowed),
         )
 
     # -- re-identification ----------------------------------------------------------------
@@ -226,7 +241,8 @@ class FeatureTracker:
     ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
         """Lucas-Kanade of ``(N, 2)`` px from image a to b started at ``guess``, with the
         forward-backward check of tracking."""
-        return self._flow(a, b, pts, guess)
+        good, new, _ = self._flow(a, b, pts, guess)
+        return good, new
 
     def _revive(self, back: KeptTracks, px: NDArray[np.float32]) -> None:
         """Append re-identified tracks at ``px`` and keep the rows in id order."""
@@ -267,21 +283,25 @@ class FeatureTracker:
         cur: NDArray[np.uint8],
         pts: NDArray[np.float32],
         guess: NDArray[np.float32] | None = None,
-    ) -> tuple[NDArray[np.bool_], NDArray[np.float32]]:
+    ) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.float64]]:
+        """``(good (N,), new (N, 2), patch error (N,))`` of Lucas-Kanade with the
+        forward-backward check from ``prev`` to ``cur``."""
         p0 = pts.reshape(-1, 1, 2)
+        err1: MatLike | None
         if guess is None:
-            p1, st1, _ = self._lk(prev, cur, p0)
+            p1, st1, err1 = self._lk(prev, cur, p0)
         else:
-            p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+            p1, st1, err1 = cv2.calcOpticalFlowPyrLK(
                 prev, cur, p0, guess.reshape(-1, 1, 2).copy(), winSize=self._lk_win,
                 maxLevel=self._lk_levels, criteria=self._lk_criteria,
                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             )  # fmt: skip
+        none = np.full(pts.shape[0], np.nan)
         if p1 is None:
-            return np.zeros(pts.shape[0], dtype=bool), pts
+            return np.zeros(pts.shape[0], dtype=bool), pts, none
         p0b, st2, _ = self._lk(cur, prev, p1)
         if p0b is None:
-            return np.zeros(pts.shape[0], dtype=bool), pts
+            return np.zeros(pts.shape[0], dtype=bool), pts, none
         fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
         new = p1.reshape(-1, 2).astype(np.float32)
         h, w = cur.shape[:2]
@@ -299,7 +319,8 @@ class FeatureTracker:
             & inside
             & np.isfinite(new).all(axis=1)
         )
-        return good, new
+        err = none if err1 is None else np.asarray(err1, dtype=np.float64).reshape(-1)
+        return good, new, err
 
     def _cell_index(self, pts: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.intp]:
         h, w = shape
@@ -385,3 +406,30 @@ class FeatureTracker:
         mask[:, :b] = 0
         mask[:, -b:] = 0
         return mask
+
+
+def _misfits(err: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(N,)`` patch errors over their :data:`MISFIT_QUANTILE` quantile (over the largest
+    when that is 0, most patches matching exactly; NaN when every error is 0)."""
+    finite = err[np.isfinite(err)]
+    ref = float(np.quantile(finite, MISFIT_QUANTILE)) if finite.size else 0.0
+    if not ref > 0.0 and finite.size:
+        ref = float(finite.max())
+    if not ref > 0.0:
+        return np.full(err.shape[0], np.nan)
+    return err / ref
+
+
+def _by_id(
+    ids: NDArray[np.uint64], flowed_ids: NDArray[np.uint64], values: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``(M,)`` the values of ``ids`` among ``flowed_ids``, NaN for the others."""
+    out = np.full(ids.shape[0], np.nan)
+    if flowed_ids.shape[0] > 1 and not bool((flowed_ids[1:] > flowed_ids[:-1]).all()):
+        order = np.argsort(flowed_ids, kind="stable")
+        flowed_ids, values = flowed_ids[order], values[order]
+    if flowed_ids.shape[0]:
+        at = np.minimum(flowed_ids.searchsorted(ids), flowed_ids.shape[0] - 1)
+        hit = flowed_ids[at] == ids
+        out[hit] = values[at[hit]]
+    return out

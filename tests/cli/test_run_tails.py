@@ -39,3 +39,28 @@ def test_tail_terms_widen_covariances_and_keep_estimates(tmp_path: Path) -> None
             off.covariances[long], axis1=1, axis2=2
         )
         assert widened.mean() > 0.9, method
+
+
+def test_misfit_scaling_widens_covariances_of_ill_fitting_tracks_only(tmp_path: Path) -> None:
+    """``--misfit-scaling`` (on by default) against ``--no-misfit-scaling``: the same
+    estimates; each covariance scaled by μ ≥ 1, and μ > 1 for a few tracks only."""
+    log = tmp_path / "sim.mcap"
+    runner = CliRunner()
+    sim_args = ["--seconds", "1.0", "--seed", "4", "--resolution", "320x240"]
+    assert runner.invoke(main, ["simulate", str(log), *sim_args]).exit_code == 0
+    maps = {}
+    for name, flags in (("on", []), ("off", ["--no-misfit-scaling"])):
+        out = tmp_path / f"{name}.mcap"
+        args = ["run", str(log), "-o", str(out), "--method", "rational", "--method", "batch"]
+        res = runner.invoke(main, [*args, "--max-features", "120", "--quiet", *flags])
+        assert res.exit_code == 0, res.output
+        maps[name] = read_run_output(out).methods
+    for method in ("rational", "batch"):
+        on, off = maps["on"][method].final_map, maps["off"][method].final_map
+        np.testing.assert_array_equal(on.positions_xyz, off.positions_xyz)
+        mu = np.trace(on.covariances, axis1=1, axis2=2) / np.trace(
+            off.covariances, axis1=1, axis2=2
+        )
+        np.testing.assert_allclose(on.covariances, mu[:, None, None] * off.covariances, rtol=1e-9)
+        assert (mu >= 1.0 - 1e-12).all()
+        assert 0 < np.mean(mu > 1.0 + 1e-9) < 0.3, method

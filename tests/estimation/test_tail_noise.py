@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from estimation_helpers import K_VGA, make_pose, project
@@ -103,3 +105,35 @@ def test_params_reject_non_bool_switches() -> None:
         FilterParams(drift_consider=1)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="residual_scaling"):
         FilterParams(residual_scaling="yes")  # type: ignore[arg-type]
+
+
+def test_misfit_factor() -> None:
+    from ratkf_cli.estimation.tails import misfit_factor
+
+    mu = misfit_factor(np.array([0.0, 3.0, 8.0, 5.0]), np.array([0, 4, 4, 0]))
+    np.testing.assert_allclose(mu, [1.0, 1.0, 8.0, 1.0])  # no misfit; below 1; 2³; no count
+
+
+@pytest.mark.parametrize("method", ["rational", "idp", "batch"])
+def test_misfits_scale_the_reported_covariance_only(method: str) -> None:
+    """A track whose patch fits worse than its image's typical ones (mean m² = 2) reports
+    μ = 8 times its covariance; the others, and every estimate, are unchanged."""
+    params = FilterParams(init_depth_m=2.8, init_depth_sigma_m=1.0, tracker_drift_px=0.2)
+    banks = [make_filter(method, params), make_filter(method, replace(params, misfit_scaling=True))]
+    rng = np.random.default_rng(4)
+    X = np.column_stack([rng.uniform(-0.5, 0.5, 4), rng.uniform(-0.3, 0.3, 4), np.full(4, 3.0)])
+    ids = np.arange(4, dtype=np.uint64)
+    misfit = np.array([np.sqrt(2.0), 0.5, np.nan, 1.0])
+    for k in range(8):
+        pose = make_pose(np.eye(3), np.array([0.05 * k, 0.0, 0.0]), POSE_COV)
+        z = project(X, K_VGA, pose)
+        for bank in banks:
+            if k == 0:
+                bank.initialize(ids, z, z, K_VGA, pose)
+            else:
+                bank.add_misfits(ids, misfit)
+                bank.update(ids, z, K_VGA, pose)
+    off, on = (bank.final_table() for bank in banks)
+    np.testing.assert_array_equal(on.positions_xyz, off.positions_xyz)
+    mu = np.array([8.0, 1.0, 1.0, 1.0])[:, None, None]
+    np.testing.assert_allclose(on.covariances, mu * off.covariances, rtol=1e-12)

@@ -133,3 +133,34 @@ def test_eval_reports_the_gap_to_batch(out: Path, log: Path) -> None:
     g = no_truth["rational"]
     assert g.median_error_ratio is None and g.scored == 0
     assert g.median_sigma_distance == pytest.approx(direct["median"], rel=1e-6)
+
+
+def test_eval_reports_the_nees_rise_over_the_log(out: Path, log: Path) -> None:
+    """``nees_rise``: the ANEES of the landmarks first seen in the last quarter of the log
+    over the first quarter's, recomputed here from the decoded final map and the truth."""
+    from ratkf_cli.evaluation.metrics import nees, quarter_anees
+    from ratkf_cli.simulate.truth import SceneTruth
+
+    truth = log.with_name(log.name + ".truth.json")
+    result = CliRunner().invoke(main, ["eval", str(out), "--truth", str(truth), "--json"])
+    assert result.exit_code == 0, result.output
+    m = {m["method"]: m for m in json.loads(result.output)["methods"]}["rational"]
+    t = read_run_output(out).methods["rational"].final_map
+    true = SceneTruth.load(truth).true_points(t.first_stamp_ns, t.first_uv.astype(np.float64))
+    keep = (t.sightings >= 6) & np.isfinite(true).all(axis=1)
+    ne = nees(t.positions_xyz[keep] - true[keep], t.covariances[keep])
+    first, last = quarter_anees(ne, t.first_stamp_ns[keep])
+    assert m["anees_first_quarter"] == pytest.approx(first, rel=1e-9)
+    assert m["anees_last_quarter"] == pytest.approx(last, rel=1e-9)
+    assert m["nees_rise"] == pytest.approx(last / first, rel=1e-12)
+    table = CliRunner().invoke(main, ["eval", str(out), "--truth", str(truth)])
+    assert "q4/q1" in table.output
+
+
+def test_quarter_anees_splits_by_first_stamp() -> None:
+    from ratkf_cli.evaluation.metrics import quarter_anees
+
+    stamps = np.arange(8, dtype=np.int64) * 10
+    values = np.array([1.0, 3.0, 2.0, 2.0, 2.0, 2.0, 5.0, 7.0])
+    assert quarter_anees(values, stamps) == (2.0, 6.0)  # stamps ≤ 17.5 and ≥ 52.5
+    assert quarter_anees(np.zeros(0), np.zeros(0, dtype=np.int64)) == (None, None)

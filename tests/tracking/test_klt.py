@@ -63,3 +63,28 @@ def test_undistorted_pixels_use_the_camera_model() -> None:
 def test_bad_parameters_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="max-features"):
         TrackerParams(max_features=0)
+
+
+def test_misfit_is_high_where_the_patch_straddles_two_motions() -> None:
+    """TrackFrame.misfit: the KLT patch error over the image's 90th percentile; a corner on
+    the line where two halves of the image move differently (a depth edge) fits worst."""
+    cam = CameraModel(640, 480, K, np.zeros(5))
+    tracker = FeatureTracker(cam, TrackerParams(max_features=300))
+    img = _texture(2)
+    first = tracker.track(img)
+    assert first.misfit is not None and np.isnan(first.misfit).all()  # no match yet
+    left = cv2.warpAffine(img, np.float32([[1, 0, 1.3], [0, 1, 0.4]]), (640, 480))
+    right = cv2.warpAffine(img, np.float32([[1, 0, 3.3], [0, 1, 0.4]]), (640, 480))
+    moved = np.hstack([left[:, :320], right[:, 320:]]).astype(np.float64)
+    noise = np.random.default_rng(5).normal(0.0, 2.0, moved.shape)
+    moved = (moved + noise).clip(0, 255).astype(np.uint8)  # halves moved by 1.3 and 3.3 px
+    second = tracker.track(moved)
+    assert second.misfit is not None and second.misfit.shape == second.ids.shape
+    old = ~second.is_new
+    assert np.isnan(second.misfit[second.is_new]).all()
+    m = second.misfit[old]
+    assert np.isfinite(m).all()
+    assert 0.05 < np.mean(m > 1.0) < 0.15  # the worst tenth, by definition
+    near = np.abs(second.raw_px[old, 0] - 321.0) < 8.0
+    assert near.sum() >= 3
+    assert np.median(m[near]) > 1.0 > np.median(m[~near])
