@@ -135,7 +135,8 @@ Examples:
     show_default=True,
     help="Scale each landmark's covariance by its tracker misfit factor: how much worse its "
     "KLT patch matched than its image's typical tracks (a corner on a depth edge). "
-    "Descriptor tracks (orb, sift) have no patch error: factor 1. Estimates are unchanged.",
+    "Descriptor tracks (orb, sift) have no patch error: factor 1. Not in refined's map. "
+    "Estimates are unchanged.",
 )
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(

@@ -56,6 +56,8 @@ class LandmarkFilterBank(LandmarkStorage):
 
     #: Methods this class implements (subclasses implement the others).
     METHODS: tuple[str, ...] = ("ekf", "rational")
+    #: Whether :meth:`add_misfits` records the tracker's misfits (``misfit_scaling``).
+    USES_MISFIT = True
     #: Rows of the ``(rows, capacity)`` float state array (see :meth:`_allocate`).
     _STATE_ROWS = 16
 
@@ -329,16 +331,15 @@ class LandmarkFilterBank(LandmarkStorage):
         )
 
     def add_misfits(self, ids: NDArray[np.uint64], misfit: NDArray[np.floating]) -> None:
-        """Record the tracker's misfit of these sightings, before their :meth:`update`.
-
-        Read only with ``params.misfit_scaling`` (the covariance is then scaled by
-        :func:`~ratkf_cli.estimation.tails.misfit_factor`); the estimates never depend on it.
+        """Record the tracker's misfit of these sightings, before their :meth:`update`
+        (read with ``params.misfit_scaling``: :func:`~ratkf_cli.estimation.tails.misfit_factor`).
 
         Args:
             ids: ``(M,)`` uint64 track ids (unknown, not ``TRACKED``: ignored).
             misfit: ``(M,)`` :attr:`~ratkf_cli.tracking.TrackFrame.misfit` (NaN: ignored).
         """
-        add_misfits(self, ids, misfit)
+        if self.USES_MISFIT:
+            add_misfits(self, ids, misfit)
 
     def mark_lost(self, ids: NDArray[np.uint64]) -> None:
         """The tracker dropped these tracks: ``TRACKED`` → ``LOST`` (others unchanged).

@@ -265,6 +265,10 @@ class RefinedBank(OfflineBank):
     """
 
     METHODS = ("refined",)
+    #: The map's precision line is drawn in the consider / residual covariance, and the
+    #: map reports that one: no tracker misfit factor (with it in the line, the corridor's
+    #: map at 4,000 features keeps 4,992 points at 1.07 %, not 5,305 at 1.12 %).
+    USES_MISFIT = False
 
     def _allocate(self, capacity: int) -> None:
         n = self._n
