@@ -177,7 +177,7 @@ class _Run:
         for bank, publication in zip(self.banks, self.publications, strict=True):
             retired = bank.retire(tracks.lost_ids)  # final: out of the bank, onto disk
             publication.retire(retired)
-            if old_misfit is not None and bank.params.misfit_scaling:
+            if old_misfit is not None:  # (ignored unless the bank's params use it)
                 bank.add_misfits(old_ids, old_misfit)
             batch = bank.update(old_ids, old_px, K, pose)
             self.health.methods[bank.method].add(batch, pose, focal_px)

@@ -138,6 +138,13 @@ Examples:
     "Descriptor tracks (orb, sift) have no patch error: factor 1. Not in refined's map. "
     "Estimates are unchanged.",
 )
+@click.option(
+    "--misfit-weighting/--no-misfit-weighting",
+    default=True,
+    show_default=True,
+    help="batch: weigh each sighting by its tracker misfit m (pixel variance times "
+    "max(1, m^2)). The filters do not (it costs their p90 error). Changes batch's estimates.",
+)
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(
     "--pose-topic",
@@ -335,6 +342,7 @@ JOB_OPTION_NAMES = (
     "residual_scaling",
     "drift_consider",
     "misfit_scaling",
+    "misfit_weighting",
     "camera_topic",
     "pose_topic",
     "pose_tf",
@@ -364,6 +372,7 @@ def build_run_config(
     residual_scaling: bool = True,
     drift_consider: bool = True,
     misfit_scaling: bool = True,
+    misfit_weighting: bool = True,
     camera_topic: str | None,
     pose_topic: str | None,
     pose_tf: str | None = None,
@@ -391,6 +400,7 @@ def build_run_config(
             residual_scaling=residual_scaling,
             drift_consider=drift_consider,
             misfit_scaling=misfit_scaling,
+            misfit_weighting=misfit_weighting,
         ),
         tracker=dataclasses.replace(
             tracker_for_budget(max_features, kind=tracker), reidentify_images=reidentify

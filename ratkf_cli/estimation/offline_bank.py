@@ -91,6 +91,7 @@ class OfflineBank(LandmarkFilterBank):
         self._obs_cam = np.zeros(1024, dtype=np.intp)
         self._obs_z = np.zeros((1024, 2))
         self._obs_age = np.zeros(1024)
+        self._obs_w = np.ones(1024)  # pixel-variance weight of each sighting (misfit)
         self._obs_live = np.zeros(1024, dtype=bool)
         # the camera of every image a live sighting refers to
         self._n_cam = 0
@@ -107,10 +108,12 @@ class OfflineBank(LandmarkFilterBank):
         old = getattr(self, "_x0", None)
         super()._allocate(capacity)
         if old is None:
+            self._misfit_w = np.ones(capacity)  # the current sighting's weight max(1, m²)
             self._x0 = np.zeros((capacity, 3))
             self._P0 = np.zeros((capacity, 3, 3))
             self._dirty = np.zeros(capacity, dtype=bool)
         else:
+            self._misfit_w = _grown(self._misfit_w, capacity, n)
             self._x0 = _grown(self._x0, capacity, n)
             self._P0 = _grown(self._P0, capacity, n)
             self._dirty = _grown(self._dirty, capacity, n)
@@ -141,9 +144,15 @@ class OfflineBank(LandmarkFilterBank):
         return c
 
     def _add_sightings(
-        self, rows: NDArray[np.intp], z: NDArray[np.float64], age: NDArray[Any], cam: int
+        self,
+        rows: NDArray[np.intp],
+        z: NDArray[np.float64],
+        age: NDArray[Any],
+        cam: int,
+        weight: NDArray[np.float64] | None = None,
     ) -> None:
-        """Append the sightings ``z`` ``(k, 2)`` of ``rows`` (age: images since the first)."""
+        """Append the sightings ``z`` ``(k, 2)`` of ``rows`` (age: images since the first;
+        ``weight``: their pixel-variance factors, 1 when ``None``)."""
         k = rows.shape[0]
         need = self._n_obs + k
         if need > self._obs_row.shape[0]:
@@ -153,12 +162,14 @@ class OfflineBank(LandmarkFilterBank):
             self._obs_cam = _grown(self._obs_cam, cap, n)
             self._obs_z = _grown(self._obs_z, cap, n)
             self._obs_age = _grown(self._obs_age, cap, n)
+            self._obs_w = _grown(self._obs_w, cap, n)
             self._obs_live = _grown(self._obs_live, cap, n)
         new = slice(self._n_obs, need)
         self._obs_row[new] = rows
         self._obs_cam[new] = cam
         self._obs_z[new] = z
         self._obs_age[new] = age
+        self._obs_w[new] = 1.0 if weight is None else weight
         self._obs_live[new] = True
         self._n_obs = need
         self._dirty[rows] = True
@@ -179,6 +190,7 @@ class OfflineBank(LandmarkFilterBank):
         self._obs_row[:k] = self._obs_row[live]
         self._obs_z[:k] = self._obs_z[live]
         self._obs_age[:k] = self._obs_age[live]
+        self._obs_w[:k] = self._obs_w[live]
         self._obs_cam[:k] = cam
         self._obs_live[:k] = True
         self._obs_live[k:n] = False
@@ -226,7 +238,7 @@ class OfflineBank(LandmarkFilterBank):
                 landmark=np.searchsorted(rows, self._obs_row[sel]),
                 camera=self._obs_cam[sel],
                 z_px=self._obs_z[sel],
-                pixel_var=self._pixel_var(self._obs_age[sel]),
+                pixel_var=self._pixel_var(self._obs_age[sel]) * self._obs_w[sel],
             ),
             Cameras(
                 KR=self._cam_KR[:c],
@@ -271,7 +283,8 @@ class OfflineBank(LandmarkFilterBank):
         C = sol.covariances
         if self.params.drift_consider and float(self.params.tracker_drift_px) > 0.0:
             age = self._obs_age[sel]
-            W = self._obs_noise(KR, center, pivot, self._pixel_var(age), X, cov)
+            var = self._pixel_var(age) * self._obs_w[sel]
+            W = self._obs_noise(KR, center, pivot, var, X, cov)
             B = drift_sensitivity_batch(sol.positions_xyz, C, lm, KR, center, W, age)
             consider = float(self.params.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))
             C = np.where(conv[:, None, None], C + consider, C)
@@ -337,6 +350,7 @@ class OfflineBank(LandmarkFilterBank):
         pose: CameraPose,
     ) -> None:
         """Keep the undelayed initial state (the fallback) and the first sighting."""
+        self._misfit_w[rows] = 1.0
         self._x0[rows] = self._x[rows]
         self._P0[rows] = self._get_P(rows)
         self._add_sightings(rows, z, np.zeros(rows.shape[0]), self._camera(K, pose))
@@ -371,7 +385,11 @@ class OfflineBank(LandmarkFilterBank):
         keep, rows = keep[tracked], rows[tracked]
         if rows.shape[0]:
             age = self._sightings.take(rows).astype(np.int64) - 1
-            self._add_sightings(rows, z[keep], age, self._camera(Kc, pose))
+            weight = None
+            if self.params.misfit_weighting:  # add_misfits' weight, for this sighting only
+                weight = self._misfit_w.take(rows)
+                self._misfit_w[rows] = 1.0
+            self._add_sightings(rows, z[keep], age, self._camera(Kc, pose), weight)
         pending, self._pending = self._pending, []
         if not pending:
             return _solved_batch(np.empty(0, dtype=np.uint64), None)
@@ -383,6 +401,18 @@ class OfflineBank(LandmarkFilterBank):
                 for f in UpdateBatch.__dataclass_fields__
             )
         )
+
+    def add_misfits(self, ids: NDArray[np.uint64], misfit: NDArray[np.floating]) -> None:
+        """As :meth:`LandmarkFilterBank.add_misfits`; with ``params.misfit_weighting`` also
+        the pixel-variance weight ``max(1, m²)`` of the next sighting (1 without a misfit)."""
+        super().add_misfits(ids, misfit)
+        if not (self.params.misfit_weighting and self.USES_MISFIT):
+            return
+        ids_a = as_ids(ids)
+        m = np.asarray(misfit, dtype=np.float64).reshape(-1)
+        known, rows = self._lookup(ids_a)
+        w = np.where(np.isfinite(m), np.maximum(m * m, 1.0), 1.0)
+        self._misfit_w[rows[known]] = w[known]
 
     def mark_lost(self, ids: NDArray[np.uint64]) -> None:
         """The tracks ended: ``TRACKED`` → ``LOST``, and each is solved from all its
@@ -412,6 +442,7 @@ class OfflineBank(LandmarkFilterBank):
         """Move this bank's rows like the base storage; sightings follow their landmark
         (a retired landmark has none left: :meth:`retire` solved it first)."""
         k = kept.shape[0]
+        self._misfit_w[:k] = self._misfit_w.take(kept, axis=0)
         self._x0[:k] = self._x0.take(kept, axis=0)
         self._P0[:k] = self._P0.take(kept, axis=0)
         self._dirty[:k] = self._dirty.take(kept, axis=0)

@@ -60,6 +60,9 @@ class FilterParams:
             (:func:`~ratkf_cli.estimation.tails.misfit_factor`): tracks whose patch fits
             worse than their image's typical ones (a corner on a depth edge). Needs the
             misfits the update is given; the estimates do not change.
+        misfit_weighting: ``batch`` only: the pixel variance of each sighting times
+            ``max(1, m²)``, ``m`` its tracker misfit (the filters do not use it: measured,
+            it costs their p90 error). Changes ``batch``'s estimates, not ``refined``'s.
         init_inverse_depth_sigma: initial standard deviation of the inverse depth ``ρ``
             (``idp``, ``idp-rational``), 1/m; ``None`` = ``1 / init_depth_m`` (the ±2σ
             interval of ``ρ`` then spans depths from a third of the initial depth to
@@ -85,6 +88,7 @@ class FilterParams:
     residual_scaling: bool = False
     drift_consider: bool = False
     misfit_scaling: bool = False
+    misfit_weighting: bool = False
     init_inverse_depth_sigma: float | None = None
     ukf_alpha: float = 1.0
     ukf_beta: float = 2.0
@@ -130,7 +134,7 @@ class FilterParams:
             or d < 0.0
         ):
             raise ConfigError(f"tracker_drift_px must be a finite number >= 0, got {d!r}")
-        for name in ("residual_scaling", "drift_consider", "misfit_scaling"):
+        for name in ("residual_scaling", "drift_consider", "misfit_scaling", "misfit_weighting"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.init_inverse_depth_sigma is not None:

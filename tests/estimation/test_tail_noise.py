@@ -137,3 +137,38 @@ def test_misfits_scale_the_reported_covariance_only(method: str) -> None:
     np.testing.assert_array_equal(on.positions_xyz, off.positions_xyz)
     mu = np.array([8.0, 1.0, 1.0, 1.0])[:, None, None]
     np.testing.assert_allclose(on.covariances, mu * off.covariances, rtol=1e-12)
+
+
+def test_misfit_weighting_down_weighs_ill_fitting_sightings_in_batch_only() -> None:
+    """``misfit_weighting``: ``batch`` gives a sighting of misfit m the pixel variance
+    × max(1, m²), so one sighting off by 6 px with m = 8 moves it less; the filters
+    ignore it (bit-identical estimates)."""
+    params = FilterParams(init_depth_m=2.8, init_depth_sigma_m=1.0, tracker_drift_px=0.2)
+    weighted = replace(params, misfit_weighting=True)
+    rng = np.random.default_rng(6)
+    X = np.column_stack([rng.uniform(-0.5, 0.5, 4), rng.uniform(-0.3, 0.3, 4), np.full(4, 3.0)])
+    ids = np.arange(4, dtype=np.uint64)
+    banks = {
+        (m, w): make_filter(m, weighted if w else params)
+        for m in ("batch", "rational")
+        for w in (False, True)
+    }
+    for k in range(8):
+        pose = make_pose(np.eye(3), np.array([0.05 * k, 0.0, 0.0]), POSE_COV)
+        z = project(X, K_VGA, pose)
+        misfit = np.full(4, 0.5)
+        if k == 4:
+            z = z + [0.0, 6.0]  # every track jumps once, and its patch says so
+            misfit[:] = 8.0
+        for bank in banks.values():
+            if k == 0:
+                bank.initialize(ids, z, z, K_VGA, pose)
+            else:
+                bank.add_misfits(ids, misfit)
+                bank.update(ids, z, K_VGA, pose)
+    t = {key: bank.final_table() for key, bank in banks.items()}
+    err = {key: np.linalg.norm(v.positions_xyz - X, axis=1) for key, v in t.items()}
+    assert (err["batch", True] < 0.2 * err["batch", False]).all()
+    np.testing.assert_array_equal(
+        t["rational", True].positions_xyz, t["rational", False].positions_xyz
+    )
