@@ -139,6 +139,7 @@ def _levenberg_marquardt(
     done: NDArray[np.bool_],
     min_depth_m: float,
     max_iterations: int,
+    tolerance: float = DECREMENT_TOLERANCE,
 ) -> tuple[NDArray[np.float64], Evaluation, NDArray[np.bool_], int]:
     """Iterate every landmark not ``done`` to its minimum (see the module).
 
@@ -163,7 +164,7 @@ def _levenberg_marquardt(
         it += 1
         Areg = evw.A.copy()
         Areg[:, diag, diag] *= 1.0 + lw[:, None]  # (A + λ diag A) δ = g
-        step, _ = solve5(Areg, evw.g)
+        step, _ = solve5(Areg, evw.g, s.age is not None)
         with np.errstate(invalid="ignore", over="ignore"):
             decrement = np.einsum("mi,mi->m", step, evw.g)  # ≈ cost decrease, χ² units
         finite = np.isfinite(step).all(axis=1)
@@ -173,9 +174,9 @@ def _levenberg_marquardt(
         Xw = np.where(ok[:, None], Xw + step, Xw)
         evw = select(ok, ev_try, evw)
         lw = np.where(ok, np.maximum(lw / 10.0, 1e-12), lw * 10.0)
-        # done: a step worth less than DECREMENT_TOLERANCE in χ² (the point moved a tiny
+        # done: a step worth less than ``tolerance`` in χ² (the point moved a tiny
         # fraction of its σ), or no step improves any more
-        dw = dw | (finite & (decrement <= DECREMENT_TOLERANCE)) | (lw > _LAMBDA_MAX)
+        dw = dw | (finite & (decrement <= tolerance)) | (lw > _LAMBDA_MAX)
     X[rows], done[rows] = Xw, dw
     ev = select(np.isin(np.arange(X.shape[0]), rows), scatter(evw, rows, ev), ev)
     return X, ev, done, it
@@ -211,6 +212,8 @@ def solve_landmarks(
     max_relative_depth_sigma: float = MAX_RELATIVE_DEPTH_SIGMA,
     max_iterations: int = MAX_ITERATIONS,
     drift_px: float = 0.0,
+    decrement_tolerance: float = DECREMENT_TOLERANCE,
+    reweight_passes: int = REWEIGHT_PASSES,
 ) -> Solution:
     """Maximum-likelihood position and covariance of every landmark (see the module).
 
@@ -229,6 +232,10 @@ def solve_landmarks(
             a drift velocity ``v`` (px per image, prior ``N(0, δ² I)``) and its sighting
             at age ``k`` sees ``h(X) + k v`` plus white noise ``pixel_var``; the point's
             covariance is marginal over ``v``. 0 (or no ages): white noise only.
+        decrement_tolerance: a landmark has converged when the next step would lower its
+            cost by less than this (χ²; the step is about its square root in σ units).
+        reweight_passes: Levenberg–Marquardt passes, the pose noise re-evaluated at the
+            previous pass's result before each (at least 1).
 
     Returns:
         A :class:`Solution`.
@@ -267,27 +274,32 @@ def solve_landmarks(
     if bad.any():
         X[bad] = fb[bad]
         ev = select(bad, evaluate(X, s), ev)
+    weighted_at_x = not bad.any()  # the weights of ``s`` are the ones at ``X``
     start_bad = ~(ev.min_depth > min_depth_m) | ~np.isfinite(ev.cost)
     reason[start_bad & (reason == REASON_CONVERGED)] = REASON_BEHIND_CAMERA
     # hopeless baselines are not iterated (LM would walk along the ray towards infinity)
-    vague = ~_determined(X[:, :3], solve5(ev.A, ev.g)[1], s, START_RELATIVE_DEPTH_SIGMA)
+    drift = s.age is not None
+    vague = ~_determined(X[:, :3], solve5(ev.A, ev.g, drift)[1], s, START_RELATIVE_DEPTH_SIGMA)
     reason[vague & (reason == REASON_CONVERGED)] = REASON_SHORT_BASELINE
 
     # 2. Levenberg–Marquardt with the noise frozen at the current point, then the noise
     #    (pose covariance through the Jacobian) re-evaluated at the result: a few passes
     it = 0
     done = reason != REASON_CONVERGED
-    for _ in range(REWEIGHT_PASSES if s.cov is not None else 1):
-        s = replace(s, w=weights(X, s))
-        ev = select(done, ev, evaluate(X, s))
-        X, ev, done_now, n_it = _levenberg_marquardt(X, ev, s, done, min_depth_m, max_iterations)
+    for n_pass in range(max(int(reweight_passes), 1) if s.cov is not None else 1):
+        if n_pass or not weighted_at_x:  # (else ``ev`` is already the evaluation at X)
+            s = replace(s, w=weights(X, s))
+            ev = select(done, ev, evaluate(X, s))
+        X, ev, done_now, n_it = _levenberg_marquardt(
+            X, ev, s, done, min_depth_m, max_iterations, decrement_tolerance
+        )
         it += n_it
     done = done_now
     if s.cov is not None:  # the information at the estimate, with the noise at it
         s = replace(s, w=weights(X, s))
         ev = evaluate(X, s)
     # 3. covariance = inverse information, and the verdict
-    C = solve5(ev.A, ev.g)[1]  # the point's covariance, marginal over the drift
+    C = solve5(ev.A, ev.g, drift)[1]  # the point's covariance, marginal over the drift
     C = 0.5 * (C + C.transpose(0, 2, 1))
     X = X[:, :3]
     fb = fb[:, :3]

@@ -144,6 +144,16 @@ def select(ok: NDArray[np.bool_], a: Evaluation, b: Evaluation) -> Evaluation:
     )
 
 
+def _cross(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``u × v`` of ``(3, S)`` column vectors (``np.cross(u, v, axis=0)``, without its
+    axis bookkeeping)."""
+    out = np.empty_like(u)
+    out[0] = u[1] * v[2] - u[2] * v[1]
+    out[1] = u[2] * v[0] - u[0] * v[2]
+    out[2] = u[0] * v[1] - u[1] * v[0]
+    return out
+
+
 def _pose_noise(
     H0: NDArray[np.float64], H1: NDArray[np.float64], a: NDArray[np.float64], s: Gathered
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -152,8 +162,8 @@ def _pose_noise(
     ``J = [−H, H skew(a)]`` (:func:`~ratkf_cli.estimation.observation.pose_jacobian`), with
     ``H0``, ``H1`` ``(3, S)`` the rows of ``H`` and ``a = X − pivot`` ``(3, S)``.
     """
-    J0 = np.concatenate((-H0, np.cross(H0, a, axis=0)), axis=0)  # (6, S)
-    J1 = np.concatenate((-H1, np.cross(H1, a, axis=0)), axis=0)
+    J0 = np.concatenate((-H0, _cross(H0, a)), axis=0)  # (6, S)
+    J1 = np.concatenate((-H1, _cross(H1, a)), axis=0)
     cov = s.cov if s.cov is not None else np.zeros((6, 6))
     if cov.ndim == 2:  # one covariance for every pose: a BLAS product
         U0, U1 = cov @ J0, cov @ J1
@@ -167,7 +177,8 @@ def _project(theta: NDArray[np.float64], s: Gathered) -> tuple[NDArray[np.float6
     """Per sighting at ``θ`` ``(M, 5)`` (point, drift velocity): ``Xs`` ``(3, S)``, residual
     rows ``r0``, ``r1`` (``z − h(X) − age v``), Jacobian rows ``H0``, ``H1`` ``(3, S)`` and
     the denominator ``D`` ``(S,)``."""
-    T = np.ascontiguousarray(theta.T).take(s.landmark, axis=1)  # (5, S)
+    drift = s.age is not None  # without a drift model only the point is gathered
+    T = np.ascontiguousarray(theta[:, : 5 if drift else 3].T).take(s.landmark, axis=1)
     Xs = T[:3]
     d = Xs - s.c
     k = s.kr
@@ -182,7 +193,8 @@ def _project(theta: NDArray[np.float64], s: Gathered) -> tuple[NDArray[np.float6
         H0 = (k[0:3] - h0 * k[6:9]) * inv_D
         H1 = (k[3:6] - h1 * k[6:9]) * inv_D
     r0, r1 = s.z[0] - h0, s.z[1] - h1
-    if s.age is not None:  # the track's drift, age × v
+    if drift:  # the track's drift, age × v
+        assert s.age is not None
         r0 -= s.age * T[3]
         r1 -= s.age * T[4]
     return Xs, r0, r1, H0, H1, D
@@ -198,6 +210,12 @@ def _weights_one(X: NDArray[np.float64], s: Gathered) -> NDArray[np.float64] | N
         R00, R01, R11 = s.var + p00, p01, s.var + p11
         det = R00 * R11 - R01 * R01
         return np.stack((R11 / det, -R01 / det, R00 / det))
+
+
+#: Flat indices of the 3×3 point block in a 5×5 ``A``, and the rows of the sums (00, 01,
+#: 02, 11, 12, 22) that fill them (:func:`_evaluate_one`).
+_POINT_BLOCK = np.array([0, 1, 2, 5, 6, 7, 10, 11, 12])
+_POINT_BLOCK_SUMS = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def _evaluate_one(theta: NDArray[np.float64], s: Gathered) -> Evaluation:
@@ -234,8 +252,7 @@ def _evaluate_one(theta: NDArray[np.float64], s: Gathered) -> Evaluation:
     sums = np.add.reduceat(comps, s.starts, axis=1)
     m = sums.shape[1]
     A = np.zeros((m, 5, 5))
-    for n, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-        A[:, i, j] = A[:, j, i] = sums[n]
+    A.reshape(m, 25)[:, _POINT_BLOCK] = sums[_POINT_BLOCK_SUMS].T  # A_XX, both triangles
     g = np.zeros((m, 5))
     g[:, :3] = sums[6:9].T
     cost = sums[9].copy()
@@ -257,10 +274,20 @@ def _evaluate_one(theta: NDArray[np.float64], s: Gathered) -> Evaluation:
 
 
 def solve5(
-    A: NDArray[np.float64], g: NDArray[np.float64]
+    A: NDArray[np.float64], g: NDArray[np.float64], drift: bool = True
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``A⁻¹ g`` ``(M, 5)`` and the point block of ``A⁻¹`` ``(M, 3, 3)`` (the marginal
-    covariance of the point) by the Schur complement of the velocity block."""
+    covariance of the point) by the Schur complement of the velocity block.
+
+    ``drift=False`` (no drift model: the velocity block is diagonal and uncoupled, ``g``'s
+    velocity part 0) solves the point block alone: the same numbers, fewer operations.
+    """
+    if not drift:
+        C3, _ = inv3(A[:, :3, :3])
+        step = np.zeros_like(g)
+        with np.errstate(invalid="ignore", over="ignore"):
+            step[:, :3] = np.einsum("mij,mj->mi", C3, g[:, :3])
+        return step, C3
     Axx, Axv, Avv = A[:, :3, :3], A[:, :3, 3:], A[:, 3:, 3:]
     det = Avv[:, 0, 0] * Avv[:, 1, 1] - Avv[:, 0, 1] * Avv[:, 1, 0]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

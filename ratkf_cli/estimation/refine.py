@@ -76,6 +76,14 @@ MAX_RELATIVE_DEPTH_SIGMA = 0.0625
 REJECTION_PASSES = 4
 #: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
 REASON_LOW_ANGLE = 5
+#: Convergence of the refinement's solves: a landmark is done when the next step would
+#: lower its cost by less than this (χ²): the point within 1/1000 of its σ of the optimum,
+#: far below its error (``batch`` iterates to 1e-10: a third more iterations).
+DECREMENT_TOLERANCE = 1e-6
+#: Levenberg–Marquardt passes of the refinement's solves: one, with the pose noise at the
+#: DLT start (``batch`` re-evaluates it at the first pass's result and iterates again: the
+#: points move by a median 1e-4 σ, 2 % of σ at the 99th percentile, on the corridor).
+REWEIGHT_PASSES = 1
 #: Growth of a tracked landmark's sightings since its last solve that makes an
 #: intermediate table solve it again (:class:`RefinedBank`).
 INTERMEDIATE_GROWTH = 2.0
@@ -187,7 +195,8 @@ def _resolve(
     )
     return solve_landmarks(
         rows.shape[0], sub, cameras, fallback_xyz[rows], fallback_cov[rows],
-        min_depth_m=min_depth_m,
+        min_depth_m=min_depth_m, decrement_tolerance=DECREMENT_TOLERANCE,
+        reweight_passes=REWEIGHT_PASSES,
     )  # fmt: skip
 
 
@@ -213,7 +222,10 @@ def refine_landmarks(
     m = int(n_landmarks)
     s = sightings
     fb, fcov = np.asarray(fallback_xyz, np.float64), np.asarray(fallback_cov, np.float64)
-    sol = solve_landmarks(m, s, cameras, fb, fcov, min_depth_m=min_depth_m)
+    sol = solve_landmarks(
+        m, s, cameras, fb, fcov, min_depth_m=min_depth_m,
+        decrement_tolerance=DECREMENT_TOLERANCE, reweight_passes=REWEIGHT_PASSES,
+    )  # fmt: skip
     X, C, reason = sol.positions_xyz.copy(), sol.covariances.copy(), sol.reason.copy()
     cost, used = sol.cost.copy(), sol.sightings.copy()
     for _ in range(REJECTION_PASSES):
@@ -357,10 +369,11 @@ class RefinedBank(OfflineBank):
         fallback_cov: NDArray[np.float64],
         min_depth_m: float,
     ) -> Solution:
-        if self._intermediate:  # a view of a live track: the plain solve
+        if self._intermediate:  # a view of a live track: the plain solve, one pass
             return solve_landmarks(
-                n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
-            )
+                n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m,
+                decrement_tolerance=DECREMENT_TOLERANCE, reweight_passes=REWEIGHT_PASSES,
+            )  # fmt: skip
         return refine_landmarks(
             n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
         )

@@ -19,10 +19,13 @@ from ratkf_cli.estimation.offline import (
     Sightings,
     solve_landmarks,
 )
+from ratkf_cli.estimation.offline_kernels import solve5
 from ratkf_cli.estimation.refine import (
+    DECREMENT_TOLERANCE,
     MAX_RELATIVE_DEPTH_SIGMA,
     MAX_REPROJECTION_PX,
     REASON_LOW_ANGLE,
+    REWEIGHT_PASSES,
     refine_landmarks,
     relative_depth_sigma,
     reprojection_px,
@@ -100,6 +103,39 @@ def test_an_imprecise_point_is_left_out_of_the_map() -> None:
     np.testing.assert_array_equal(tight.reason == REASON_CONVERGED, rel <= 0.02)
     far = tight.reason == REASON_SHORT_BASELINE
     np.testing.assert_array_equal(tight.positions_xyz[far], fb[far])
+
+
+def test_the_refinements_faster_solve_finds_the_same_optimum() -> None:
+    # one pass with the pose noise at the start and a 1e-6 chi2 tolerance (refine) against
+    # batch's two passes to 1e-10, with a pose covariance so that the passes differ
+    X, s, cams, fb, fcov = _scene(60, 12, 1.0, seed=4)
+    cov = np.diag([4e-4, 4e-4, 4e-4, 1e-5, 1e-5, 1e-5])
+    cams = Cameras(cams.KR, cams.center_w, np.broadcast_to(cov, (12, 6, 6)).copy(), cams.pivot_w)
+    exact = solve_landmarks(60, s, cams, fb, fcov)
+    fast = solve_landmarks(
+        60, s, cams, fb, fcov, decrement_tolerance=DECREMENT_TOLERANCE,
+        reweight_passes=REWEIGHT_PASSES,
+    )  # fmt: skip
+    assert REWEIGHT_PASSES == 1 and exact.converged.all() and fast.converged.all()
+    assert fast.iterations < exact.iterations
+    d = fast.positions_xyz - exact.positions_xyz
+    md = np.einsum("mi,mij,mj->m", d, np.linalg.inv(exact.covariances), d)
+    assert np.sqrt(md).max() < 0.05  # Mahalanobis distance: a twentieth of sigma
+    np.testing.assert_allclose(fast.covariances, exact.covariances, rtol=0.02, atol=1e-12)
+
+
+def test_the_point_only_solve_is_the_schur_solve_without_drift() -> None:
+    rng = np.random.default_rng(5)
+    J = rng.standard_normal((50, 8, 3))
+    A = np.zeros((50, 5, 5))
+    A[:, :3, :3] = J.transpose(0, 2, 1) @ J
+    A[:, 3, 3] = A[:, 4, 4] = 1.0 + rng.uniform(0, 1e3, 50)  # any damping λ
+    g = np.zeros((50, 5))
+    g[:, :3] = rng.standard_normal((50, 3))
+    step, C = solve5(A, g)
+    step3, C3 = solve5(A, g, drift=False)
+    np.testing.assert_array_equal(step3, step)
+    np.testing.assert_array_equal(C3, C)
 
 
 def test_the_feature_budget_sets_the_corner_spacing() -> None:
