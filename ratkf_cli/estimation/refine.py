@@ -228,20 +228,29 @@ def refine_landmarks(
     )  # fmt: skip
     X, C, reason = sol.positions_xyz.copy(), sol.covariances.copy(), sol.reason.copy()
     cost, used = sol.cost.copy(), sol.sightings.copy()
+    active = np.ones(m, dtype=bool)  # landmarks whose sightings may hold an outlier
     for _ in range(REJECTION_PASSES):
-        err = reprojection_px(X, s, cameras)
-        drop = _worst_outliers(err, s.landmark, m, max_reprojection_px)
-        drop &= reason[s.landmark] == REASON_CONVERGED
+        # only the landmarks solved again in the last round can have one now (the others
+        # had none and did not change)
+        sel = np.flatnonzero(active[s.landmark])
+        a = Sightings(s.landmark[sel], s.camera[sel], s.z_px[sel], s.pixel_var[sel])
+        worst = _worst_outliers(reprojection_px(X, a, cameras), a.landmark, m,
+                                max_reprojection_px)  # fmt: skip
+        worst &= reason[a.landmark] == REASON_CONVERGED
         # a landmark already out of the map is not solved again: dropping a sighting does
         # not widen its triangulation angle nor shrink its depth sigma
-        out = _out_of_map(X, C, s, cameras, min_triangulation_deg, max_relative_depth_sigma)
-        drop &= ~out[s.landmark]
-        if not drop.any():
+        out = _out_of_map(X, C, a, cameras, min_triangulation_deg, max_relative_depth_sigma)
+        worst &= ~out[a.landmark]
+        if not worst.any():
             break
+        drop = np.zeros(s.landmark.shape[0], dtype=bool)
+        drop[sel[worst]] = True
         keep = ~drop
         s = Sightings(s.landmark[keep], s.camera[keep], s.z_px[keep], s.pixel_var[keep],
                       None if s.age is None else s.age[keep])  # fmt: skip
         rows = np.flatnonzero(np.bincount(np.asarray(s.landmark), minlength=m) < used)
+        active[:] = False
+        active[rows] = True
         part = _resolve(rows, s, cameras, fb, fcov, min_depth_m)
         X[rows], C[rows], reason[rows] = part.positions_xyz, part.covariances, part.reason
         cost[rows], used[rows] = part.cost, part.sightings
