@@ -1,7 +1,8 @@
 """``--method refined``: the offline optimum with outlier rejection (issue 25).
 
 The same multi-view least-squares solve as ``batch``
-(:func:`~ratkf_cli.estimation.offline.solve_landmarks`), then the two checks COLMAP's
+(:func:`~ratkf_cli.estimation.offline.solve_landmarks`; one pass to a looser step,
+:data:`REWEIGHT_PASSES`, :data:`DECREMENT_TOLERANCE`), then the two checks COLMAP's
 point triangulator makes on a point with known poses, with its default thresholds:
 
 1. **Reprojection error.** A sighting whose reprojection error at the estimate is above
