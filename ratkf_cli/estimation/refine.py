@@ -1,7 +1,8 @@
 """``--method refined``: the offline optimum with outlier rejection (issue 25).
 
 The same multi-view least-squares solve as ``batch``
-(:func:`~ratkf_cli.estimation.offline.solve_landmarks`), then the two checks COLMAP's
+(:func:`~ratkf_cli.estimation.offline.solve_landmarks`; one pass to a looser step,
+:data:`REWEIGHT_PASSES`, :data:`DECREMENT_TOLERANCE`), then the two checks COLMAP's
 point triangulator makes on a point with known poses, with its default thresholds:
 
 1. **Reprojection error.** A sighting whose reprojection error at the estimate is above
@@ -76,6 +77,14 @@ MAX_RELATIVE_DEPTH_SIGMA = 0.0625
 REJECTION_PASSES = 4
 #: Reason code of a landmark rejected for its triangulation angle (after ``offline``'s).
 REASON_LOW_ANGLE = 5
+#: Convergence of the refinement's solves: a landmark is done when the next step would
+#: lower its cost by less than this (χ²): the point within 1/1000 of its σ of the optimum,
+#: far below its error (``batch`` iterates to 1e-10: a third more iterations).
+DECREMENT_TOLERANCE = 1e-6
+#: Levenberg–Marquardt passes of the refinement's solves: one, with the pose noise at the
+#: DLT start (``batch`` re-evaluates it at the first pass's result and iterates again: the
+#: points move by a median 1e-4 σ, 2 % of σ at the 99th percentile, on the corridor).
+REWEIGHT_PASSES = 1
 #: Growth of a tracked landmark's sightings since its last solve that makes an
 #: intermediate table solve it again (:class:`RefinedBank`).
 INTERMEDIATE_GROWTH = 2.0
@@ -187,7 +196,8 @@ def _resolve(
     )
     return solve_landmarks(
         rows.shape[0], sub, cameras, fallback_xyz[rows], fallback_cov[rows],
-        min_depth_m=min_depth_m,
+        min_depth_m=min_depth_m, decrement_tolerance=DECREMENT_TOLERANCE,
+        reweight_passes=REWEIGHT_PASSES,
     )  # fmt: skip
 
 
@@ -213,23 +223,35 @@ def refine_landmarks(
     m = int(n_landmarks)
     s = sightings
     fb, fcov = np.asarray(fallback_xyz, np.float64), np.asarray(fallback_cov, np.float64)
-    sol = solve_landmarks(m, s, cameras, fb, fcov, min_depth_m=min_depth_m)
+    sol = solve_landmarks(
+        m, s, cameras, fb, fcov, min_depth_m=min_depth_m,
+        decrement_tolerance=DECREMENT_TOLERANCE, reweight_passes=REWEIGHT_PASSES,
+    )  # fmt: skip
     X, C, reason = sol.positions_xyz.copy(), sol.covariances.copy(), sol.reason.copy()
     cost, used = sol.cost.copy(), sol.sightings.copy()
+    active = np.ones(m, dtype=bool)  # landmarks whose sightings may hold an outlier
     for _ in range(REJECTION_PASSES):
-        err = reprojection_px(X, s, cameras)
-        drop = _worst_outliers(err, s.landmark, m, max_reprojection_px)
-        drop &= reason[s.landmark] == REASON_CONVERGED
+        # only the landmarks solved again in the last round can have one now (the others
+        # had none and did not change)
+        sel = np.flatnonzero(active[s.landmark])
+        a = Sightings(s.landmark[sel], s.camera[sel], s.z_px[sel], s.pixel_var[sel])
+        worst = _worst_outliers(reprojection_px(X, a, cameras), a.landmark, m,
+                                max_reprojection_px)  # fmt: skip
+        worst &= reason[a.landmark] == REASON_CONVERGED
         # a landmark already out of the map is not solved again: dropping a sighting does
         # not widen its triangulation angle nor shrink its depth sigma
-        out = _out_of_map(X, C, s, cameras, min_triangulation_deg, max_relative_depth_sigma)
-        drop &= ~out[s.landmark]
-        if not drop.any():
+        out = _out_of_map(X, C, a, cameras, min_triangulation_deg, max_relative_depth_sigma)
+        worst &= ~out[a.landmark]
+        if not worst.any():
             break
+        drop = np.zeros(s.landmark.shape[0], dtype=bool)
+        drop[sel[worst]] = True
         keep = ~drop
         s = Sightings(s.landmark[keep], s.camera[keep], s.z_px[keep], s.pixel_var[keep],
                       None if s.age is None else s.age[keep])  # fmt: skip
         rows = np.flatnonzero(np.bincount(np.asarray(s.landmark), minlength=m) < used)
+        active[:] = False
+        active[rows] = True
         part = _resolve(rows, s, cameras, fb, fcov, min_depth_m)
         X[rows], C[rows], reason[rows] = part.positions_xyz, part.covariances, part.reason
         cost[rows], used[rows] = part.cost, part.sightings
@@ -361,10 +383,11 @@ class RefinedBank(OfflineBank):
         fallback_cov: NDArray[np.float64],
         min_depth_m: float,
     ) -> Solution:
-        if self._intermediate:  # a view of a live track: the plain solve
+        if self._intermediate:  # a view of a live track: the plain solve, one pass
             return solve_landmarks(
-                n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
-            )
+                n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m,
+                decrement_tolerance=DECREMENT_TOLERANCE, reweight_passes=REWEIGHT_PASSES,
+            )  # fmt: skip
         return refine_landmarks(
             n, sightings, cameras, fallback_xyz, fallback_cov, min_depth_m=min_depth_m
         )
