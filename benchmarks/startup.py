@@ -10,6 +10,11 @@ once), so interpreter start-up and every import a command does before reading it
 count, and reading the log does not. ``--help`` is timed to its exit. The median and the
 best of ``--repeats`` runs are printed, the commands interleaved; then the ten slowest
 imports of ``ratkf run`` up to that moment (``python -X importtime``, cumulative ms).
+
+The children compile to a bytecode cache of their own (``PYTHONPYCACHEPREFIX`` in a
+temporary directory, ``PYTHONDONTWRITEBYTECODE`` unset) filled by one untimed round, as
+an installed package's ``.pyc`` files are: an environment that writes no bytecode
+would time the compilation of every module at every start.
 """
 
 from __future__ import annotations
@@ -42,9 +47,15 @@ main(sys.argv[2:], prog_name="ratkf")
 """
 
 
-def time_until_open(log: Path, args: list[str]) -> float:
+def child_env(pycache: Path) -> dict[str, str]:
+    """The children's environment: this checkout first, bytecode cached in ``pycache``."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONPYCACHEPREFIX": str(pycache)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
+def time_until_open(log: Path, args: list[str], env: dict[str, str]) -> float:
     """Seconds from starting ``ratkf ARGS`` to its first opening of ``log`` (or its exit)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.perf_counter()
     res = subprocess.run(
         [sys.executable, "-c", _CHILD, str(log), *args],
@@ -59,9 +70,10 @@ def time_until_open(log: Path, args: list[str]) -> float:
     return elapsed
 
 
-def slowest_imports(log: Path, out: Path, count: int = 10) -> list[tuple[float, str]]:
+def slowest_imports(
+    log: Path, out: Path, env: dict[str, str], count: int = 10
+) -> list[tuple[float, str]]:
     """The ``count`` largest cumulative import times (ms) of ``ratkf run LOG`` until open."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     res = subprocess.run(
         [
             sys.executable,
@@ -103,16 +115,19 @@ def main() -> None:
             "info LOG": ["info", str(log)],
             "run LOG": ["run", str(log), "-o", str(out)],
         }
+        env = child_env(Path(tmp) / "pycache")
+        for args in commands.values():  # untimed: fills the bytecode cache
+            time_until_open(log, args, env)
         times: dict[str, list[float]] = {name: [] for name in commands}
         for _ in range(opts.repeats):
             for name, args in commands.items():
-                times[name].append(time_until_open(log, args))
+                times[name].append(time_until_open(log, args, env))
         print(f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load {os.getloadavg()}")
         print(f"{'command':<10} {'median s':>9} {'best s':>7}  (to opening LOG; --help to exit)")
         for name, values in times.items():
             print(f"{name:<10} {statistics.median(values):9.3f} {min(values):7.3f}")
         print("\nslowest top-level imports of `ratkf run` before the log is opened (ms):")
-        for ms, name in slowest_imports(log, out):
+        for ms, name in slowest_imports(log, out, env):
             print(f"  {ms:8.1f}  {name}")
 
 

@@ -10,10 +10,11 @@ rational non-linear observation functions using a Kalman filter correction" (FUS
 
 from __future__ import annotations
 
-from ratkf_cli.estimation.bank import LandmarkFilterBank
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from ratkf_cli.estimation.methods import FILTER_METHODS, METHODS, make_filter
 from ratkf_cli.estimation.params import DEFAULT_GATE_NIS, FilterParams
-from ratkf_cli.estimation.rational import rational_coefficients
 from ratkf_cli.estimation.records import (
     FLAG_CHEIRALITY_GUARD,
     FLAG_CORRECTED,
@@ -48,3 +49,20 @@ __all__ = [
     "make_filter",
     "rational_coefficients",
 ]
+
+if TYPE_CHECKING:
+    from ratkf_cli.estimation.bank import LandmarkFilterBank
+    from ratkf_cli.estimation.rational import rational_coefficients
+
+#: Names imported on first use (``ratkf info`` and the configuration need no filter code).
+_LAZY = {"LandmarkFilterBank": "bank", "rational_coefficients": "rational"}
+
+
+def __getattr__(name: str) -> Any:
+    """The filter code's names, imported on first use (PEP 562)."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value

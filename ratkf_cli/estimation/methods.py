@@ -2,26 +2,28 @@
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING
+
 from ratkf_cli.errors import ConfigError
-from ratkf_cli.estimation.bank import LandmarkFilterBank
-from ratkf_cli.estimation.idp import IdpFilterBank
-from ratkf_cli.estimation.offline_bank import OfflineBank
 from ratkf_cli.estimation.params import FilterParams
-from ratkf_cli.estimation.pf import PfFilterBank
-from ratkf_cli.estimation.refine import RefinedBank
-from ratkf_cli.estimation.ukf import UkfFilterBank
+
+if TYPE_CHECKING:
+    from ratkf_cli.estimation.bank import LandmarkFilterBank
 
 __all__ = ["FILTER_METHODS", "METHODS", "make_filter"]
 
-_BANKS: dict[str, type[LandmarkFilterBank]] = {
-    "ekf": LandmarkFilterBank,
-    "rational": LandmarkFilterBank,
-    "ukf": UkfFilterBank,
-    "idp": IdpFilterBank,
-    "idp-rational": IdpFilterBank,
-    "pf": PfFilterBank,
-    "batch": OfflineBank,
-    "refined": RefinedBank,
+#: ``method -> (module under ratkf_cli.estimation, bank class)``: a bank's module is
+#: imported when a bank of it is made (a run of one method does not import the others).
+_BANKS: dict[str, tuple[str, str]] = {
+    "ekf": ("bank", "LandmarkFilterBank"),
+    "rational": ("bank", "LandmarkFilterBank"),
+    "ukf": ("ukf", "UkfFilterBank"),
+    "idp": ("idp", "IdpFilterBank"),
+    "idp-rational": ("idp", "IdpFilterBank"),
+    "pf": ("pf", "PfFilterBank"),
+    "batch": ("offline_bank", "OfflineBank"),
+    "refined": ("refine", "RefinedBank"),
 }
 
 #: Estimation methods known to :func:`make_filter` (``--method`` choices):
@@ -52,4 +54,8 @@ def make_filter(method: str, params: FilterParams) -> LandmarkFilterBank:
         raise ConfigError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
     if not isinstance(params, FilterParams):
         raise ConfigError(f"params must be a FilterParams, got {type(params).__name__!r}")
-    return _BANKS[method](method, params)
+    module, name = _BANKS[method]
+    bank: type[LandmarkFilterBank] = getattr(
+        importlib.import_module(f"ratkf_cli.estimation.{module}"), name
+    )
+    return bank(method, params)
