@@ -247,14 +247,11 @@ class _Run:
             if snapshot is not None:
                 for part in publication.map_parts(snapshot):
                     self.writer.write_map(held.stamp_ns, held.world_frame, mf.method, part)
-        for mf, publication, display in zip(
-            held.methods, self.publications, self.held_displays, strict=True
-        ):
-            if display is not None:
-                parts = publication.map_parts(display)
+        for mf, display in zip(held.methods, self.held_displays, strict=True):
+            if display is not None:  # the retired ones: as written on /retired so far
                 centre = held.pose.center_w
                 self.writer.write_map_cloud(
-                    held.stamp_ns, held.world_frame, mf.method, parts, centre
+                    held.stamp_ns, held.world_frame, mf.method, display.active, centre
                 )
 
     def stop_tracking(self) -> None:

@@ -26,7 +26,14 @@ from ratkf_cli.output.style import (
     UNKNOWN_STATUS_RGBA,
 )
 
-__all__ = ["CLOUD_DTYPE", "cloud_cdr", "cloud_points", "cloud_rgba"]
+__all__ = [
+    "CLOUD_DTYPE",
+    "cloud_alpha",
+    "cloud_cdr",
+    "cloud_points",
+    "cloud_records",
+    "cloud_rgba",
+]
 
 
 #: Layout of one ``/ratkf/<m>/cloud`` point (little endian, 28 bytes, 3 zero pad bytes
@@ -57,13 +64,7 @@ def cloud_rgba(status: NDArray[np.uint8], converged: NDArray[np.bool_]) -> NDArr
     """Packed ``0xAARRGGBB`` cloud colours: the status colour of the plots (tracked green,
     lost grey, diverged red, any other value magenta), opaque when ``converged``, faded
     otherwise (``(N,)`` in, ``(N,)`` out)."""
-    lut = _status_rgb_lut()
-    alpha = np.where(
-        np.asarray(converged, dtype=bool),
-        np.uint32(round(CLOUD_ALPHA_CONVERGED * 255)),
-        np.uint32(round(CLOUD_ALPHA_NOT_CONVERGED * 255)),
-    )
-    return lut[np.asarray(status, dtype=np.uint8)] | (alpha.astype(np.uint32) << np.uint32(24))
+    return _status_rgb_lut()[np.asarray(status, dtype=np.uint8)] | cloud_alpha(converged)
 
 
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"
@@ -125,6 +126,18 @@ def cloud_points(
         :data:`~ratkf_cli.output.CLOUD_DTYPE`) and the kept rows left out
         because a value is not finite in float32.
     """
+    points, idx = cloud_records(table, keep, sigma_max)
+    opaque = np.ones(idx.size, dtype=bool) if converged is None else converged.take(idx)
+    points["rgba"] |= cloud_alpha(opaque)
+    return points.view(np.uint8).reshape(-1), int(np.count_nonzero(keep)) - int(idx.size)
+
+
+def cloud_records(
+    table: LandmarkTable, keep: NDArray[np.bool_], sigma_max: NDArray[np.float64]
+) -> tuple[NDArray[np.void], NDArray[np.intp]]:
+    """``(points, rows)``: the :data:`CLOUD_DTYPE` records of :func:`cloud_points` with the
+    status colour at alpha 0 (``(P,)``), and the ``(P,)`` rows of ``table`` they hold
+    (arguments as :func:`cloud_points`)."""
     with np.errstate(over="ignore", invalid="ignore"):  # overflow to inf is detected below
         positions32 = table.positions_xyz.astype(np.float32)
         sigma32 = np.where(keep, sigma_max, 0.0).astype(np.float32)
@@ -139,10 +152,18 @@ def cloud_points(
     points["sigma"] = sigma32.take(idx)
     status = table.status.take(idx)
     points["status"] = status
-    points["rgba"] = cloud_rgba(
-        status, np.ones(idx.size, dtype=bool) if converged is None else converged.take(idx)
+    points["rgba"] = _status_rgb_lut()[status]
+    return points, idx
+
+
+def cloud_alpha(converged: NDArray[np.bool_]) -> NDArray[np.uint32]:
+    """``(N,)`` the alpha byte of :func:`cloud_rgba` in place (``0xAA000000``)."""
+    alpha = np.where(
+        np.asarray(converged, dtype=bool),
+        np.uint32(round(CLOUD_ALPHA_CONVERGED * 255)),
+        np.uint32(round(CLOUD_ALPHA_NOT_CONVERGED * 255)),
     )
-    return points.view(np.uint8).reshape(-1), int(np.count_nonzero(keep)) - int(idx.size)
+    return alpha.astype(np.uint32) << np.uint32(24)
 
 
 def cloud_cdr(stamp_ns: int, world_frame: str, data: NDArray[np.uint8]) -> bytes:

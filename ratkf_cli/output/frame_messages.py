@@ -11,8 +11,9 @@ topic and when is :mod:`ratkf_cli.output.publication`'s policy.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,7 +25,8 @@ from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.health.verdict import Health
 from ratkf_cli.logio.records import StaticTransform
 from ratkf_cli.output import cdr, tf_message
-from ratkf_cli.output.cloud import cloud_cdr, cloud_points
+from ratkf_cli.output.cloud import cloud_cdr
+from ratkf_cli.output.cloud_rows import CloudRows, CloudSpool, cloud_rows
 from ratkf_cli.output.conventions import split_stamp_ns
 from ratkf_cli.output.ellipsoid_cache import EllipsoidCache, cannot_converge
 from ratkf_cli.output.ellipsoids import converged_mask
@@ -50,6 +52,9 @@ Message = tuple[str, str, bytes]
 #: The leaves written with each image (``map_cloud`` is written at the end only, and its
 #: rows left out do not count in the method's ``nonfinite_dropped``).
 _FRAME_LEAVES = ("landmarks", "diagnostics", "map", "retired", "cloud", "ellipsoids")
+
+#: Points read back from a :class:`CloudSpool` at once (28 bytes each are kept).
+_SPOOL_PART_POINTS = 10_000
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -147,17 +152,27 @@ class FrameMessages:
             ...  # write data on topic
     """
 
-    def __init__(self, typestore: Typestore) -> None:
+    def __init__(self, typestore: Typestore, directory: Path | None = None) -> None:
         """Start with no image built yet.
 
         Args:
             typestore: the output type store (:func:`~ratkf_cli.output.output_typestore`).
+            directory: where the retired landmarks' cloud points wait for ``map_cloud``
+                (a temporary file per method; ``None``: the system's temporary directory).
         """
         self._typestore = typestore
+        self._directory = directory
+        self._cloud_spools: dict[str, CloudSpool] = {}  # per method: the retired points
         self._method_topics: dict[str, dict[str, str]] = {}
         self._landmarks_total: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
         self._ellipsoids: dict[str, EllipsoidCache] = {}  # per topic: the previous message
+
+    def close(self) -> None:
+        """Delete the spooled cloud points; calling it again does nothing."""
+        spools, self._cloud_spools = self._cloud_spools, {}
+        for spool in spools.values():
+            spool.close()
 
     @property
     def nonfinite_dropped(self) -> Mapping[str, int]:
@@ -199,13 +214,19 @@ class FrameMessages:
         self._count(topics.TRACKS_TOPIC, dropped)
         pending.append((topics.TRACKS_TOPIC, ANNOTATIONS, annotations))
         status_entries: list[tuple[str, FrameCounts, int, int]] = []
+        retired: list[tuple[str, CloudRows]] = []
         for result in frame.methods:
-            pending += self._method_messages(frame, result)
+            pending += self._method_messages(frame, result, retired)
             status_entries.append(self._status_entry(result))
         status = cdr.diagnostics_array_cdr(
             stamp, frame.image_topic, status_entries, frame.skipped, frame.health or None
         )
         pending.append((topics.DIAGNOSTICS_TOPIC, DIAGNOSTICS, status))
+        for method, rows in retired:  # the frame is built: its retired points are final
+            spool = self._cloud_spools.get(method)
+            if spool is None:
+                spool = self._cloud_spools[method] = CloudSpool(self._directory)
+            spool.append(rows)
         return pending
 
     def map_part(
@@ -235,18 +256,20 @@ class FrameMessages:
         stamp_ns: int,
         world_frame: str,
         method: str,
-        parts: Iterable[LandmarkTable],
+        active: LandmarkTable,
         camera_center_w: NDArray[np.float64],
-    ) -> Message | None:
-        """One ``/ratkf/<m>/map_cloud`` message: every landmark of ``parts`` in one
-        PointCloud2 (layout as ``/ratkf/<m>/cloud``), built part by part so that only the
-        points (28 bytes each) are held at once; ``None`` when ``parts`` is empty.
+    ) -> Message:
+        """One ``/ratkf/<m>/map_cloud`` message: in one PointCloud2 (layout as
+        ``/ratkf/<m>/cloud``), every landmark written on ``/ratkf/<m>/retired`` so far, in
+        that order, then ``active``'s. The retired ones' points were made when they were
+        written and are only coloured here (read back in parts, only the points, 28 bytes
+        each, held at once).
 
         Args:
             stamp_ns: the image stamp, ns (header stamp).
             world_frame: frame of the positions.
             method: method name.
-            parts: the map's landmarks, in tables.
+            active: the landmarks still tracked.
             camera_center_w: ``(3,)`` camera centre at the image, world frame, m (for the
                 converged colours).
 
@@ -259,9 +282,14 @@ class FrameMessages:
         topic = topics.map_cloud_topic(method)
         stamp = int(stamp_ns)
         split_stamp_ns(stamp)
-        data = [self._cloud_points(part, topic, camera_center_w) for part in parts]
-        if not data:
-            return None
+        rows = cloud_rows(active)
+        data = []
+        spool = self._cloud_spools.get(method)
+        if spool is not None:
+            data = [part.data(camera_center_w) for part in spool.parts(_SPOOL_PART_POINTS)]
+            self._count(topic, spool.dropped)
+        self._count(topic, rows.dropped)
+        data.append(rows.data(camera_center_w))
         points = np.concatenate(data) if len(data) > 1 else data[0]
         return topic, CLOUD, cloud_cdr(stamp, world_frame, points)
 
@@ -302,9 +330,12 @@ class FrameMessages:
                 pending.append((topics.TF_TOPIC, TF, tf_message.tf_links_cdr(stamp, kept)))
         return pending
 
-    def _method_messages(self, frame: FrameOutput, result: MethodFrame) -> list[Message]:
+    def _method_messages(
+        self, frame: FrameOutput, result: MethodFrame, retired: list[tuple[str, CloudRows]]
+    ) -> list[Message]:
         """One method's messages of the image: landmarks, diagnostics, then (when given)
-        retired, cloud, ellipsoids and map."""
+        retired, cloud, ellipsoids and map; the retired landmarks' cloud points are added
+        to ``retired`` (for the spool of ``map_cloud``)."""
         ts, stamp, world, method = (
             self._typestore,
             int(frame.stamp_ns),
@@ -328,9 +359,15 @@ class FrameMessages:
             msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.retired, keep)
             self._count(topic["retired"], dropped)
             pending.append((topic["retired"], LANDMARKS, msg))
+        cloud = None
         if result.cloud is not None and len(result.cloud):
-            points = self._cloud_points(result.cloud, topic["cloud"], frame.pose.center_w)
+            cloud = cloud_rows(result.cloud)
+            self._count(topic["cloud"], cloud.dropped)
+            points = cloud.data(frame.pose.center_w)
             pending.append((topic["cloud"], CLOUD, cloud_cdr(stamp, world, points)))
+        if result.retired is not None and len(result.retired):
+            same = cloud is not None and result.cloud is result.retired
+            retired.append((method, cloud if same and cloud else cloud_rows(result.retired)))
         if result.ellipsoids is not None:
             markers = self._ellipsoids_cdr(
                 stamp, world, method, result.ellipsoids, frame.pose, topic["ellipsoids"]
@@ -357,24 +394,6 @@ class FrameMessages:
         self._landmarks_total[method] = total
         method_dropped = sum(self._dropped.get(t, 0) for t in self._topics(method).values())
         return method, result.counts, total, method_dropped
-
-    def _cloud_points(
-        self, table: LandmarkTable, topic: str, camera_center_w: NDArray[np.float64]
-    ) -> NDArray[np.uint8]:
-        """The cloud point data of ``table``'s finite rows (faded where not converged as
-        seen from the camera at ``camera_center_w``, ``(3,)`` world frame, m); rows left
-        out are counted on ``topic``."""
-        keep = finite_landmark_mask(table)
-        idx = np.flatnonzero(keep)
-        sigma_max = np.zeros(len(table))
-        if idx.size:  # the largest eigenvalue alone (no eigenvectors: a cheaper LAPACK call)
-            cov = table.covariances.take(idx, axis=0)
-            largest = np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 2]
-            sigma_max[idx] = np.sqrt(np.clip(largest, 0.0, None))
-        converged = keep & converged_mask(table.positions_xyz, sigma_max, camera_center_w)
-        points, dropped = cloud_points(table, keep, sigma_max, converged)
-        self._count(topic, int(keep.size - idx.size) + dropped)
-        return points
 
     def _ellipsoids_cdr(
         self,

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -109,7 +109,7 @@ class OutputWriter:
         self._closed = False
         self._typestore = output_typestore()
         self._records = McapChannels(self._typestore)
-        self._messages = FrameMessages(self._typestore)
+        self._messages = FrameMessages(self._typestore, self._path.parent)
 
         record = dict(metadata)
         for key, value in record.items():
@@ -339,12 +339,13 @@ class OutputWriter:
         stamp_ns: int,
         world_frame: str,
         method: str,
-        parts: Iterable[LandmarkTable],
+        active: LandmarkTable,
         camera_center_w: NDArray[np.float64],
     ) -> None:
         """Write one ``/ratkf/<m>/map_cloud`` message at ``stamp_ns`` (log time): every
-        landmark of ``parts`` in one PointCloud2 (arguments: :meth:`FrameMessages.map_cloud
-        <ratkf_cli.output.frame_messages.FrameMessages.map_cloud>`); nothing for no part.
+        landmark written on ``/ratkf/<m>/retired`` so far, then ``active``'s, in one
+        PointCloud2 (arguments: :meth:`FrameMessages.map_cloud
+        <ratkf_cli.output.frame_messages.FrameMessages.map_cloud>`).
 
         Raises:
             LogWriteError: the stamp does not fit, or the write fails.
@@ -353,11 +354,10 @@ class OutputWriter:
         self._check_open()
         stamp = int(stamp_ns)
         try:
-            message = self._messages.map_cloud(stamp, world_frame, method, parts, camera_center_w)
+            message = self._messages.map_cloud(stamp, world_frame, method, active, camera_center_w)
         except StampRangeError as err:
             raise LogWriteError(f"{self._path}: map cloud at {stamp} ns: {err}") from err
-        if message is not None:
-            self._write_all([message], stamp, f"map cloud at {stamp} ns")
+        self._write_all([message], stamp, f"map cloud at {stamp} ns")
 
     def close(self) -> None:
         """Finish the MCAP (summary, footer), fsync it and rename it to :attr:`path`.
@@ -384,6 +384,7 @@ class OutputWriter:
             raise
         self._closed = True
         self._mcap = None
+        self._messages.close()
 
     def abort(self) -> None:
         """Stop writing and remove the partial file; :attr:`path` is left untouched.
@@ -439,6 +440,7 @@ class OutputWriter:
         """Close and delete the partial file; return the deletion error, if any."""
         self._closed = True
         self._stop_thread()  # before the file is closed under its feet
+        self._messages.close()
         self._mcap = None
         self._file = None
         return self._target.discard()
