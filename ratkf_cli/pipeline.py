@@ -191,14 +191,14 @@ class _Run:
             totals.corrected += counts.corrected
             totals.rejected += len(batch.r) - counts.updated
             totals.r_sum += float(np.add.reduce(batch.r[applied]))
-            active = bank.table() if map_due or draw or display_due else None
+            updated, active = bank.frame_tables(np.sort(changed), map_due or draw or display_due)
             snapshot = publication.snapshot(active) if active is not None else None
             snapshots.append(snapshot if map_due else None)
             displays.append(snapshot if display_due else None)
             frames.append(
                 MethodFrame(
                     method=bank.method,
-                    updated=bank.table(np.sort(changed)),
+                    updated=updated,
                     batch=batch,
                     counts=counts,
                     map=None,

@@ -442,6 +442,17 @@ class LandmarkFilterBank(LandmarkStorage):
             nis=self._nis.take(rows),
         )
 
+    def frame_tables(
+        self, changed: NDArray[np.uint64], every: bool
+    ) -> tuple[LandmarkTable, LandmarkTable | None]:
+        """``(table(changed), table() if every else None)`` of one image: with ``every``,
+        ``changed`` (``(M,)`` known ids, ascending) is taken from the full table (the same
+        rows: their state is read and converted once)."""
+        if not every:
+            return self.table(changed), None
+        active = self.table()
+        return active.take(active.ids.searchsorted(changed)), active
+
     def final_table(self) -> LandmarkTable:
         """Every landmark's state for the final map, after the last image (ordered by id):
         :meth:`table`, for a bank that may leave an intermediate table incomplete."""

@@ -418,6 +418,14 @@ class OfflineBank(LandmarkFilterBank):
         self._obs_row[:n] = np.where(self._obs_live[:n], new_row[self._obs_row[:n]], 0)
         self._compact_sightings()
 
+    def frame_tables(
+        self, changed: NDArray[np.uint64], every: bool
+    ) -> tuple[LandmarkTable, LandmarkTable | None]:
+        """As :meth:`LandmarkFilterBank.frame_tables`, each table made on its own (what
+        :meth:`table` solves depends on the ids asked for)."""
+        active = self.table() if every else None
+        return self.table(changed), active
+
     def table(self, ids: NDArray[np.uint64] | None = None) -> LandmarkTable:
         """As :meth:`LandmarkFilterBank.table`; the tracked landmarks asked for are solved
         first from their sightings so far (so the final map is the optimum of every track)."""

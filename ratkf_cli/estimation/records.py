@@ -66,6 +66,10 @@ class LandmarkTable:
     def __len__(self) -> int:
         return int(self.ids.shape[0])
 
+    def take(self, rows: NDArray[np.intp]) -> LandmarkTable:
+        """A table of the ``(M,)`` ``rows`` (copies, in that order)."""
+        return LandmarkTable(*(getattr(self, f).take(rows, axis=0) for f in self.__slots__))
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class UpdateBatch:

@@ -54,6 +54,9 @@ class OutputTfPlanner:
         self._published: set[str] = set()  # children the output's /tf has given a parent
         self.problem: str | None = None
         self.conflicts: list[str] = []
+        # the tree's parents and the chains composed, per version of the input's links
+        self._parents_at: tuple[tuple[int, int], dict[str, str]] | None = None
+        self._chain_at: tuple[tuple[int, tuple[str, ...]], RigidTransform] | None = None
 
     def add_dynamic(self, parent: str, child: str) -> None:
         """Record one link of a copied dynamic tf topic (``parent <- child``)."""
@@ -69,9 +72,13 @@ class OutputTfPlanner:
             self._published.discard(child)
 
     def _parents(self) -> dict[str, str]:
-        parents = {child: parent for parent, child in self._static.links}
-        parents.update(self._dynamic)
-        return parents
+        """``child -> parent`` of the input's links (static and dynamic; not to modify)."""
+        version = (self._static.version, len(self._dynamic))  # dynamic links only grow
+        if self._parents_at is None or self._parents_at[0] != version:
+            parents = {child: parent for parent, child in self._static.links}
+            parents.update(self._dynamic)
+            self._parents_at = (version, parents)
+        return self._parents_at[1]
 
     @staticmethod
     def _ancestors(frame: str, parents: dict[str, str]) -> list[str]:
@@ -134,10 +141,14 @@ class OutputTfPlanner:
                 f"tf (at {dynamic[0]!r}) and does not reach the world frame {world!r}"
             )
             return []
-        root_from_camera = RigidTransform.identity()
-        for child in up[:-1]:  # camera first: compose parent <- child up to the root
-            root_from_camera = self._static.edge(parents[child], child) @ root_from_camera
-        return self._publish([link(world, root, camera @ root_from_camera.inverse())])
+        key = (self._static.version, tuple(up))
+        if self._chain_at is None or self._chain_at[0] != key:  # once per chain and version
+            root_from_camera = RigidTransform.identity()
+            for child in up[:-1]:  # camera first: compose parent <- child up to the root
+                root_from_camera = self._static.edge(parents[child], child) @ root_from_camera
+            self._chain_at = (key, root_from_camera.inverse())
+        camera_from_root = self._chain_at[1]
+        return self._publish([link(world, root, camera @ camera_from_root)])
 
     def _publish(self, links: list[StaticTransform]) -> list[StaticTransform]:
         self._published.update(lk.child for lk in links)

@@ -17,11 +17,14 @@ class StaticTfTree:
     def __init__(self) -> None:
         self._links: dict[tuple[str, str], RigidTransform] = {}
         self._neighbours: dict[str, set[str]] = {}
+        #: Links added or replaced so far (a change count for the users' caches).
+        self.version = 0
 
     def add(self, link: StaticTransform) -> None:
         """Add or replace one link."""
         tf = RigidTransform.from_xyz_quat(link.translation, link.quat_xyzw)
         self._links[(link.parent, link.child)] = tf
+        self.version += 1
         self._neighbours.setdefault(link.parent, set()).add(link.child)
         self._neighbours.setdefault(link.child, set()).add(link.parent)
 
