@@ -9,7 +9,8 @@ The bare loop is what anybody writing their own loop cannot avoid: the same read
 (``open_log``) reading every message, decoding each image the same way
 (``adapters.gray_from_image``) and the same KLT tracker (``FeatureTracker``, same
 settings); no pose synchronisation, no filter, no writing. Against it, ``ratkf run``
-(:func:`ratkf_cli.pipeline.run`, every output topic on, input topics copied, zstd chunks)
+(:func:`ratkf_cli.pipeline.run`, every output topic on, input topics copied, zstd chunks,
+the covariance tail terms on as ``ratkf run`` has them)
 with 1, 2 and 4 methods taken from ``METHODS`` (rational first); the last lines give the
 one-method run's ratio to the bare loop and what each extra method adds, as a fraction of
 the one-method run. Each configuration is run
@@ -93,7 +94,13 @@ def ratkf_run(
         input_path=path,
         output_path=out,
         methods=methods,
-        filter=FilterParams(init_depth_m=init_depth, init_depth_sigma_m=init_depth / 2),
+        # the covariance tail terms on, as `ratkf run` has them by default
+        filter=FilterParams(
+            init_depth_m=init_depth,
+            init_depth_sigma_m=init_depth / 2,
+            residual_scaling=True,
+            drift_consider=True,
+        ),
         force=True,
     )
     t0, c0 = time.perf_counter(), time.process_time()
