@@ -16,7 +16,9 @@ of a simulated log are evenly spaced, so a tenth of the log time is a tenth of t
 The last lines give the ratios of the longest log to the shortest: issue 18 asks output
 bytes per image within 1.2x, peak RSS within 1.25x and a last-tenth rate of at least 0.9x
 the first tenth's. The machine's load (``os.getloadavg``) is printed with each run, as
-its timings move with it.
+its timings move with it; so are the main thread's user-space instructions per image
+over the first and the last tenth (``thread_instructions.py``, Linux), which it does
+not move: the work per image of the thread that runs the filters and the output.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # thread_instructions
 
 
 def log_path(directory: Path, minutes: float, fps: float, width: int, height: int) -> Path:
@@ -74,21 +77,27 @@ def child(log: Path, out: Path, methods: list[str], copy_input: bool) -> None:
         no_copy_input=not copy_input,
     )
     marks: dict[str, float] = {}
-
     cpu: dict[str, float] = {}
+    instructions: dict[str, float] = {}
+    try:
+        from thread_instructions import ThreadInstructions
+
+        counter: ThreadInstructions | None = ThreadInstructions()
+    except OSError:
+        counter = None
 
     def progress(done_ns: int, total_ns: int) -> None:
         now, used = time.perf_counter(), time.process_time()  # CPU: every thread
-        marks.setdefault("start", now)
-        cpu.setdefault("start", used)
-        if done_ns >= 0.1 * total_ns:
-            marks.setdefault("first_tenth", now)
-            cpu.setdefault("first_tenth", used)
-        if done_ns < 0.9 * total_ns:
-            marks["last_tenth_start"] = now
-            cpu["last_tenth_start"] = used
-        marks["last_message"] = now
-        cpu["last_message"] = used
+        count = float(counter.read()) if counter is not None else 0.0  # the main thread's
+        for value, into in ((now, marks), (used, cpu), (count, instructions)):
+            into.setdefault("start", value)
+            if done_ns >= 0.1 * total_ns:
+                into.setdefault("first_tenth", value)
+            if done_ns >= 0.2 * total_ns:
+                into.setdefault("second_tenth", value)
+            if done_ns < 0.9 * total_ns:
+                into["last_tenth_start"] = value
+            into["last_message"] = value
 
     t0 = time.perf_counter()
     summary = run(config, progress)
@@ -108,6 +117,20 @@ def child(log: Path, out: Path, methods: list[str], copy_input: bool) -> None:
                 "first_cpu_ms": 1e3 * (cpu["first_tenth"] - cpu["start"]) / (0.1 * images),
                 "last_cpu_ms": 1e3
                 * (cpu["last_message"] - cpu["last_tenth_start"])
+                / (0.1 * images),
+                # millions of the main thread's instructions per image (None: no counter)
+                "first_minstr": None
+                if counter is None
+                else 1e-6 * (instructions["first_tenth"] - instructions["start"]) / (0.1 * images),
+                "second_minstr": None
+                if counter is None
+                else 1e-6
+                * (instructions["second_tenth"] - instructions["first_tenth"])
+                / (0.1 * images),
+                "last_minstr": None
+                if counter is None
+                else 1e-6
+                * (instructions["last_message"] - instructions["last_tenth_start"])
                 / (0.1 * images),
             }
         )
@@ -219,6 +242,17 @@ def main() -> None:
                 f"image {c['first_cpu_ms'] / c['last_cpu_ms']:.2f} (copied), "
                 f"{b['first_cpu_ms'] / b['last_cpu_ms']:.2f} (not)"
             )
+            if c["first_minstr"] is not None and b["first_minstr"] is not None:
+                print(
+                    f"# {minutes:g} min: main-thread instructions per image, first / last "
+                    f"tenth: {c['first_minstr']:.2f} / {c['last_minstr']:.2f} M (copied), "
+                    f"{b['first_minstr']:.2f} / {b['last_minstr']:.2f} M (not); "
+                    f"first / last {c['first_minstr'] / c['last_minstr']:.3f} (copied), "
+                    f"{b['first_minstr'] / b['last_minstr']:.3f} (not) [>= 0.9]; the second "
+                    f"tenth (past the start's imports) / last "
+                    f"{c['second_minstr'] / c['last_minstr']:.3f} (copied), "
+                    f"{b['second_minstr'] / b['last_minstr']:.3f} (not)"
+                )
 
 
 if __name__ == "__main__":

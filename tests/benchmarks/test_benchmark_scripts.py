@@ -146,10 +146,25 @@ def test_scale_script_prints_every_figure(tmp_path: Path) -> None:
     rows = [line.split() for line in lines if line.strip().startswith(("0.05", "0.1 "))]
     assert [int(r[1]) for r in rows] == [15, 30]  # images of 3 s and 6 s at 5 fps
     assert "output bytes per image" in out and "peak RSS" in out and "CPU time per" in out
+    if _instructions_counted():  # the load-independent figure, where the kernel allows it
+        assert "main-thread instructions per image" in out
     assert sorted(p.name for p in tmp_path.glob("*.mcap")) == [
         "loop-0.05min-5fps-64x48.mcap",
         "loop-0.1min-5fps-64x48.mcap",
     ]  # the logs are kept for the next run, the outputs are not
+
+
+def _instructions_counted() -> bool:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from thread_instructions import ThreadInstructions
+
+        ThreadInstructions().close()
+        return True
+    except OSError:
+        return False
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
 
 
 def _colmap_bench():
