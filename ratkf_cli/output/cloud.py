@@ -191,7 +191,7 @@ def cloud_cdr(stamp_ns: int, world_frame: str, data: NDArray[np.uint8]) -> bytes
             b"\0",  # is_bigendian
             _pad(pos, 4),
             _STEPS_COUNT.pack(step, step * width, data.size),
-            data.tobytes(),
+            np.ascontiguousarray(data).data,  # the points as they are: no copy before the join
             b"\x01",  # is_dense
         )
     )

@@ -99,6 +99,10 @@ class CloudSpool:
         self._points = 0
         self._dropped = 0
 
+    def __len__(self) -> int:
+        """Points appended so far."""
+        return self._points
+
     @property
     def dropped(self) -> int:
         """Rows left out of the appended rows so far (not finite)."""

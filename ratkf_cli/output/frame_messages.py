@@ -11,6 +11,7 @@ topic and when is :mod:`ratkf_cli.output.publication`'s policy.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -283,14 +284,16 @@ class FrameMessages:
         stamp = int(stamp_ns)
         split_stamp_ns(stamp)
         rows = cloud_rows(active)
-        data = []
         spool = self._cloud_spools.get(method)
-        if spool is not None:
-            data = [part.data(camera_center_w) for part in spool.parts(_SPOOL_PART_POINTS)]
-            self._count(topic, spool.dropped)
-        self._count(topic, rows.dropped)
-        data.append(rows.data(camera_center_w))
-        points = np.concatenate(data) if len(data) > 1 else data[0]
+        parts = [] if spool is None else spool.parts(_SPOOL_PART_POINTS)
+        size = (0 if spool is None else len(spool)) + rows.points.shape[0]
+        points = np.empty(size * rows.points.dtype.itemsize, dtype=np.uint8)  # filled in turn
+        at = 0
+        for part in itertools.chain(parts, [rows]):
+            data = part.data(camera_center_w)
+            points[at : at + data.size] = data
+            at += data.size
+        self._count(topic, (0 if spool is None else spool.dropped) + rows.dropped)
         return topic, CLOUD, cloud_cdr(stamp, world_frame, points)
 
     # -- internals -------------------------------------------------------------------
