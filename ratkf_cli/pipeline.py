@@ -194,14 +194,14 @@ class _Run:
             totals.corrected += counts.corrected
             totals.rejected += len(batch.r) - counts.updated
             totals.r_sum += float(np.add.reduce(batch.r[applied]))
-            active = bank.table() if map_due or draw or display_due else None
+            updated, active = bank.frame_tables(np.sort(changed), map_due or draw or display_due)
             snapshot = publication.snapshot(active) if active is not None else None
             snapshots.append(snapshot if map_due else None)
             displays.append(snapshot if display_due else None)
             frames.append(
                 MethodFrame(
                     method=bank.method,
-                    updated=bank.table(np.sort(changed)),
+                    updated=updated,
                     batch=batch,
                     counts=counts,
                     map=None,
@@ -250,14 +250,11 @@ class _Run:
             if snapshot is not None:
                 for part in publication.map_parts(snapshot):
                     self.writer.write_map(held.stamp_ns, held.world_frame, mf.method, part)
-        for mf, publication, display in zip(
-            held.methods, self.publications, self.held_displays, strict=True
-        ):
-            if display is not None:
-                parts = publication.map_parts(display)
+        for mf, display in zip(held.methods, self.held_displays, strict=True):
+            if display is not None:  # the retired ones: as written on /retired so far
                 centre = held.pose.center_w
                 self.writer.write_map_cloud(
-                    held.stamp_ns, held.world_frame, mf.method, parts, centre
+                    held.stamp_ns, held.world_frame, mf.method, display.active, centre
                 )
 
     def stop_tracking(self) -> None:
