@@ -319,7 +319,9 @@ class FeatureTracker:
             & inside
             & np.isfinite(new).all(axis=1)
         )
-        err = none if err1 is None else np.asarray(err1, dtype=np.float64).reshape(-1)
+        err = none.copy()
+        if err1 is not None:  # OpenCV leaves a failed point's error unset (maybe a NaN)
+            err[good] = np.asarray(err1).reshape(-1)[good]
         return good, new, err
 
     def _cell_index(self, pts: NDArray[np.float32], shape: tuple[int, int]) -> NDArray[np.intp]:
