@@ -11,7 +11,7 @@ of ``DESIGN.md`` and are documented field by field in ``formats/README.md``.
 
 Messages are serialised in the caller's thread; the mcap ``Writer`` itself (chunking, zstd,
 file writes) runs on a :class:`~ratkf_cli.output.writer_thread.WriterThread`, in call
-order, with at most 16 MiB of messages waiting. A write error there (e.g. a full disk) is
+order, with at most 4 MiB of messages waiting. A write error there (e.g. a full disk) is
 raised by the next call of this writer, and aborts it like any other write error.
 """
 

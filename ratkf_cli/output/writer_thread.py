@@ -34,7 +34,7 @@ __all__ = ["WriterThread"]
 T = TypeVar("T")
 
 #: default bound on the bytes of submitted calls not yet run
-DEFAULT_MAX_PENDING_BYTES = 16 * 1024 * 1024
+DEFAULT_MAX_PENDING_BYTES = 4 * 1024 * 1024
 #: default bytes of submitted data after which :meth:`WriterThread.submit` wakes the thread
 DEFAULT_WAKE_BYTES = 256 * 1024
 
