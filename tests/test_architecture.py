@@ -38,3 +38,14 @@ def test_every_output_module_is_on_the_page() -> None:
     }
     named = set(re.findall(r"`(output/[a-z_]+\.py)`", DOC))
     assert modules == named, (sorted(modules - named), sorted(named - modules))
+
+
+def test_no_module_is_over_500_lines() -> None:
+    """Issue 19's bound on module size, kept by every later change."""
+    package = ROOT / "ratkf_cli"
+    long = {
+        str(p.relative_to(package)): n
+        for p in package.rglob("*.py")
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > 500
+    }
+    assert not long, f"modules over 500 lines: {long}"

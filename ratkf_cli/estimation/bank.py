@@ -12,12 +12,9 @@ from ratkf_cli.estimation.kernel import UPPER
 from ratkf_cli.estimation.observation import CheckedPose, check_intrinsics, check_pose
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import (
-    FLAG_CORRECTED,
-    FLAG_GATED,
     STATUS_DIVERGED,
     STATUS_LOST,
     STATUS_TRACKED,
-    FrameCounts,
     LandmarkTable,
     UpdateBatch,
 )
@@ -476,35 +473,3 @@ class LandmarkFilterBank(LandmarkStorage):
         """Every landmark's state for the final map, after the last image (ordered by id):
         :meth:`table`, for a bank that may leave an intermediate table incomplete."""
         return self.table()
-
-    def frame_counts(self, batch: UpdateBatch, tracked: int, initialized: int) -> FrameCounts:
-        """Per-image counts for ``FrameDiagnostics``.
-
-        Args:
-            batch: the :class:`UpdateBatch` returned by :meth:`update` for the image.
-            tracked: number of tracks observed in the image.
-            initialized: number of landmarks created at the image.
-
-        Returns:
-            :class:`FrameCounts`; ``updated`` counts applied updates (``r > 0``), ``mean_nis``
-            and ``mean_r`` are over applied updates (0 and 1 when there are none).
-        """
-        applied = batch.r > 0.0
-        n_applied = int(np.count_nonzero(applied))
-        mean_nis, mean_r = 0.0, 1.0
-        if n_applied:  # the mean of numpy (pairwise sum / count), without its overhead
-            every = n_applied == applied.shape[0]
-            nis = batch.nis if every else batch.nis[applied]
-            r = batch.r if every else batch.r[applied]
-            mean_nis = float(np.add.reduce(nis) / n_applied)
-            mean_r = float(np.add.reduce(r) / n_applied)
-        return FrameCounts(
-            tracked=int(tracked),
-            initialized=int(initialized),
-            updated=n_applied,
-            corrected=int(np.count_nonzero(batch.flags & FLAG_CORRECTED)),
-            rejected=int(np.count_nonzero(batch.flags & FLAG_GATED)),
-            diverged_total=self._diverged_total,
-            mean_nis=mean_nis,
-            mean_r=mean_r,
-        )

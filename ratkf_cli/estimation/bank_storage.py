@@ -30,6 +30,7 @@ from ratkf_cli.estimation.kernel import (
 from ratkf_cli.estimation.noise import pixel_variance, shared_ray_state
 from ratkf_cli.estimation.observation import CheckedPose, check_pose
 from ratkf_cli.estimation.params import FilterParams
+from ratkf_cli.estimation.records import FLAG_CORRECTED, FLAG_GATED, FrameCounts, UpdateBatch
 from ratkf_cli.estimation.scratch import scratch
 from ratkf_cli.estimation.update import CartesianKernel
 from ratkf_cli.geometry.pose import CameraPose
@@ -58,6 +59,7 @@ class LandmarkStorage:
     method: str
     params: FilterParams
     _n: int
+    _diverged_total: int
     # (pose, check_pose(pose)) while initialize runs (see _pose_arrays)
     _checked_pose: tuple[CameraPose, CheckedPose] | None
 
@@ -259,3 +261,35 @@ class LandmarkStorage:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """World positions ``(M, 3)`` and their covariances ``(M, 3, 3)`` of ``rows``."""
         return self._x.take(rows, axis=0), self._get_P(rows)
+
+    def frame_counts(self, batch: UpdateBatch, tracked: int, initialized: int) -> FrameCounts:
+        """Per-image counts for ``FrameDiagnostics``.
+
+        Args:
+            batch: the :class:`UpdateBatch` returned by :meth:`update` for the image.
+            tracked: number of tracks observed in the image.
+            initialized: number of landmarks created at the image.
+
+        Returns:
+            :class:`FrameCounts`; ``updated`` counts applied updates (``r > 0``), ``mean_nis``
+            and ``mean_r`` are over applied updates (0 and 1 when there are none).
+        """
+        applied = batch.r > 0.0
+        n_applied = int(np.count_nonzero(applied))
+        mean_nis, mean_r = 0.0, 1.0
+        if n_applied:  # the mean of numpy (pairwise sum / count), without its overhead
+            every = n_applied == applied.shape[0]
+            nis = batch.nis if every else batch.nis[applied]
+            r = batch.r if every else batch.r[applied]
+            mean_nis = float(np.add.reduce(nis) / n_applied)
+            mean_r = float(np.add.reduce(r) / n_applied)
+        return FrameCounts(
+            tracked=int(tracked),
+            initialized=int(initialized),
+            updated=n_applied,
+            corrected=int(np.count_nonzero(batch.flags & FLAG_CORRECTED)),
+            rejected=int(np.count_nonzero(batch.flags & FLAG_GATED)),
+            diverged_total=self._diverged_total,
+            mean_nis=mean_nis,
+            mean_r=mean_r,
+        )

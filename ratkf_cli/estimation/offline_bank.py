@@ -7,10 +7,9 @@ solves its maximum-likelihood position from all of them at once
 covariance = inverse information with the filters' noise model: pixel noise, tracker
 drift by age ``σpx² + (δ k)²``, pose covariance; with ``drift_consider`` /
 ``residual_scaling`` the reported covariance also carries the drift as a consider
-parameter and the residual variance factor, as the filters'). The landmarks still tracked are solved
-whenever their
-state is asked for (:meth:`table`), so the final map after the last image holds the
-optimum of every track over all its sightings.
+parameter and the residual variance factor, as the filters'). The landmarks still
+tracked are solved whenever their state is asked for (:meth:`table`), so the final map
+after the last image holds the optimum of every track over all its sightings.
 
 What the output shows for ``batch`` (same records as the filters):
 
@@ -38,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ratkf_cli.estimation.bank import LandmarkFilterBank
-from ratkf_cli.estimation.bank_inputs import as_ids, as_px, first_occurrences
+from ratkf_cli.estimation.bank_inputs import as_ids, as_px, empty_batch, first_occurrences
 from ratkf_cli.estimation.noise import (
     drift_sensitivity_batch,
     pixel_variance,
@@ -392,7 +391,7 @@ class OfflineBank(LandmarkFilterBank):
             self._add_sightings(rows, z[keep], age, self._camera(Kc, pose), weight)
         pending, self._pending = self._pending, []
         if not pending:
-            return _solved_batch(np.empty(0, dtype=np.uint64), None)
+            return empty_batch()
         if len(pending) == 1:
             return pending[0]
         return UpdateBatch(
@@ -473,21 +472,8 @@ class OfflineBank(LandmarkFilterBank):
         return super().table(ids)
 
 
-def _solved_batch(ids: NDArray[np.uint64], sol: Solution | None) -> UpdateBatch:
+def _solved_batch(ids: NDArray[np.uint64], sol: Solution) -> UpdateBatch:
     """One diagnostics row per solved landmark (see the module)."""
-    if sol is None:
-        m = 0
-        return UpdateBatch(
-            landmark_ids=ids,
-            innovation=np.empty((0, 2)),
-            nis=np.empty(0),
-            r_dims=np.empty((0, 2)),
-            r=np.empty(0),
-            depth_before=np.empty(0),
-            depth_after=np.empty(0),
-            sigma_depth=np.empty(0),
-            flags=np.empty(m, dtype=np.uint8),
-        )
     m = ids.shape[0]
     conv = sol.converged
     flags = np.where(conv, 0, FLAG_NOT_CONVERGED) | np.where(
