@@ -16,11 +16,9 @@ operations on the same values; ``tests/output/test_cloud_rows.py``).
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +27,7 @@ from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.cloud import CLOUD_DTYPE, cloud_alpha, cloud_records
 from ratkf_cli.output.ellipsoids import converged_mask
 from ratkf_cli.output.finite_rows import finite_landmark_mask
+from ratkf_cli.output.record_spool import RecordSpool
 
 __all__ = ["CloudRows", "CloudSpool", "cloud_rows"]
 
@@ -93,15 +92,12 @@ class CloudSpool:
         Raises:
             OSError: the temporary file cannot be created.
         """
-        self._file: IO[bytes] | None = tempfile.TemporaryFile(  # noqa: SIM115 (close())
-            prefix="ratkf-cloud-", dir=directory
-        )
-        self._points = 0
+        self._spool = RecordSpool(_RECORD, "cloud", directory)
         self._dropped = 0
 
     def __len__(self) -> int:
         """Points appended so far."""
-        return self._points
+        return len(self._spool)
 
     @property
     def dropped(self) -> int:
@@ -110,9 +106,7 @@ class CloudSpool:
 
     def close(self) -> None:
         """Delete the file; calling it again does nothing."""
-        file, self._file = self._file, None
-        if file is not None:
-            file.close()
+        self._spool.close()
 
     def append(self, rows: CloudRows) -> None:
         """Append the points of ``rows`` (and count its rows left out).
@@ -122,16 +116,11 @@ class CloudSpool:
         """
         self._dropped += rows.dropped
         n = rows.points.shape[0]
-        if n == 0:
-            return
         rec = np.empty(n, dtype=_RECORD)
         rec["point"] = rows.points.view(np.uint8).reshape(n, _POINT)
         rec["position"] = rows.positions_xyz
         rec["sigma"] = rows.sigma_max
-        file = self._open()
-        file.seek(0, 2)
-        file.write(rec.tobytes())
-        self._points += n
+        self._spool.append(rec)
 
     def parts(self, points: int) -> Iterator[CloudRows]:
         """Every appended point, as :class:`CloudRows` of at most ``points`` points each
@@ -140,19 +129,6 @@ class CloudSpool:
         Raises:
             OSError: the read fails.
         """
-        size = _RECORD.itemsize
-        file = self._open()
-        for start in range(0, self._points, points):
-            n = min(points, self._points - start)
-            file.seek(start * size)
-            data = file.read(n * size)
-            if len(data) != n * size:
-                raise OSError(f"cloud spool: short read at point {start}")
-            rec = np.frombuffer(data, dtype=_RECORD)
+        for rec in self._spool.parts(len(self._spool), points):
             records = np.ascontiguousarray(rec["point"]).reshape(-1).view(CLOUD_DTYPE)
             yield CloudRows(records, rec["position"].copy(), rec["sigma"].copy(), 0)
-
-    def _open(self) -> IO[bytes]:
-        if self._file is None:
-            raise RuntimeError("cloud spool is closed")
-        return self._file

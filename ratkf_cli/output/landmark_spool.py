@@ -12,14 +12,13 @@ a row read back has the bits it was appended with.
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 
 from ratkf_cli.estimation.records import LandmarkTable
+from ratkf_cli.output.record_spool import RecordSpool
 
 __all__ = ["LandmarkSpool"]
 
@@ -62,14 +61,11 @@ class LandmarkSpool:
         Raises:
             OSError: the temporary file cannot be created.
         """
-        self._file: IO[bytes] | None = tempfile.TemporaryFile(  # noqa: SIM115 (close())
-            prefix="ratkf-retired-", dir=directory
-        )
-        self._rows = 0
+        self._spool = RecordSpool(_RECORD, "retired", directory)
 
     def __len__(self) -> int:
         """Rows appended so far."""
-        return self._rows
+        return len(self._spool)
 
     def __enter__(self) -> LandmarkSpool:
         return self
@@ -79,9 +75,7 @@ class LandmarkSpool:
 
     def close(self) -> None:
         """Delete the file; calling it again does nothing."""
-        file, self._file = self._file, None
-        if file is not None:
-            file.close()
+        self._spool.close()
 
     def append(self, table: LandmarkTable) -> None:
         """Append every row of ``table`` (at the end of the file).
@@ -90,8 +84,6 @@ class LandmarkSpool:
             OSError: the write fails (e.g. a full disk).
         """
         n = len(table)
-        if n == 0:
-            return
         rec = np.empty(n, dtype=_RECORD)
         rec["id"] = table.ids
         rec["position"] = table.positions_xyz
@@ -103,10 +95,7 @@ class LandmarkSpool:
         rec["first_uv"] = table.first_uv
         rec["last_r"] = table.last_r
         rec["nis"] = table.nis
-        file = self._open()
-        file.seek(0, 2)
-        file.write(rec.tobytes())
-        self._rows += n
+        self._spool.append(rec)
 
     def parts(self, count: int, rows: int) -> Iterator[LandmarkTable]:
         """The first ``count`` rows in append order, as tables of at most ``rows`` rows.
@@ -117,24 +106,12 @@ class LandmarkSpool:
             ValueError: ``count`` exceeds the rows appended, or ``rows < 1``.
             OSError: the read fails.
         """
-        if not 0 <= count <= self._rows:
-            raise ValueError(f"count {count} outside 0..{self._rows}")
+        if not 0 <= count <= len(self._spool):
+            raise ValueError(f"count {count} outside 0..{len(self._spool)}")
         if rows < 1:
             raise ValueError(f"rows must be at least 1, got {rows}")
-        size = _RECORD.itemsize
-        for start in range(0, count, rows):
-            n = min(rows, count - start)
-            file = self._open()
-            file.seek(start * size)
-            data = file.read(n * size)
-            if len(data) != n * size:
-                raise OSError(f"landmark spool: short read at row {start}")
-            yield _table(np.frombuffer(data, dtype=_RECORD))
-
-    def _open(self) -> IO[bytes]:
-        if self._file is None:
-            raise RuntimeError("landmark spool is closed")
-        return self._file
+        for rec in self._spool.parts(count, rows):
+            yield _table(rec)
 
 
 def _table(rec: np.ndarray) -> LandmarkTable:
