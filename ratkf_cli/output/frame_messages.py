@@ -240,11 +240,8 @@ class FrameMessages:
             StampRangeError: a stamp does not fit ``builtin_interfaces/Time``.
             ValueError: an invalid method name or an empty frame id.
         """
-        if not world_frame:
-            raise ValueError("empty world frame id")
         topic = topics.map_topic(method)
-        stamp = int(stamp_ns)
-        split_stamp_ns(stamp)
+        stamp = _map_stamp(stamp_ns, world_frame)
         keep = finite_landmark_mask(table)
         data, dropped = cdr.landmark_array_cdr(
             self._typestore, stamp, world_frame, method, table, keep
@@ -278,11 +275,8 @@ class FrameMessages:
             StampRangeError: a stamp does not fit ``builtin_interfaces/Time``.
             ValueError: an invalid method name or an empty frame id.
         """
-        if not world_frame:
-            raise ValueError("empty world frame id")
         topic = topics.map_cloud_topic(method)
-        stamp = int(stamp_ns)
-        split_stamp_ns(stamp)
+        stamp = _map_stamp(stamp_ns, world_frame)
         rows = cloud_rows(active)
         spool = self._cloud_spools.get(method)
         parts = [] if spool is None else spool.parts(_SPOOL_PART_POINTS)
@@ -426,3 +420,17 @@ class FrameMessages:
         return cdr.ellipsoid_markers_cdr(
             self._typestore, stamp, world, method, table, keep, eigenvalues, quat_xyzw
         )
+
+
+def _map_stamp(stamp_ns: int, world_frame: str) -> int:
+    """``stamp_ns`` as an int, checked to fit ``builtin_interfaces/Time``, with a frame.
+
+    Raises:
+        StampRangeError: it does not fit.
+        ValueError: ``world_frame`` is empty.
+    """
+    if not world_frame:
+        raise ValueError("empty world frame id")
+    stamp = int(stamp_ns)
+    split_stamp_ns(stamp)
+    return stamp
