@@ -64,6 +64,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ratkf_cli.estimation.observation import jacobian_from_projection
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.shared import content_key, shared
 from ratkf_cli.geometry.transforms import skew
@@ -334,7 +335,7 @@ def drift_sensitivity_batch(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv_d = 1.0 / ND[:, 2]
         h = ND[:, :2] * inv_d[:, None]
-        H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
+        H = jacobian_from_projection(h, inv_d, KR)
         g = H.transpose(0, 2, 1) @ obs_inv * np.asarray(age, dtype=np.float64)[:, None, None]
     g = np.where(np.isfinite(g), g, 0.0).reshape(-1, 6)
     m = points_w.shape[0]

@@ -69,13 +69,14 @@ def jacobian_from_projection(
     Args:
         h_px: ``(M, 2)`` predicted pixels.
         inv_denom: ``(M,)`` ``1 / D``, 1/metres.
-        KR: ``(3, 3)`` ``K Rᵀ`` (its rows are ``K_i Rᵀ``).
+        KR: ``(3, 3)`` ``K Rᵀ`` of one camera, or ``(M, 3, 3)`` one per point (its rows
+            are ``K_i Rᵀ``).
 
     Returns:
         ``(M, 2, 3)`` ``∂h/∂X``, pixels per metre.
     """
     # H = (1/D) [K1 − h_u K3; K2 − h_v K3] Rᵀ
-    return (KR[None, :2, :] - h_px[:, :, None] * KR[None, 2:3, :]) * inv_denom[:, None, None]
+    return (KR[..., :2, :] - h_px[:, :, None] * KR[..., 2:3, :]) * inv_denom[:, None, None]
 
 
 def observation_model(

@@ -44,7 +44,12 @@ from ratkf_cli.estimation.noise import (
     variance_factor,
     white_residual_sq,
 )
-from ratkf_cli.estimation.observation import check_intrinsics, check_pose, pose_jacobian
+from ratkf_cli.estimation.observation import (
+    check_intrinsics,
+    check_pose,
+    jacobian_from_projection,
+    pose_jacobian,
+)
 from ratkf_cli.estimation.offline import (
     REASON_BEHIND_CAMERA,
     Cameras,
@@ -319,7 +324,7 @@ class OfflineBank(LandmarkFilterBank):
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv_d = 1.0 / ND[:, 2]
                 h = ND[:, :2] * inv_d[:, None]
-                H = (KR[:, :2, :] - h[:, :, None] * KR[:, 2:3, :]) * inv_d[:, None, None]
+                H = jacobian_from_projection(h, inv_d, KR)
                 J = pose_jacobian(H, X, pivot)
                 Wm = Wm + J @ cov @ J.transpose(0, 2, 1)
         det = Wm[:, 0, 0] * Wm[:, 1, 1] - Wm[:, 0, 1] ** 2
