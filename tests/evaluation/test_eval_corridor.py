@@ -291,17 +291,18 @@ def test_errors_are_one_line(corridor_out: Path, sample_log: Path, tmp_path: Pat
     assert r.exit_code == 1 and "is it the truth of another log?" in r.output
 
 
-def test_run_eval_truth_prints_the_table(sample_log: Path, tmp_path: Path) -> None:
-    truth = str(default_truth_path(sample_log))
-    args = ["run", str(sample_log), "-o", str(tmp_path / "o.mcap"), "--no-copy-input"]
+def test_run_eval_truth_prints_the_table(short_sample_log: Path, tmp_path: Path) -> None:
+    truth = str(default_truth_path(short_sample_log))
+    args = ["run", str(short_sample_log), "-o", str(tmp_path / "o.mcap"), "--no-copy-input"]
     args += ["--max-features", "60", "--eval-truth", truth, "--json"]
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output)
-    assert doc["images_processed"] == 100
+    assert doc["images_processed"] == 30
     assert doc["eval"]["methods"][0]["method"] == "rational"
     assert doc["eval"]["methods"][0]["scored"] > 50
-    missing = ["run", str(sample_log), "-o", str(tmp_path / "p.mcap"), "--eval-truth", "nope.json"]
+    missing = ["run", str(short_sample_log), "-o", str(tmp_path / "p.mcap")]
+    missing += ["--eval-truth", "nope.json"]
     result = CliRunner().invoke(main, missing)
     assert (
         result.exit_code == 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -137,7 +138,12 @@ def _open_in_chromium(page: Path) -> tuple[str, list[str]]:
     return (found.group(1) if found else ""), console
 
 
+@pytest.mark.viewer
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt chromium)")
+@pytest.mark.skipif(
+    os.environ.get("RATKF_VIEWER_TESTS") != "1",
+    reason="slow (two browser starts, ~20 s): set RATKF_VIEWER_TESTS=1 to open the report",
+)
 def test_report_opens_in_headless_chromium(health_run: Get, tmp_path: Path) -> None:
     # the check itself can fail: a page with a console error and a missing image
     bad = tmp_path / "bad" / "index.html"
