@@ -80,6 +80,22 @@ def short_sample_log(sample_log: Path, tmp_path_factory: pytest.TempPathFactory)
     return out
 
 
+@pytest.fixture(scope="session")
+def corridor_ekf_rational(sample_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``ratkf run`` of the bundled sample with ``ekf`` and ``rational`` at
+    ``--init-depth 10`` (every output, input copied), made once: read-only for the tests."""
+    from click.testing import CliRunner
+
+    from ratkf_cli.cli import main
+
+    out = tmp_path_factory.mktemp("corridor_run") / "corridor_out.mcap"
+    args = ["run", str(sample_log), "-o", str(out), "--init-depth", "10"]
+    args += ["--method", "ekf", "--method", "rational", "--quiet"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    return out
+
+
 #: ``(name, metadata)`` of an MCAP metadata record to add
 MetadataSpec = tuple[str, dict[str, str]]
 #: ``(name, media_type, log_time_ns, create_time_ns, data)`` of an MCAP attachment to add

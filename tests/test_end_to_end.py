@@ -46,24 +46,8 @@ EXPECTED_TYPES = {
 
 
 @pytest.fixture(scope="module")
-def corridor_run(sample_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("e2e") / "corridor_out.mcap"
-    args = [
-        "run",
-        str(sample_log),
-        "-o",
-        str(out),
-        "--init-depth",
-        "10",
-        "--method",
-        "ekf",
-        "--method",
-        "rational",
-        "--quiet",
-    ]
-    result = CliRunner().invoke(main, args)
-    assert result.exit_code == 0, result.output
-    return out
+def corridor_run(corridor_ekf_rational: Path) -> Path:
+    return corridor_ekf_rational
 
 
 def _decoded(path: Path) -> dict[str, list[object]]:

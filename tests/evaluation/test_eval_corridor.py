@@ -26,13 +26,8 @@ MIN_SIGHTINGS = 6
 
 
 @pytest.fixture(scope="module")
-def corridor_out(sample_log: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("eval") / "corridor_out.mcap"
-    args = ["run", str(sample_log), "-o", str(out), "--init-depth", "10"]
-    args += ["--method", "ekf", "--method", "rational", "--quiet"]
-    result = CliRunner().invoke(main, args)
-    assert result.exit_code == 0, result.output
-    return out
+def corridor_out(corridor_ekf_rational: Path) -> Path:
+    return corridor_ekf_rational
 
 
 @pytest.fixture(scope="module")
