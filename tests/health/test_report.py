@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import pytest
 from click.testing import CliRunner
-from variants import CORRECT, RunResult
+from variants import RunResult
 
 from ratkf_cli.cli import main
 from ratkf_cli.evaluation.plots import require_matplotlib
@@ -30,7 +30,14 @@ def _report(out: Path, directory: Path, *args: str) -> dict[str, object]:
     return doc
 
 
-@pytest.mark.parametrize("case", [*CORRECT, "identity_mount"])
+#: the report reads only the output MCAP: a run with a warning (pose_stamped), one with
+#: findings (identity_mount), one whose copied input was a ROS 1 bag; the lens models and
+#: pose sources of the other CORRECT cases change nothing it reads (their health is
+#: checked in test_health_runs)
+REPORT_CASES = ("corridor", "pose_stamped", "bag", "identity_mount")
+
+
+@pytest.mark.parametrize("case", REPORT_CASES)
 def test_report_of_each_test_log(health_run: Get, tmp_path: Path, case: str) -> None:
     _, run_doc, _, out = health_run(case)
     doc = _report(out, tmp_path / "report")
