@@ -96,6 +96,22 @@ corr % = updates with r < 1.""",
     help="Scene truth: place it with the simulator's true camera pose or with the run's "
     "(as depth and points truths do).",
 )
+@click.option(
+    "--edge-radius",
+    type=click.IntRange(min=0),
+    default=3,
+    show_default=True,
+    help="Scene/depth truth: a landmark whose first pixel has a depth edge within this many "
+    "px (the corner detector's 7x7 block) has no single true point and is not scored "
+    "(reason depth_edge); 0 scores it.",
+)
+@click.option(
+    "--edge-jump",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.1,
+    show_default=True,
+    help="Relative depth jump between adjacent pixels that makes a depth edge.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def eval_command(
     output: Path,
@@ -108,6 +124,8 @@ def eval_command(
     match_radius: float,
     plot_dir: Path | None,
     truth_pose: str,
+    edge_radius: int,
+    edge_jump: float,
     as_json: bool,
 ) -> None:
     """Score the landmarks of a ratkf run OUTPUT against ground truth.
@@ -126,6 +144,8 @@ def eval_command(
         depth_interpolation=depth_interpolation,
         match_radius_m=match_radius,
         truth_pose=truth_pose,
+        edge_radius_px=edge_radius,
+        edge_jump=edge_jump,
     )
     report = evaluate(config)
     if as_json:

@@ -24,6 +24,8 @@ from ratkf_cli.evaluation.metrics import (
 )
 from ratkf_cli.evaluation.output_log import RunOutput, read_run_output
 from ratkf_cli.evaluation.truth import (
+    EDGE_JUMP,
+    EDGE_RADIUS_PX,
     Sightings,
     TruthPoints,
     camera_model_from_log,
@@ -72,6 +74,10 @@ class EvalConfig:
         integrity_probability: χ²₃ probability of the NEES bound.
         truth_pose: scene truth only: ``true`` (simulator pose) or ``run`` (the run's camera
             pose, as the depth and points truths always use).
+        edge_radius_px: scene and depth truths: half side of the support around each first
+            pixel tested for a depth edge, px (0: no test); such a landmark has no truth
+            (``depth_edge``). The points truth has no depth around a pixel: no test.
+        edge_jump: relative depth jump between adjacent support pixels of a depth edge.
     """
 
     output_path: Path
@@ -86,8 +92,14 @@ class EvalConfig:
     gross_error_threshold: float = GROSS_ERROR_THRESHOLD
     integrity_probability: float = INTEGRITY_PROBABILITY
     truth_pose: str = "true"
+    edge_radius_px: int = EDGE_RADIUS_PX
+    edge_jump: float = EDGE_JUMP
 
     def __post_init__(self) -> None:
+        if self.edge_radius_px < 0:
+            raise ConfigError(f"--edge-radius must be >= 0 px, got {self.edge_radius_px!r}")
+        if not (math.isfinite(self.edge_jump) and self.edge_jump > 0):
+            raise ConfigError(f"--edge-jump must be > 0, got {self.edge_jump!r}")
         if self.truth_pose not in ("true", "run"):
             raise ConfigError(f"--truth-pose must be true or run, got {self.truth_pose!r}")
         if self.min_sightings < 1:
@@ -144,6 +156,7 @@ class EvalReport:
                 "detail": self.truth.detail,
             },
             "min_sightings": c.min_sightings,
+            "depth_edge": {"radius_px": c.edge_radius_px, "jump": c.edge_jump},
             "gross_error_threshold": c.gross_error_threshold,
             "integrity_probability": c.integrity_probability,
             "nees_threshold": nees_threshold(c.integrity_probability),
@@ -271,7 +284,14 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
     kind = truth_kind(config.truth_path)
     camera_topic = run.config.get("camera_topic") if isinstance(run.config, dict) else None
     if kind == "scene":
-        return scene_truth(config.truth_path, s, run.camera_track, config.truth_pose)
+        return scene_truth(
+            config.truth_path,
+            s,
+            run.camera_track,
+            config.truth_pose,
+            edge_radius_px=config.edge_radius_px,
+            edge_jump=config.edge_jump,
+        )
     if kind == "depth" and is_tum_folder(config.truth_path):
         return tum_depth_truth(
             config.truth_path,
@@ -280,6 +300,7 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
             max_dt_s=config.depth_max_dt_s,
             depth_topic=config.truth_depth_topic,
             interpolation=config.depth_interpolation,
+            edge=(config.edge_radius_px, config.edge_jump),
         )
     if kind == "depth":
         return depth_truth(
@@ -290,6 +311,8 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
             camera_topic=camera_topic,
             max_dt_ns=int(round(_or(config.depth_max_dt_s, DEPTH_MAX_DT_S) * 1e9)),
             interpolation=config.depth_interpolation,
+            edge_radius_px=config.edge_radius_px,
+            edge_jump=config.edge_jump,
         )
     camera = run.camera_model
     if camera is None:

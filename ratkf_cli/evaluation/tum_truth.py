@@ -21,7 +21,13 @@ from pathlib import Path
 
 from ratkf_cli.evaluation.errors import TruthSourceError
 from ratkf_cli.evaluation.output_log import RunOutput
-from ratkf_cli.evaluation.truth import Sightings, TruthPoints, depth_truth
+from ratkf_cli.evaluation.truth import (
+    EDGE_JUMP,
+    EDGE_RADIUS_PX,
+    Sightings,
+    TruthPoints,
+    depth_truth,
+)
 from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.logio.tum_folder import is_tum_folder, tum_calibration_for
 
@@ -55,6 +61,7 @@ def tum_depth_truth(
     max_dt_s: float | None = None,
     depth_topic: str | None = None,
     interpolation: str = "nearest",
+    edge: tuple[int, float] = (EDGE_RADIUS_PX, EDGE_JUMP),
 ) -> TruthPoints:
     """Depth truth from a TUM folder (see the module docstring).
 
@@ -65,6 +72,8 @@ def tum_depth_truth(
         max_dt_s: largest gap to a depth image, s; ``None``: :data:`TUM_MAX_DT_S`.
         depth_topic: the depth topic; ``None``: the folder's ``/camera/depth/image``.
         interpolation: ``nearest`` or ``bilinear``.
+        edge: the depth-edge test's support half side, px, and relative jump
+            (:func:`~ratkf_cli.evaluation.truth.depth_truth`).
 
     Raises:
         TruthSourceError: no ``depth.txt``, no camera model, or no depth image near any
@@ -86,4 +95,6 @@ def tum_depth_truth(
         max_dt_ns=int(round(dt * 1e9)),
         interpolation=interpolation,
         camera=camera,
+        edge_radius_px=edge[0],
+        edge_jump=edge[1],
     )

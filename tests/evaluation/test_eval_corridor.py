@@ -59,6 +59,19 @@ def _ns(t: Any) -> int:
     return int(t.sec) * 10**9 + int(t.nanosec)
 
 
+def _depth_edge(truth: SceneTruth, first: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Landmarks with two 4-adjacent pixels of the 7×7 block around the first pixel whose
+    true depths differ by more than 10 % of the nearer (eval's default depth-edge test)."""
+    dv, du = np.mgrid[-3:4, -3:4]  # rows v, columns u
+    px = uv[:, None, :] + np.stack([du.ravel(), dv.ravel()], axis=1)[None]
+    z = truth.true_depths(np.repeat(first, 49), px.reshape(-1, 2)).reshape(-1, 7, 7)
+    with np.errstate(invalid="ignore"):
+        jump_u = np.abs(np.diff(z, axis=2)) > 0.1 * np.minimum(z[:, :, 1:], z[:, :, :-1])
+        jump_v = np.abs(np.diff(z, axis=1)) > 0.1 * np.minimum(z[:, 1:], z[:, :-1])
+    edge: np.ndarray = jump_u.any(axis=(1, 2)) | jump_v.any(axis=(1, 2))
+    return edge
+
+
 def _direct(out: Path, sample_log: Path) -> dict[str, dict[str, float]]:
     maps: dict[str, Any] = {}
     diag: dict[str, list[tuple[float, int]]] = {}
@@ -93,6 +106,8 @@ def _direct(out: Path, sample_log: Path) -> dict[str, dict[str, float]]:
             ]
         )
         keep = sightings >= MIN_SIGHTINGS
+        edge = keep & _depth_edge(truth, first, uv)
+        keep &= ~edge
         true_pts = truth.true_points(first[keep], uv[keep])
         true_z = truth.true_depths(first[keep], uv[keep])
         d = pos[keep] - true_pts
@@ -105,6 +120,7 @@ def _direct(out: Path, sample_log: Path) -> dict[str, dict[str, float]]:
         figures[method] = {
             "landmarks": len(L),
             "scored": int(keep.sum()),
+            "no_truth": {"depth_edge": int(edge.sum())} if edge.any() else {},
             "median_error_m": float(np.median(err)),
             "p90_error_m": float(np.quantile(err, 0.9)),
             "median_rel_error": float(np.median(rel)),
@@ -146,6 +162,7 @@ def test_eval_json_has_stable_documented_keys(eval_json: dict[str, Any]) -> None
         "output",
         "truth",
         "min_sightings",
+        "depth_edge",
         "gross_error_threshold",
         "integrity_probability",
         "nees_threshold",
@@ -155,6 +172,7 @@ def test_eval_json_has_stable_documented_keys(eval_json: dict[str, Any]) -> None
     }
     assert eval_json["truth"]["kind"] == "scene" and eval_json["truth"]["camera_pose"] == "true"
     assert eval_json["nees_threshold"] == pytest.approx(chi2.ppf(0.997, 3))
+    assert eval_json["depth_edge"] == {"radius_px": 3, "jump": 0.1}
     assert set(eval_json["methods"][0]) == {
         "method",
         "landmarks",

@@ -12,6 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from ratkf_cli.cli import main
 from ratkf_cli.evaluation import EvalConfig, evaluate
+from ratkf_cli.evaluation.truth.common import DEPTH_EDGE
 from ratkf_cli.evaluation.truth.depth import _depth_metres, _sample
 from ratkf_cli.simulate import CorridorScenario, SceneTruth, SimulateConfig, simulate
 from ratkf_cli.simulate.messages import TYPESTORE, depth_image
@@ -83,6 +84,9 @@ def test_depth_truth_and_scene_truth_agree_within_one_percent(
     # the same landmarks are scored
     assert np.array_equal(depth.truth.ids, scene.truth.ids)
     assert np.array_equal(depth.truth.valid, scene.truth.valid)
+    # the depth-edge test reads the depth image's 7×7 block as the scene's ray casts
+    edge = scene.truth.reason == DEPTH_EDGE
+    assert edge.sum() > 5 and np.array_equal(depth.truth.reason == DEPTH_EDGE, edge)
     ok = scene.truth.valid
     assert ok.sum() > 300
     z = scene.truth.depth_m[ok]

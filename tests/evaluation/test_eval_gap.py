@@ -142,7 +142,9 @@ def test_eval_reports_the_nees_rise_over_the_log(out: Path, log: Path) -> None:
     from ratkf_cli.simulate.truth import SceneTruth
 
     truth = log.with_name(log.name + ".truth.json")
-    result = CliRunner().invoke(main, ["eval", str(out), "--truth", str(truth), "--json"])
+    # the recomputation below scores every ray cast (the depth-edge test has its own tests)
+    args = ["eval", str(out), "--truth", str(truth), "--json", "--edge-radius", "0"]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     m = {m["method"]: m for m in json.loads(result.output)["methods"]}["rational"]
     t = read_run_output(out).methods["rational"].final_map

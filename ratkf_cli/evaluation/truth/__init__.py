@@ -26,6 +26,15 @@ pixel sees. Three sources:
 
 Landmarks without truth are not scored; the reason is kept per landmark (:data:`REASONS`).
 
+**Depth edges** (scene and depth truths): a track starts at a corner, and the corner
+detector locates it from a 7×7 block (``EDGE_RADIUS_PX`` = 3 px around the first pixel).
+When that block holds two surfaces at different depths (two horizontally or vertically
+adjacent pixels whose depths differ by more than ``EDGE_JUMP`` = 10 % of the nearer), the
+corner is an occlusion junction: it slides along the edge as the camera moves, the tracker
+may follow either surface, and the ray cast of its centre pixel is not its true point.
+Such a landmark has no truth (reason ``depth_edge``). The points truth has no depth around
+a pixel and applies no such test.
+
 One module per source (``scene.py``, ``depth.py``, ``points.py``; TUM RGB-D folders in
 :mod:`ratkf_cli.evaluation.tum_truth`), the types they share in ``common.py`` and the
 camera model of a log in ``camera.py``.
@@ -34,13 +43,21 @@ camera model of a log in ``camera.py``.
 from __future__ import annotations
 
 from ratkf_cli.evaluation.truth.camera import camera_model_from_log
-from ratkf_cli.evaluation.truth.common import REASONS, Sightings, TruthPoints
+from ratkf_cli.evaluation.truth.common import (
+    EDGE_JUMP,
+    EDGE_RADIUS_PX,
+    REASONS,
+    Sightings,
+    TruthPoints,
+)
 from ratkf_cli.evaluation.truth.depth import DEPTH_ENCODINGS, depth_truth
 from ratkf_cli.evaluation.truth.points import load_points_file, points_truth
 from ratkf_cli.evaluation.truth.scene import scene_truth
 
 __all__ = [
     "DEPTH_ENCODINGS",
+    "EDGE_JUMP",
+    "EDGE_RADIUS_PX",
     "REASONS",
     "Sightings",
     "TruthPoints",

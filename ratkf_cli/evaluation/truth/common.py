@@ -13,6 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "DEPTH_EDGE",
+    "EDGE_JUMP",
+    "EDGE_RADIUS_PX",
     "INVALID_DEPTH",
     "NO_DEPTH_IMAGE",
     "NO_HIT",
@@ -22,6 +25,8 @@ __all__ = [
     "UNKNOWN_STAMP",
     "Sightings",
     "TruthPoints",
+    "depth_edges",
+    "support_offsets",
     "truth_points",
 ]
 
@@ -33,8 +38,55 @@ REASONS = (
     "no_depth_image",  # no depth image within the time tolerance of the first stamp
     "unknown_stamp",  # the first stamp is not an image stamp of the truth / no camera pose
     "no_match",  # no known point within the match radius of the first ray (points truth)
+    "depth_edge",  # the corner's support straddles a depth discontinuity (no single point)
 )
-OK, NO_HIT, INVALID_DEPTH, NO_DEPTH_IMAGE, UNKNOWN_STAMP, NO_MATCH = range(len(REASONS))
+OK, NO_HIT, INVALID_DEPTH, NO_DEPTH_IMAGE, UNKNOWN_STAMP, NO_MATCH, DEPTH_EDGE = range(len(REASONS))
+
+#: Half side of a landmark's support around its first pixel, px: the KLT tracker's corners
+#: come from ``cv2.goodFeaturesToTrack`` with ``blockSize=7`` (the structure tensor of a
+#: 7×7 block locates the corner), so the image content within ±3 px defines the point a
+#: track starts from (``--edge-radius``).
+EDGE_RADIUS_PX = 3
+
+#: Relative depth jump between two adjacent pixels of the support that makes it a depth
+#: discontinuity (``--edge-jump``). A plane changes depth between adjacent pixels by about
+#: ``tan(incidence) / f`` of the depth (f the focal length in px, 0.2 % at 45° and
+#: f = 500 px), so 10 % is reached only beyond ~89° incidence, while the two surfaces of an
+#: occluding edge that differ by more than 10 % of depth are several times the ~1-3 %
+#: errors being scored: the corner there is an occlusion junction that slides along the
+#: edge as the camera moves, and no one point is its truth.
+EDGE_JUMP = 0.1
+
+
+def support_offsets(radius_px: int) -> NDArray[np.float64]:
+    """``(S·S, 2)`` pixel offsets ``(du, dv)`` of the ``S × S`` support (``S = 2 r + 1``),
+    row-major (``dv`` outer), px."""
+    r = np.arange(-radius_px, radius_px + 1, dtype=np.float64)
+    dv, du = np.meshgrid(r, r, indexing="ij")
+    return np.column_stack([du.ravel(), dv.ravel()])
+
+
+def depth_edges(depth: NDArray[np.float64], jump: float) -> NDArray[np.bool_]:
+    """Supports that straddle a depth discontinuity.
+
+    Args:
+        depth: ``(N, S, S)`` depths of each landmark's support (rows ``v``, columns ``u``),
+            m; NaN where unknown (invalid depth pixel: no evidence), inf where the ray
+            hits nothing (a surface next to nothing is an edge).
+        jump: relative depth difference between two horizontally or vertically adjacent
+            samples, over the nearer one, above which they are two surfaces.
+
+    Returns:
+        ``(N,)`` True where some adjacent pair jumps by more than ``jump``.
+    """
+    d = np.asarray(depth, dtype=np.float64)
+    out = np.zeros(d.shape[0], dtype=bool)
+    with np.errstate(invalid="ignore"):
+        for a, b in ((d[:, :, 1:], d[:, :, :-1]), (d[:, 1:, :], d[:, :-1, :])):
+            near = np.minimum(a, b)
+            big = np.abs(a - b) > jump * near  # False where either is NaN (inf - inf: NaN)
+            out |= big.any(axis=(1, 2))
+    return out
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -19,12 +19,16 @@ from ratkf_cli.evaluation.truth.camera import (
     nearest_info,
 )
 from ratkf_cli.evaluation.truth.common import (
+    DEPTH_EDGE,
+    EDGE_JUMP,
+    EDGE_RADIUS_PX,
     INVALID_DEPTH,
     NO_DEPTH_IMAGE,
     OK,
     UNKNOWN_STAMP,
     Sightings,
     TruthPoints,
+    depth_edges,
     truth_points,
 )
 from ratkf_cli.geometry.camera import CameraModel
@@ -84,6 +88,24 @@ def _depth_metres(msg: Any, where: str) -> NDArray[np.float64]:
     return img.astype(np.float64) * DEPTH_ENCODINGS[enc]
 
 
+def _support(
+    depth: NDArray[np.float64], uv: NDArray[np.float64], radius: int
+) -> NDArray[np.float64]:
+    """``(K, S, S)`` depths of the ``S × S`` pixels (``S = 2 radius + 1``) around the nearest
+    pixel of each ``uv`` ``(K, 2)`` of an ``(H, W)`` metre image, m; NaN where invalid or
+    off the image."""
+    h, w = depth.shape
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+    r = np.arange(-radius, radius + 1)
+    cols = np.rint(uv[:, 0]).astype(np.int64)[:, None, None] + r[None, None, :]
+    rows = np.rint(uv[:, 1]).astype(np.int64)[:, None, None] + r[None, :, None]
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    out: NDArray[np.float64] = np.where(
+        inside, d[np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)], np.nan
+    )
+    return out
+
+
 def depth_truth(
     path: Path,
     s: Sightings,
@@ -94,6 +116,8 @@ def depth_truth(
     max_dt_ns: int = 5_000_000,
     interpolation: str = "nearest",
     camera: CameraModel | None = None,
+    edge_radius_px: int = EDGE_RADIUS_PX,
+    edge_jump: float = EDGE_JUMP,
 ) -> TruthPoints:
     """Truth from a depth image topic of a log, streamed once.
 
@@ -110,6 +134,11 @@ def depth_truth(
             ``bilinear``.
         camera: the camera model when the log has no CameraInfo for the camera (a TUM
             folder whose name names no calibration); the log's CameraInfo wins.
+        edge_radius_px: half side of the depth-image support read around each first
+            pixel, px (0: no depth-edge test); a landmark whose support straddles a depth
+            discontinuity (:func:`~ratkf_cli.evaluation.truth.common.depth_edges`, invalid
+            pixels ignored) gets ``depth_edge``.
+        edge_jump: relative depth jump between adjacent support pixels of an edge.
 
     Raises:
         TruthSourceError: no or several depth topics, no CameraInfo, unsupported encoding,
@@ -139,7 +168,7 @@ def depth_truth(
             if colour_info is None and camera is None:
                 raise TruthSourceError(f"{path}: no CameraInfo topic for the camera")
             depth_info = nearest_info(depth_topic, infos) or colour_info
-            state = _DepthState(s, track, max_dt_ns, interpolation)
+            state = _DepthState(s, track, max_dt_ns, interpolation, (edge_radius_px, edge_jump))
             if colour_info is None:
                 state.colour = camera
             wanted = [t for t in dict.fromkeys([colour_info, depth_info, depth_topic]) if t]
@@ -176,6 +205,8 @@ def depth_truth(
         f"depth truth {depth_topic} ({state.encoding or '?'}, {registered}, {interpolation} "
         f"pixel, max dt {max_dt_ns / 1e6:g} ms), placed with the run's camera pose"
     )
+    if edge_radius_px > 0:
+        detail += f"; depth edges: ±{edge_radius_px} px, jump > {edge_jump:g}"
     return truth_points("depth", path, "run", s, pts, depth, reason, detail)
 
 
@@ -215,8 +246,17 @@ def _choose_depth_topic(path: Path, raw_images: list[str], depth_topic: str | No
 class _DepthState:
     """Streaming match of depth images to first stamps (the nearest image within max dt)."""
 
-    def __init__(self, s: Sightings, track: CameraTrack, max_dt_ns: int, interp: str) -> None:
+    def __init__(
+        self,
+        s: Sightings,
+        track: CameraTrack,
+        max_dt_ns: int,
+        interp: str,
+        edge: tuple[int, float] = (EDGE_RADIUS_PX, EDGE_JUMP),
+    ) -> None:
         self.s = s
+        self.edge_radius, self.edge_jump = edge
+        self.edge = np.zeros(s.ids.size, dtype=bool)
         self.track = track
         self.max_dt = max_dt_ns
         self.interp = interp
@@ -274,6 +314,9 @@ class _DepthState:
             r = self._rays()[rows]
             uv = model.normalized_to_raw(r[:, :2] / r[:, 2:3])
         self.z[rows] = _sample(depth, uv, self.interp)
+        if self.edge_radius > 0:
+            support = _support(depth, uv, self.edge_radius)
+            self.edge[rows] = depth_edges(support, self.edge_jump)
         self.seen_any = True
 
     def finish(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int8]]:
@@ -282,6 +325,7 @@ class _DepthState:
         matched = self.best_dt[self.inverse] <= self.max_dt
         reason[~matched] = NO_DEPTH_IMAGE
         reason[matched & ~np.isfinite(self.z)] = INVALID_DEPTH
+        reason[(reason == OK) & self.edge] = DEPTH_EDGE
         rows, exact = self.track.indices(self.s.first_stamp_ns)
         reason[(reason == OK) & ~exact] = UNKNOWN_STAMP
         pts = np.full((n, 3), np.nan)

@@ -3,18 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ratkf_cli.errors import RatkfError
 from ratkf_cli.evaluation.errors import TruthSourceError
 from ratkf_cli.evaluation.output_log import CameraTrack
 from ratkf_cli.evaluation.truth.common import (
+    DEPTH_EDGE,
+    EDGE_JUMP,
+    EDGE_RADIUS_PX,
     NO_HIT,
     OK,
     UNKNOWN_STAMP,
     Sightings,
     TruthPoints,
+    depth_edges,
+    support_offsets,
     truth_points,
 )
 
@@ -22,7 +29,13 @@ __all__ = ["scene_truth"]
 
 
 def scene_truth(
-    path: Path, s: Sightings, track: CameraTrack | None = None, pose: str = "true"
+    path: Path,
+    s: Sightings,
+    track: CameraTrack | None = None,
+    pose: str = "true",
+    *,
+    edge_radius_px: int = EDGE_RADIUS_PX,
+    edge_jump: float = EDGE_JUMP,
 ) -> TruthPoints:
     """Truth from a ``ratkf simulate`` truth file (ray cast from the true camera pose).
 
@@ -33,6 +46,10 @@ def scene_truth(
         pose: ``true`` places the truth with the simulator's camera pose; ``run`` keeps the
             true point in the first camera (depth × ray) and places it with the run's camera
             pose, exactly as :func:`depth_truth` does (to compare the two like with like).
+        edge_radius_px: half side of the support cast around each first pixel, px (0: no
+            depth-edge test); a landmark whose support straddles a depth discontinuity
+            (:func:`~ratkf_cli.evaluation.truth.common.depth_edges`) gets ``depth_edge``.
+        edge_jump: relative depth jump between adjacent support pixels of an edge.
 
     Raises:
         TruthSourceError: unreadable file, or none of the first stamps is an image stamp of it.
@@ -58,6 +75,8 @@ def scene_truth(
     reason = np.where(known, OK, UNKNOWN_STAMP).astype(np.int8)
     miss = known & ~(np.isfinite(depth) & np.isfinite(pts).all(axis=1))
     reason[miss] = NO_HIT
+    if edge_radius_px > 0:
+        reason[_edges(truth, s, reason == OK, edge_radius_px, edge_jump)] = DEPTH_EDGE
     if pose == "run":
         if track is None:
             raise TruthSourceError(f"{path}: the run's camera poses are needed for pose 'run'")
@@ -70,4 +89,27 @@ def scene_truth(
         raise TruthSourceError(f"unknown truth camera pose {pose!r} (true or run)")
     where = "the true camera pose" if pose == "true" else "the run's camera pose"
     detail = f"scene truth {path.name}: ray cast of the first raw pixel, placed with {where}"
+    if edge_radius_px > 0:
+        detail += f"; depth edges: ±{edge_radius_px} px, jump > {edge_jump:g}"
     return truth_points("scene", path, pose, s, pts, depth, reason, detail)
+
+
+def _edges(
+    truth: Any, s: Sightings, rows: NDArray[np.bool_], radius_px: int, jump: float
+) -> NDArray[np.bool_]:
+    """``(N,)`` landmarks among ``rows`` whose support, cast through the true camera at the
+    first stamp, straddles a depth edge."""
+    out = np.zeros(s.ids.size, dtype=bool)
+    idx = np.flatnonzero(rows)
+    if idx.size == 0:
+        return out
+    off = support_offsets(radius_px)  # (S·S, 2)
+    side = 2 * radius_px + 1
+    chunk = max(1, 200_000 // off.shape[0])  # rays cast at once
+    for a in range(0, idx.size, chunk):
+        k = idx[a : a + chunk]
+        uv = (s.first_uv[k, None, :] + off[None]).reshape(-1, 2)
+        stamps = np.repeat(s.first_stamp_ns[k], off.shape[0])
+        z = truth.true_depths(stamps, uv).reshape(k.size, side, side)
+        out[k] = depth_edges(z, jump)
+    return out
