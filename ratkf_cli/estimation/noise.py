@@ -45,6 +45,13 @@ covariances"):
   together, so the estimates are those of the model and only the covariance (and the
   NIS read against it) reflect the track's own residuals. ``batch`` applies the same
   factor to its inverse information, from the residuals of all sightings at the optimum.
+  With the drift consider term on, the filters read their residuals against the noise
+  their reported covariance already assumes: ``W = (σpx² + (δ k)²) I + J Σ Jᵀ`` (the drift
+  variance of :func:`pixel_variance` at the sighting's age ``k``), so a track whose
+  residuals the modelled drift explains keeps ``λ = 1`` instead of counting that drift a
+  second time on top of ``δ² B Bᵀ``, while a track off by more than the model allows (a
+  linearisation failure, a drift many times ``δ``) still gets ``λ > 1``. ``batch`` keeps
+  the white-noise normalisation (``refine``'s map choice reads it).
 - **Tracker misfit factor** (``--misfit-scaling``, on by default): what neither term above
   sees is a track that follows the wrong thing consistently, e.g. a KLT corner made by two
   surfaces at different depths (a depth edge): the corner slides along the edge, its
@@ -136,12 +143,15 @@ def white_residual_sq(
     pose_cov: NDArray[np.float64] | None,
     pivot_w: NDArray[np.float64],
     pixel_sigma_px: float,
+    drift_var_px2: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Squared residual of each sighting against the white part of the noise model.
 
     ``εᵀ W⁻¹ ε`` with ``ε = z − h(X)`` and ``W = σpx² I + J Σ Jᵀ`` (pixel noise and the pose
     covariance through :func:`~ratkf_cli.estimation.observation.pose_jacobian`; no tracker
-    drift term): the residuals a drift-free track shows, about 2 per sighting.
+    drift term): the residuals a drift-free track shows, about 2 per sighting. With
+    ``drift_var_px2`` the drift variance ``(δ k)²`` of each sighting is added to both
+    diagonal entries of ``W`` (the filters' observation noise, :func:`pixel_variance`).
 
     Args:
         z_px: ``(M, 2)`` undistorted pixels.
@@ -151,6 +161,7 @@ def white_residual_sq(
         pose_cov: ``(6, 6)`` or ``(M, 6, 6)`` pose covariance, or ``None``.
         pivot_w: ``(3,)`` or ``(M, 3)`` pivots of the rotation perturbation, m.
         pixel_sigma_px: white pixel noise σ, px.
+        drift_var_px2: ``(M,)`` tracker drift variance of each sighting, px², or ``None``.
 
     Returns:
         ``(M,)`` dimensionless; 0 where the point is not in front of the camera or a value
@@ -166,7 +177,9 @@ def white_residual_sq(
         hu, hv = ND[:, 0] * inv_d, ND[:, 1] * inv_d
         eu = z_px[:, 0] - hu
         ev = z_px[:, 1] - hv
-        var = float(pixel_sigma_px) ** 2
+        var: NDArray[np.float64] | float = float(pixel_sigma_px) ** 2
+        if drift_var_px2 is not None:
+            var = var + np.asarray(drift_var_px2, dtype=np.float64)
         w00: NDArray[np.float64] | float = var
         w11: NDArray[np.float64] | float = var
         w01: NDArray[np.float64] | float = 0.0

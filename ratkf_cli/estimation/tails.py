@@ -129,16 +129,19 @@ def update_tails(
         R, t, cov, pivot = check_pose(pose)
         KR = check_intrinsics(K) @ R.T
         X, P = bank._positions_covariances(done)
+        age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
         if p.residual_scaling:
             z_done = z if every else z[applied]
-            q = white_residual_sq(z_done, X, KR, t, cov, pivot, float(p.pixel_sigma_px))
+            # against the noise the reported covariance assumes (white + drift (δ k)²,
+            # noise.py "Residual variance factor"): the drift is not counted twice
+            drift_var = (float(p.tracker_drift_px) * age) ** 2 if p.drift_consider else None
+            q = white_residual_sq(z_done, X, KR, t, cov, pivot, float(p.pixel_sigma_px), drift_var)
             res_sq = bank._res_sq.take(done) + q  # rows are unique: as += on them
             bank._res_sq[done] = res_sq
             bank._lam[done] = variance_factor(res_sq, bank._updates.take(done) + 1)
         if p.drift_consider and float(p.tracker_drift_px) > 0.0:
             X0, P0 = prior if every else (prior[0][applied], prior[1][applied])
             Hr = projection_jacobian_rows(KR, (X0 - t) @ KR.T)
-            age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
             B = bank._drift_B.take(done, axis=0)
             bank._drift_B[done] = drift_sensitivity_rows(B, P0, P, Hr, age)
     trace_model, trace_out = _traces(bank, rows, prior[1])

@@ -68,6 +68,29 @@ def test_residual_factor_grows_with_a_drift_and_is_one_without() -> None:
     np.testing.assert_array_equal(drifted.positions_xyz, drifted_plain.positions_xyz)
 
 
+def _lam(method: str, drift_v: np.ndarray, drift_consider: bool) -> np.ndarray:
+    """``(8,)`` the residual variance factor λ a bank applies: the trace of its reported
+    covariance with ``residual_scaling`` over the trace without (misfit scaling off)."""
+    kw = {"drift_consider": drift_consider, "n_img": 20}
+    on, _ = _run(method, drift_v, residual_scaling=True, **kw)
+    off, _ = _run(method, drift_v, **kw)
+    np.testing.assert_array_equal(on.positions_xyz, off.positions_xyz)
+    tr = np.trace(on.covariances, axis1=1, axis2=2) / np.trace(off.covariances, axis1=1, axis2=2)
+    return np.asarray(tr)
+
+
+@pytest.mark.parametrize("method", ["ekf", "rational", "idp", "ukf"])
+def test_residual_factor_does_not_count_the_modelled_drift_twice(method: str) -> None:
+    """With the drift consider term on, λ reads the residuals against the noise the
+    reported covariance already assumes (σpx² + (δ k)²): a track drifting at 2 δ across
+    the epipolar lines (within the drift prior) keeps λ = 1, where the white-noise
+    normalisation (consider off) gives λ ≈ 4; a drift of 7.5 δ still gives λ > 3."""
+    modelled = np.array([0.0, 0.4])  # px per image, δ = 0.2
+    assert (_lam(method, modelled, drift_consider=False) > 3.0).all()
+    np.testing.assert_allclose(_lam(method, modelled, drift_consider=True), 1.0, atol=1e-9)
+    assert (_lam(method, np.array([0.0, 1.5]), drift_consider=True) > 3.0).all()
+
+
 def test_batch_consider_and_residual_factor() -> None:
     on = {"drift_consider": True, "residual_scaling": True}
     t_on, _ = _run("batch", np.zeros(2), **on)
@@ -95,6 +118,10 @@ def test_white_residual_and_variance_factor() -> None:
     assert q[0] == pytest.approx(25.0 / 4.0) and q[1] == 0.0  # behind the camera: no evidence
     qp = white_residual_sq(z + [3.0, 4.0], X[:1], KR, np.zeros(3), POSE_COV, np.zeros(3), 2.0)
     assert 0 < qp[0] < q[0]  # the pose noise explains part of it
+    qd = white_residual_sq(
+        z + [3.0, 4.0], X[:1], KR, np.zeros(3), None, np.zeros(3), 2.0, np.array([21.0])
+    )
+    assert qd[0] == pytest.approx(1.0)  # drift variance 21 px² added: 25 / (4 + 21)
     np.testing.assert_allclose(
         variance_factor(np.array([0.0, 9.0, 90.0]), np.array([2, 6, 6])), [1.0, 1.0, 10.0]
     )
