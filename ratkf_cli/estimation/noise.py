@@ -35,23 +35,16 @@ covariances"):
   bounds a long track's information, but a drift is *correlated* along the track: the
   sightings of a sliding corner agree with a slightly wrong point, and that point's
   error does not average down with more sightings. What shows it is how far the
-  sightings are from the projections of the estimate, measured against the noise that
-  *is* white (pixel and pose noise, :func:`white_residual_sq`). Each landmark's
-  covariance is scaled by its a-posteriori variance factor
-  ``λ = max(1, Σ εᵀ W⁻¹ ε / (2 n − 3))`` (:func:`variance_factor`; ``ε`` the residual of a
-  sighting against the state after its update, ``W = σpx² I + J Σ Jᵀ``, ``n`` sightings).
+  sightings are from the projections of the estimate, against the noise the covariance
+  models (:func:`white_residual_sq`; :mod:`~ratkf_cli.estimation.tails`). The covariance
+  is scaled by the a-posteriori variance factor ``λ = max(1, Σ εᵀ W⁻¹ ε / (2 n − 3))``
+  (:func:`variance_factor`; ``ε`` the residual after the update, ``n`` sightings,
+  ``W = σpx² I + J Σ Jᵀ``, plus ``(δ k)² I`` with the consider term on: no drift twice).
   For a filter this is the same as running it with the observation noise scaled by
   ``λ``: the gain ``P Hᵀ (H P Hᵀ + Rz)⁻¹`` does not change when ``P`` and ``Rz`` scale
   together, so the estimates are those of the model and only the covariance (and the
   NIS read against it) reflect the track's own residuals. ``batch`` applies the same
   factor to its inverse information, from the residuals of all sightings at the optimum.
-  With the drift consider term on, the filters read their residuals against the noise
-  their reported covariance already assumes: ``W = (σpx² + (δ k)²) I + J Σ Jᵀ`` (the drift
-  variance of :func:`pixel_variance` at the sighting's age ``k``), so a track whose
-  residuals the modelled drift explains keeps ``λ = 1`` instead of counting that drift a
-  second time on top of ``δ² B Bᵀ``, while a track off by more than the model allows (a
-  linearisation failure, a drift many times ``δ``) still gets ``λ > 1``. ``batch`` keeps
-  the white-noise normalisation (``refine``'s map choice reads it).
 - **Tracker misfit factor** (``--misfit-scaling``, on by default): what neither term above
   sees is a track that follows the wrong thing consistently, e.g. a KLT corner made by two
   surfaces at different depths (a depth edge): the corner slides along the edge, its
@@ -149,9 +142,7 @@ def white_residual_sq(
 
     ``εᵀ W⁻¹ ε`` with ``ε = z − h(X)`` and ``W = σpx² I + J Σ Jᵀ`` (pixel noise and the pose
     covariance through :func:`~ratkf_cli.estimation.observation.pose_jacobian`; no tracker
-    drift term): the residuals a drift-free track shows, about 2 per sighting. With
-    ``drift_var_px2`` the drift variance ``(δ k)²`` of each sighting is added to both
-    diagonal entries of ``W`` (the filters' observation noise, :func:`pixel_variance`).
+    drift term unless ``drift_var_px2``): the residuals a drift-free track shows, ~2 each.
 
     Args:
         z_px: ``(M, 2)`` undistorted pixels.
@@ -177,9 +168,7 @@ def white_residual_sq(
         hu, hv = ND[:, 0] * inv_d, ND[:, 1] * inv_d
         eu = z_px[:, 0] - hu
         ev = z_px[:, 1] - hv
-        var: NDArray[np.float64] | float = float(pixel_sigma_px) ** 2
-        if drift_var_px2 is not None:
-            var = var + np.asarray(drift_var_px2, dtype=np.float64)
+        var = float(pixel_sigma_px) ** 2 + (0.0 if drift_var_px2 is None else drift_var_px2)
         w00: NDArray[np.float64] | float = var
         w11: NDArray[np.float64] | float = var
         w01: NDArray[np.float64] | float = 0.0

@@ -85,6 +85,8 @@ class OfflineBank(LandmarkFilterBank):
     """Multi-view least-squares landmarks, solved when their track ends (see module)."""
 
     METHODS = ("batch",)
+    #: λ against the noise the solve assumed (with the consider drift on; noise.py)
+    DRIFT_AWARE_LAMBDA = True
 
     def __init__(self, method: str, params: FilterParams) -> None:
         """Empty bank; prefer :func:`~ratkf_cli.estimation.make_filter`."""
@@ -279,15 +281,13 @@ class OfflineBank(LandmarkFilterBank):
         cov = self._cam_cov[cam] if self._any_cov else None
         # each sighting's camera and point, gathered once for the three uses below
         KR, center, pivot = self._cam_KR[cam], self._cam_t[cam], self._cam_pivot[cam]
-        X = sol.positions_xyz[lm]
-        q = white_residual_sq(
-            self._obs_z[sel], X, KR, center, cov, pivot, float(self.params.pixel_sigma_px)
-        )
+        X, sigma, age = sol.positions_xyz[lm], float(self.params.pixel_sigma_px), self._obs_age[sel]
+        var = self._pixel_var(age) * self._obs_w[sel]  # the solve's noise by sighting
+        drift = var - sigma**2 if self.DRIFT_AWARE_LAMBDA and self.params.drift_consider else None
+        q = white_residual_sq(self._obs_z[sel], X, KR, center, cov, pivot, sigma, drift)
         conv = sol.converged
         C = sol.covariances
         if self.params.drift_consider and float(self.params.tracker_drift_px) > 0.0:
-            age = self._obs_age[sel]
-            var = self._pixel_var(age) * self._obs_w[sel]
             W = self._obs_noise(KR, center, pivot, var, X, cov)
             B = drift_sensitivity_batch(sol.positions_xyz, C, lm, KR, center, W, age)
             consider = float(self.params.tracker_drift_px) ** 2 * (B @ B.transpose(0, 2, 1))

@@ -291,6 +291,8 @@ class RefinedBank(OfflineBank):
     #: map reports that one: no tracker misfit factor (with it in the line, the corridor's
     #: map at 4,000 features keeps 4,992 points at 1.07 %, not 5,305 at 1.12 %).
     USES_MISFIT = False
+    #: The precision line was measured with the white-noise residual factor (issue 25).
+    DRIFT_AWARE_LAMBDA = False
 
     def _allocate(self, capacity: int) -> None:
         n = self._n

@@ -6,6 +6,16 @@ its own covariance ``P`` is the filter's, and what it reports is ``λ (P + δ² 
 (:mod:`~ratkf_cli.estimation.noise`: "Drift as a consider parameter", "Residual
 variance factor"), times the tracker misfit factor ``μ`` of ``_misfit_sq`` / ``_misfit_n``
 ("Tracker misfit factor"). None changes a gain or an estimate.
+
+With the drift consider term on, ``λ`` reads the residuals against the noise the reported
+covariance already assumes, ``W = (σpx² + (δ k)²) I + J Σ Jᵀ`` (the drift variance of
+:func:`~ratkf_cli.estimation.noise.pixel_variance` at the sighting's age ``k``): a track
+whose residuals the modelled drift explains keeps ``λ = 1`` instead of counting that drift
+a second time on top of ``δ² B Bᵀ``, while a track off by more than the model allows (a
+linearisation failure, a drift many times ``δ``) still gets ``λ > 1``. ``batch`` does the
+same with its weighted variance; ``refined`` keeps the white-noise ``W`` (its map's
+precision line was measured with it, issue 25). Without the consider term ``λ`` is read
+against the white noise: it is then the only term that sees a correlated drift.
 """
 
 from __future__ import annotations

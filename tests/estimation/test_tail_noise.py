@@ -79,7 +79,7 @@ def _lam(method: str, drift_v: np.ndarray, drift_consider: bool) -> np.ndarray:
     return np.asarray(tr)
 
 
-@pytest.mark.parametrize("method", ["ekf", "rational", "idp", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "rational", "idp", "ukf", "batch"])
 def test_residual_factor_does_not_count_the_modelled_drift_twice(method: str) -> None:
     """With the drift consider term on, λ reads the residuals against the noise the
     reported covariance already assumes (σpx² + (δ k)²): a track drifting at 2 δ across
