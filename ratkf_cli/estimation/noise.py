@@ -35,11 +35,11 @@ covariances"):
   bounds a long track's information, but a drift is *correlated* along the track: the
   sightings of a sliding corner agree with a slightly wrong point, and that point's
   error does not average down with more sightings. What shows it is how far the
-  sightings are from the projections of the estimate, measured against the noise that
-  *is* white (pixel and pose noise, :func:`white_residual_sq`). Each landmark's
-  covariance is scaled by its a-posteriori variance factor
-  ``λ = max(1, Σ εᵀ W⁻¹ ε / (2 n − 3))`` (:func:`variance_factor`; ``ε`` the residual of a
-  sighting against the state after its update, ``W = σpx² I + J Σ Jᵀ``, ``n`` sightings).
+  sightings are from the projections of the estimate, against the noise the covariance
+  models (:func:`white_residual_sq`; :mod:`~ratkf_cli.estimation.tails`). The covariance
+  is scaled by the a-posteriori variance factor ``λ = max(1, Σ εᵀ W⁻¹ ε / (2 n − 3))``
+  (:func:`variance_factor`; ``ε`` the residual after the update, ``n`` sightings,
+  ``W = σpx² I + J Σ Jᵀ``, plus ``(δ k)² I`` with the consider term on: no drift twice).
   For a filter this is the same as running it with the observation noise scaled by
   ``λ``: the gain ``P Hᵀ (H P Hᵀ + Rz)⁻¹`` does not change when ``P`` and ``Rz`` scale
   together, so the estimates are those of the model and only the covariance (and the
@@ -136,12 +136,13 @@ def white_residual_sq(
     pose_cov: NDArray[np.float64] | None,
     pivot_w: NDArray[np.float64],
     pixel_sigma_px: float,
+    drift_var_px2: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Squared residual of each sighting against the white part of the noise model.
 
     ``εᵀ W⁻¹ ε`` with ``ε = z − h(X)`` and ``W = σpx² I + J Σ Jᵀ`` (pixel noise and the pose
     covariance through :func:`~ratkf_cli.estimation.observation.pose_jacobian`; no tracker
-    drift term): the residuals a drift-free track shows, about 2 per sighting.
+    drift term unless ``drift_var_px2``): the residuals a drift-free track shows, ~2 each.
 
     Args:
         z_px: ``(M, 2)`` undistorted pixels.
@@ -151,6 +152,7 @@ def white_residual_sq(
         pose_cov: ``(6, 6)`` or ``(M, 6, 6)`` pose covariance, or ``None``.
         pivot_w: ``(3,)`` or ``(M, 3)`` pivots of the rotation perturbation, m.
         pixel_sigma_px: white pixel noise σ, px.
+        drift_var_px2: ``(M,)`` tracker drift variance of each sighting, px², or ``None``.
 
     Returns:
         ``(M,)`` dimensionless; 0 where the point is not in front of the camera or a value
@@ -166,7 +168,7 @@ def white_residual_sq(
         hu, hv = ND[:, 0] * inv_d, ND[:, 1] * inv_d
         eu = z_px[:, 0] - hu
         ev = z_px[:, 1] - hv
-        var = float(pixel_sigma_px) ** 2
+        var = float(pixel_sigma_px) ** 2 + (0.0 if drift_var_px2 is None else drift_var_px2)
         w00: NDArray[np.float64] | float = var
         w11: NDArray[np.float64] | float = var
         w01: NDArray[np.float64] | float = 0.0

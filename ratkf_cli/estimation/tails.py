@@ -6,6 +6,16 @@ its own covariance ``P`` is the filter's, and what it reports is ``λ (P + δ² 
 (:mod:`~ratkf_cli.estimation.noise`: "Drift as a consider parameter", "Residual
 variance factor"), times the tracker misfit factor ``μ`` of ``_misfit_sq`` / ``_misfit_n``
 ("Tracker misfit factor"). None changes a gain or an estimate.
+
+With the drift consider term on, ``λ`` reads the residuals against the noise the reported
+covariance already assumes, ``W = (σpx² + (δ k)²) I + J Σ Jᵀ`` (the drift variance of
+:func:`~ratkf_cli.estimation.noise.pixel_variance` at the sighting's age ``k``): a track
+whose residuals the modelled drift explains keeps ``λ = 1`` instead of counting that drift
+a second time on top of ``δ² B Bᵀ``, while a track off by more than the model allows (a
+linearisation failure, a drift many times ``δ``) still gets ``λ > 1``. ``batch`` does the
+same with its weighted variance; ``refined`` keeps the white-noise ``W`` (its map's
+precision line was measured with it, issue 25). Without the consider term ``λ`` is read
+against the white noise: it is then the only term that sees a correlated drift.
 """
 
 from __future__ import annotations
@@ -129,16 +139,19 @@ def update_tails(
         R, t, cov, pivot = check_pose(pose)
         KR = check_intrinsics(K) @ R.T
         X, P = bank._positions_covariances(done)
+        age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
         if p.residual_scaling:
             z_done = z if every else z[applied]
-            q = white_residual_sq(z_done, X, KR, t, cov, pivot, float(p.pixel_sigma_px))
+            # against the noise the reported covariance assumes (white + drift (δ k)²,
+            # noise.py "Residual variance factor"): the drift is not counted twice
+            drift_var = (float(p.tracker_drift_px) * age) ** 2 if p.drift_consider else None
+            q = white_residual_sq(z_done, X, KR, t, cov, pivot, float(p.pixel_sigma_px), drift_var)
             res_sq = bank._res_sq.take(done) + q  # rows are unique: as += on them
             bank._res_sq[done] = res_sq
             bank._lam[done] = variance_factor(res_sq, bank._updates.take(done) + 1)
         if p.drift_consider and float(p.tracker_drift_px) > 0.0:
             X0, P0 = prior if every else (prior[0][applied], prior[1][applied])
             Hr = projection_jacobian_rows(KR, (X0 - t) @ KR.T)
-            age = (sightings if every else sightings[applied]).astype(np.float64) - 1.0
             B = bank._drift_B.take(done, axis=0)
             bank._drift_B[done] = drift_sensitivity_rows(B, P0, P, Hr, age)
     trace_model, trace_out = _traces(bank, rows, prior[1])
