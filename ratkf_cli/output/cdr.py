@@ -394,28 +394,56 @@ def track_annotations_cdr(
 
 def _tail_segments(current: NDArray[np.float64], tails: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(S, 2, 2)`` segments of :func:`reference_messages.tail_polylines`, for
-    every track at once (``current`` ``(C, 2)``, ``tails`` ``(C, K, 2)``, both as drawn)."""
+    every track at once (``current`` ``(C, 2)``, ``tails`` ``(C, K, 2)``, both as drawn).
+
+    The ``j``-th finite tail entry of a track is found without sorting its row: at
+    ``K − n + j`` when its ``n`` finite entries are the row's last ones (the trackers
+    roll new pixels in at the end), else where the running count of finite entries
+    first exceeds ``j``. Only points are picked (flat ``take``: a fraction of the cost
+    of fancy indexing on a few hundred rows), so the segments have the input's bits.
+    """
     c, k = tails.shape[0], tails.shape[1]
-    finite = np.isfinite(tails).all(axis=2)
-    order = np.argsort(~finite, axis=1, kind="stable")  # finite entries first, in order
-    packed = np.take_along_axis(tails, order[:, :, None], axis=1)
-    n = finite.sum(axis=1)
-    rows = np.arange(c)
+    finite = np.isfinite(tails[:, :, 0])
+    finite &= np.isfinite(tails[:, :, 1])
+    n = np.add.reduce(finite, axis=1, dtype=np.int64)
+    suffix = k < 2 or not (finite[:, :-1] > finite[:, 1:]).any()  # no finite before a gap
+    ranks = None if suffix else np.cumsum(finite, axis=1)
+
+    def position(j: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Column of each row's ``j``-th finite entry (meaningless where there is none)."""
+        if ranks is None:
+            found: NDArray[np.int64] = (k - n) + j
+            return found
+        return np.argmax(ranks > j[:, None], axis=1)
+
+    # each track's finite tail entries, then its current pixel (column k)
+    ext = np.concatenate([tails, current[:, None]], axis=1).reshape(-1, 2)
+    base = np.arange(0, c * (k + 1), k + 1)
     if k:
-        last = packed[rows, np.maximum(n - 1, 0)]
-        same = (n > 0) & (last == current).all(axis=1)
+        last = ext.take(base + np.minimum(position(np.maximum(n - 1, 0)), k - 1), axis=0)
+        same = (last[:, 0] == current[:, 0]) & (last[:, 1] == current[:, 1])
+        same &= n > 0
     else:
         same = np.zeros(c, dtype=bool)
     length = n + ~same  # points of the full tail, the current pixel last
-    ext = np.concatenate([packed, current[:, None]], axis=1)
 
     def point(j: NDArray[np.int64]) -> NDArray[np.float64]:
-        picked: NDArray[np.float64] = ext[rows, np.where(j < length - 1, j, k)]
+        """The ``j``-th point of each full tail (``j ≥ length − 1``: the current pixel)."""
+        picked: NDArray[np.float64] = ext.take(
+            base + np.where(j < length - 1, position(j), k), axis=0
+        )
         return picked
 
-    p0, p1, p2 = point(np.zeros(c, dtype=np.int64)), point((length - 1) // 2), current
-    segs = np.stack([np.stack([p0, p1], axis=1), np.stack([p1, p2], axis=1)], axis=1)
-    kept: NDArray[np.float64] = segs[np.stack([length >= 3, length >= 2], axis=1)]
+    p1 = point((length - 1) // 2)
+    segs = np.empty((c, 2, 2, 2))  # per track: (p0, p1), (p1, current)
+    segs[:, 0, 0] = point(np.zeros(c, dtype=np.int64))
+    segs[:, 0, 1] = p1
+    segs[:, 1, 0] = p1
+    segs[:, 1, 1] = current
+    wanted = np.empty((c, 2), dtype=bool)
+    np.greater_equal(length, 3, out=wanted[:, 0])
+    np.greater_equal(length, 2, out=wanted[:, 1])
+    kept: NDArray[np.float64] = segs.reshape(-1, 2, 2).take(np.flatnonzero(wanted), axis=0)
     return kept
 
 
