@@ -100,7 +100,32 @@ def det3(m: NDArray[np.float64]) -> NDArray[np.float64]:
     return det
 
 
-def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
+#: Flat indices (rows of ``M``, row-major) of the pairs of ``M Mᵀ``'s upper triangle:
+#: rows 0·0, 1·1, 2·2, 0·1, 0·2, 1·2, three products each.
+_GRAM_LEFT = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 1, 2, 0, 1, 2, 3, 4, 5])
+_GRAM_RIGHT = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 3, 4, 5, 6, 7, 8, 6, 7, 8])
+_GRAM_IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def _gram_deviation(stack: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(N, 6)`` ``|M Mᵀ − I|`` (upper triangle) of ``(N, 3, 3)`` matrices, element-wise.
+
+    Cheaper than a stacked ``matmul`` of 3×3 matrices; its round-off may differ from it
+    in the last bit, which never matters: it only decides whether scipy validates, and
+    scipy converts a matrix within its own tolerance (1e-12) unchanged either way.
+    """
+    flat = stack.reshape(-1, 9)
+    products = flat.take(_GRAM_LEFT, axis=1)
+    products *= flat.take(_GRAM_RIGHT, axis=1)
+    gram = products[:, 0::3] + products[:, 1::3]
+    gram += products[:, 2::3]
+    gram -= _GRAM_IDENTITY
+    return np.abs(gram, out=gram)
+
+
+def rotation_quat_xyzw(
+    matrices: NDArray[np.float64], *, right_handed: bool = False
+) -> NDArray[np.float64]:
     """``Rotation.from_matrix(matrices).as_quat()``, bit for bit, without its overhead.
 
     scipy checks every matrix (determinant, orthonormality) and projects a matrix that is
@@ -111,6 +136,8 @@ def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
 
     Args:
         matrices: ``(N, 3, 3)`` or ``(3, 3)`` rotation matrices.
+        right_handed: the caller knows every determinant is positive (e.g. eigenvector
+            frames whose sign it has just fixed with :func:`det3`): not tested again.
 
     Returns:
         ``(N, 4)`` or ``(4,)`` quaternions ``x y z w`` (scipy's, not canonicalised).
@@ -137,10 +164,8 @@ def rotation_quat_xyzw(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
         valid = max(map(abs, gram)) <= _ORTHONORMAL_TOL and det > 0.0
     else:
         stack = m.reshape(-1, 3, 3)
-        grams = np.matmul(stack, np.swapaxes(stack, 1, 2))
-        grams[:, (0, 1, 2), (0, 1, 2)] -= 1.0
-        valid = bool(np.abs(grams).max(initial=0.0) <= _ORTHONORMAL_TOL) and bool(
-            (det3(stack) > 0.0).all()
+        valid = bool(_gram_deviation(stack).max(initial=0.0) <= _ORTHONORMAL_TOL) and (
+            right_handed or bool((det3(stack) > 0.0).all())
         )
     from scipy.spatial.transform import Rotation  # on first use: start-up time
 

@@ -29,6 +29,10 @@ __all__ = ["EllipsoidCache", "cannot_converge"]
 #: The geometry of a row that is not decomposed (a non-finite row, never written).
 _IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
 
+#: Row and column of each flat entry of a 3×3 matrix (row-major).
+_ROW_OF_FLAT = np.repeat(np.arange(3), 3)
+_COLUMN_OF_FLAT = np.tile(np.arange(3), 3)
+
 #: Relative margin of :func:`cannot_converge`, far above the round-off of ``eigh`` and of
 #: the bound itself (a few ``1e-16`` of the matrix norm).
 _BOUND_MARGIN = 1e-8
@@ -62,11 +66,15 @@ def cannot_converge(
     positions = np.asarray(positions_xyz, dtype=np.float64).reshape(-1, 3)
     cov = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
     centre = np.asarray(camera_center_w, dtype=np.float64).reshape(3)
+    flat = cov.reshape(-1, 9)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         ray = positions - centre
         depth2 = np.einsum("ni,ni->n", ray, ray)
-        along = np.einsum("ni,nij,nj->n", ray, cov, ray) / depth2  # uᵀ P u / uᵀ u
-        norm = np.sqrt(np.einsum("nij,nij->n", cov, cov))
+        # uᵀ P u / uᵀ u, as Σ (u_i u_j) P_ij: a 3-operand einsum costs 4x more
+        outer = ray.take(_ROW_OF_FLAT, axis=1)
+        outer *= ray.take(_COLUMN_OF_FLAT, axis=1)
+        along = np.einsum("nk,nk->n", outer, flat) / depth2
+        norm = np.sqrt(np.einsum("nk,nk->n", flat, flat))
         limit = ellipsoids.CONVERGED_SIGMA_FRACTION**2 * depth2
         return np.asarray(along - _BOUND_MARGIN * norm > limit * (1.0 + _BOUND_MARGIN), dtype=bool)
 

@@ -60,7 +60,7 @@ def ellipsoid_geometry(
     # the sign of det (and cheaper than LU)
     flip = det3(vectors) < 0.0
     vectors[flip, :, 2] *= -1.0  # an eigenvector's sign is free: make the frame right-handed
-    quat_xyzw = rotation_quat_xyzw(vectors)
+    quat_xyzw = rotation_quat_xyzw(vectors, right_handed=True)
     return eigenvalues, quat_xyzw, np.sqrt(eigenvalues[:, 2])
 
 
