@@ -411,10 +411,10 @@ def _tail_segments(current: NDArray[np.float64], tails: NDArray[np.float64]) -> 
 
     def position(j: NDArray[np.int64]) -> NDArray[np.int64]:
         """Column of each row's ``j``-th finite entry (meaningless where there is none)."""
-        if ranks is None:
-            found: NDArray[np.int64] = (k - n) + j
-            return found
-        return np.argmax(ranks > j[:, None], axis=1)
+        found: NDArray[np.int64] = (
+            (k - n) + j if ranks is None else np.argmax(ranks > j[:, None], axis=1)
+        )
+        return found
 
     # each track's finite tail entries, then its current pixel (column k)
     ext = np.concatenate([tails, current[:, None]], axis=1).reshape(-1, 2)
