@@ -339,13 +339,22 @@ def _pose_fields(
 
 
 @functools.lru_cache(maxsize=16)
-def _is_psd_6x6(cov_bytes: bytes) -> bool:
-    """Whether a symmetric ``(6, 6)`` float64 covariance (as bytes) is PSD to round-off.
+def _checked_covariance(cov_bytes: bytes) -> tuple[str | None, bytes | None]:
+    """``(problem, symmetrised covariance bytes)`` of a ``(6, 6)`` float64 covariance
+    (as bytes): the problem (``None``: none) of a non-finite or non-PSD one, and
+    ``None`` bytes for an all-zero one.
 
     Cached: most pose sources repeat one covariance for every message.
     """
     cov = np.frombuffer(cov_bytes, dtype=np.float64).reshape(6, 6)
-    return bool(np.linalg.eigvalsh(cov).min() >= -1e-9 * max(1.0, float(np.abs(cov).max())))
+    if not np.isfinite(cov).all():
+        return "non-finite pose covariance", None
+    if not cov.any():
+        return None, None
+    sym = 0.5 * (cov + cov.T)
+    if not bool(np.linalg.eigvalsh(sym).min() >= -1e-9 * max(1.0, float(np.abs(sym).max()))):
+        return "pose covariance is not positive semi-definite", None
+    return None, sym.tobytes()
 
 
 def pose_from_message(msg: Any) -> PoseSample:
@@ -360,6 +369,24 @@ def pose_from_message(msg: Any) -> PoseSample:
         MessageError: non-finite values, a zero quaternion, a non-PSD covariance.
     """
     position, quat, cov, child = _pose_fields(msg)
+    return pose_sample(stamp_ns(msg), frame_id(msg), child, position, quat, cov)
+
+
+def pose_sample(
+    stamp: int,
+    frame: str,
+    child: str,
+    position: NDArray[np.float64],
+    quat: NDArray[np.float64],
+    cov: NDArray[np.float64] | None,
+) -> PoseSample:
+    """The checked :class:`PoseSample` of a pose message's fields (see
+    :func:`pose_from_message`): ``position`` ``(3,)`` m, ``quat`` ``(4,)`` x y z w
+    (normalised here, in place), ``cov`` ``(6, 6)`` or ``None``.
+
+    Raises:
+        MessageError: non-finite values, a zero quaternion, a non-PSD covariance.
+    """
     values = (*position.tolist(), *quat.tolist())  # Python floats: cheaper than numpy here
     if not all(map(math.isfinite, values)):
         raise MessageError(
@@ -373,19 +400,13 @@ def pose_from_message(msg: Any) -> PoseSample:
         )
     quat /= norm
     if cov is not None:
-        if not np.isfinite(cov).all():
-            raise MessageError(SkipReason.POSE_BAD_COVARIANCE, "non-finite pose covariance")
-        if not cov.any():
-            cov = None
-        else:
-            cov = 0.5 * (cov + cov.T)
-            if not _is_psd_6x6(cov.tobytes()):
-                raise MessageError(
-                    SkipReason.POSE_BAD_COVARIANCE, "pose covariance is not positive semi-definite"
-                )
+        problem, sym = _checked_covariance(np.asarray(cov, dtype=np.float64).tobytes())
+        if problem is not None:
+            raise MessageError(SkipReason.POSE_BAD_COVARIANCE, problem)
+        cov = None if sym is None else np.frombuffer(sym, dtype=np.float64).reshape(6, 6).copy()
     return PoseSample(
-        stamp_ns=stamp_ns(msg),
-        frame_id=frame_id(msg),
+        stamp_ns=stamp,
+        frame_id=frame,
         child_frame_id=child,
         position=position,
         quat_xyzw=quat,

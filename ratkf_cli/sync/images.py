@@ -23,8 +23,9 @@ from ratkf_cli.geometry.camera import CameraModel
 from ratkf_cli.geometry.pose import CameraPose
 from ratkf_cli.geometry.transforms import RigidTransform
 from ratkf_cli.logio import adapters
+from ratkf_cli.logio.odometry_cdr import ODOMETRY, odometry_pose_fields
 from ratkf_cli.logio.reader import Log
-from ratkf_cli.logio.records import RawMessage, StaticTransform
+from ratkf_cli.logio.records import PoseSample, RawMessage, StaticTransform
 from ratkf_cli.skips import SkipReason
 from ratkf_cli.summary import RunSummary
 from ratkf_cli.sync.poses import LookupStatus, PoseBuffer
@@ -173,7 +174,7 @@ class ImageSync:
     def on_pose(self, raw: RawMessage) -> None:
         """A message of the pose topic (odometry or a pose type with a stamp)."""
         try:
-            pose = adapters.pose_from_message(self._decode(raw))
+            pose = self._pose_sample(raw)
         except adapters.MessageError as err:
             self.summary.skip(err.reason, f"{raw.topic} at {raw.log_time_ns} ns: {err}")
             return
@@ -192,6 +193,19 @@ class ImageSync:
         if pose.child_frame_id:  # a pose without child frame is resolved at the first image
             self._resolve_extrinsic_once(pose.child_frame_id)
         self.drain(final=False)
+
+    def _pose_sample(self, raw: RawMessage) -> PoseSample:
+        """The pose of a pose-topic message; a ROS 2 Odometry read straight from its bytes
+        (:mod:`~ratkf_cli.logio.odometry_cdr`: the same pose, without rosbags' objects).
+
+        Raises:
+            adapters.MessageError: the message is not a usable pose, or does not decode.
+        """
+        if raw.msgtype == ODOMETRY and raw.serialization == "cdr":
+            fields = odometry_pose_fields(raw.data)
+            if fields is not None:
+                return adapters.pose_sample(*fields)
+        return adapters.pose_from_message(self._decode(raw))
 
     def on_image(self, raw: RawMessage) -> None:
         """An image message: queued until a pose after its stamp has arrived."""
