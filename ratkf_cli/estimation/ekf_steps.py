@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.estimation.kernel import ComponentStep
+from ratkf_cli.estimation.kernel import UPPER, ComponentStep
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import FLAG_CHEIRALITY_GUARD, FLAG_CORRECTED, FLAG_GATED
 from ratkf_cli.estimation.scratch import Rows, scratch
@@ -262,10 +262,11 @@ def apply_step(
     Returns:
         ``(store, finite)``: the new state was stored; the updated state was finite.
     """
-    new, newb, tmp, tmp2, bt = w.new, w.newb, w.tmp, w.tmp2, w.bt
+    newb, tmp, bt = w.newb, w.tmp, w.bt
     nis, r, applied, flags = out.nis, out.r, out.applied, out.flags
     yo = [out.state_xyz[k] for k in range(3)]
-    Po = [out.state_cov[k] for k in range(6)]
+    q6 = out.state_cov
+    Po = [q6[k] for k in range(6)]
     gated = gate(newb(), nis, ok, n_updates, params, bt)
     np.logical_not(gated, out=applied)
     applied &= ok
@@ -285,16 +286,25 @@ def apply_step(
     for yk, sk, out in zip(y, g.sx, yo, strict=True):
         np.multiply(r, sk, out=out)
         out += yk
-    # G = P Hᵀ S⁻¹: rows g_i = (gu_i, gv_i); P Hᵀ: rows p_i = (pu_i, pv_i)
-    pu, pv = g.pu, g.pv
-    gu = [lin2(new(), tmp, pu[i], g.i00, pv[i], g.i01) for i in range(3)]
-    gv = [lin2(new(), tmp, pu[i], g.i01, pv[i], g.i11) for i in range(3)]
+    # G = P Hᵀ S⁻¹: rows g_i = (gu_i, gv_i); P Hᵀ: rows p_i = (pu_i, pv_i). Each quantity
+    # is one (3, m) block (or (3, 3, m) for the products g_i·p_j): the same element-wise
+    # operations in the same order as row by row, in a fifth of the numpy calls.
+    m = r.shape[0]
+    ws = scratch("ekf-apply", 3 * 7 + 9 * 3 + 6, m)
+    PU, PV, GU, GV, EU, EV, T3 = (ws[3 * k : 3 * k + 3] for k in range(7))
+    np.stack(g.pu, out=PU)
+    np.stack(g.pv, out=PV)
+    np.multiply(PU, g.i00, out=GU)
+    GU += np.multiply(PV, g.i01, out=T3)
+    np.multiply(PU, g.i01, out=GV)
+    GV += np.multiply(PV, g.i11, out=T3)
     # e_i = g_i S − p_i: zero for the exact optimal gain, the rounding of G otherwise
-    eu = [lin2(new(), tmp, gu[i], g.s00, gv[i], g.s01) for i in range(3)]
-    ev = [lin2(new(), tmp, gu[i], g.s01, gv[i], g.s11) for i in range(3)]
-    for i in range(3):
-        eu[i] -= pu[i]
-        ev[i] -= pv[i]
+    np.multiply(GU, g.s00, out=EU)
+    EU += np.multiply(GV, g.s01, out=T3)
+    EU -= PU
+    np.multiply(GU, g.s01, out=EV)
+    EV += np.multiply(GV, g.s11, out=T3)
+    EV -= PV
     # P⁺ = P − Ω H P = P − r G H P                                    (paper eq. 11)
     # is evaluated as (1 − r) P + r P_J, P_J the Joseph form of P − G H P:
     #   P_J = (I − G H) P (I − G H)ᵀ + G Rz Gᵀ = P − G Uᵀ − U Gᵀ + G S Gᵀ   (U = P Hᵀ)
@@ -303,13 +313,17 @@ def apply_step(
     # insensitive to rounding in G = P Hᵀ S⁻¹, whose relative error grows with cond(S);
     # the plain P − G H P loses positive semi-definiteness when ‖H P Hᵀ‖ ≫ Rz (measured:
     # 1e-3 px noise). Upper triangle only, mirrored by the reader: symmetric by construction.
-    for k, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-        q = Po[k]
-        lin2(q, tmp, gu[i], pu[j], gv[i], pv[j])  # g_i·p_j
-        q -= lin2(tmp2, tmp, eu[i], gu[j], ev[i], gv[j])  # − e_i·g_j
-        q *= r
-        np.subtract(P6[k], q, out=q)  # P − r (P − P_J)
-    new.free(*gu, *gv, *eu, *ev)
+    gp9, eg9, t9 = ws[21:30], ws[30:39], ws[39:48]
+    gp, eg, t33 = gp9.reshape(3, 3, m), eg9.reshape(3, 3, m), t9.reshape(3, 3, m)
+    np.multiply(GU[:, None], PU[None, :], out=gp)  # g_i·p_j
+    gp += np.multiply(GV[:, None], PV[None, :], out=t33)
+    np.multiply(EU[:, None], GU[None, :], out=eg)  # e_i·g_j
+    eg += np.multiply(EV[:, None], GV[None, :], out=t33)
+    gp -= eg
+    gp9.take(UPPER, axis=0, out=q6)
+    q6 *= r
+    prior = P6 if isinstance(P6, np.ndarray) else np.stack(P6, out=ws[48:54])
+    np.subtract(prior, q6, out=q6)  # P − r (P − P_J)
 
     total = np.add(yo[0], yo[1], out=tmp)
     for arr in (yo[2], *Po):
