@@ -14,10 +14,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ratkf_cli.estimation.kernel import UPPER, ComponentStep
+from ratkf_cli.estimation.kernel import FULL, UPPER, ComponentStep
 from ratkf_cli.estimation.params import FilterParams
 from ratkf_cli.estimation.records import FLAG_CHEIRALITY_GUARD, FLAG_CORRECTED, FLAG_GATED
 from ratkf_cli.estimation.scratch import Rows, scratch
+
+#: Rows of ``H`` (``u``, ``v``) and of ``P Hᵀ`` (``pu``, ``pv``) of ``s00``, ``s01``, ``s11``.
+_S_ROWS_H = np.array([0, 0, 1])
+_S_ROWS_PHT = np.array([0, 1, 1])
 
 __all__ = ["Gain", "Work", "apply_step", "gate", "kalman_gain", "lin2", "lin3", "pose_noise"]
 
@@ -72,10 +76,12 @@ class Work:
 
 @dataclass(slots=True, eq=False)
 class Gain:
-    """Work rows of one chunk shared by the Kalman steps (see :func:`kalman_gain`)."""
+    """Work rows of one chunk shared by the Kalman steps (see :func:`kalman_gain`): ``pu``,
+    ``pv`` and ``sx`` are ``(3, m)`` blocks of a scratch array of their own (not rows of
+    the chunk's allocator: never given back to it)."""
 
-    pu: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
-    pv: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    pu: NDArray[np.float64]
+    pv: NDArray[np.float64]
     s00: NDArray[np.float64]
     s01: NDArray[np.float64]
     s11: NDArray[np.float64]
@@ -84,7 +90,7 @@ class Gain:
     i11: NDArray[np.float64]
     du: NDArray[np.float64]
     dv: NDArray[np.float64]
-    sx: tuple[NDArray[np.float64], ...]
+    sx: NDArray[np.float64]
     not_ok: NDArray[np.bool_]
     any_not_ok: bool
 
@@ -129,8 +135,8 @@ def pose_noise(
 
 def kalman_gain(
     w: Work,
-    H: list[NDArray[np.float64]],
-    P6: tuple[NDArray[np.float64], ...],
+    H: list[NDArray[np.float64]] | NDArray[np.float64],
+    P6: tuple[NDArray[np.float64], ...] | NDArray[np.float64],
     rz: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None,
     var_px: NDArray[np.float64] | float,
     z: tuple[NDArray[np.float64], NDArray[np.float64]],
@@ -150,23 +156,29 @@ def kalman_gain(
     not_ok = w.newb()
     zu, zv = z
     hu, hv = h
-    Hu0, Hu1, Hu2, Hv0, Hv1, Hv2 = H
-    p00, p01, p02, p11, p12, p22 = P6
-    # P Hᵀ: columns pu (for u) and pv (for v)
-    pu = (
-        lin3(new(), tmp, p00, Hu0, p01, Hu1, p02, Hu2),
-        lin3(new(), tmp, p01, Hu0, p11, Hu1, p12, Hu2),
-        lin3(new(), tmp, p02, Hu0, p12, Hu1, p22, Hu2),
-    )
-    pv = (
-        lin3(new(), tmp, p00, Hv0, p01, Hv1, p02, Hv2),
-        lin3(new(), tmp, p01, Hv0, p11, Hv1, p12, Hv2),
-        lin3(new(), tmp, p02, Hv0, p12, Hv1, p22, Hv2),
-    )
-    # S = H P Hᵀ + Rz   (paper eq. 1),  Rz = σ² I + (H B) Σ (H B)ᵀ
-    s00 = lin3(new(), tmp, Hu0, pu[0], Hu1, pu[1], Hu2, pu[2])
-    s01 = lin3(new(), tmp, Hu0, pv[0], Hu1, pv[1], Hu2, pv[2])
-    s11 = lin3(new(), tmp, Hv0, pv[0], Hv1, pv[1], Hv2, pv[2])
+    m = tmp.shape[0]
+    # (3, m) and (2, 3, m) blocks: the same element-wise products and sums in the same
+    # order as row by row (lin3, lin2), in a third of the numpy calls
+    ws = scratch("ekf-gain", 60, m)
+    P = P6 if isinstance(P6, np.ndarray) else np.stack(P6, out=ws[48:54])
+    Pf = np.take(P, FULL, axis=0, out=ws[0:9]).reshape(3, 3, m)  # Pf[j]: P's column j
+    Hs = H if isinstance(H, np.ndarray) else np.stack(H, out=ws[54:60])
+    Hs = Hs.reshape(2, 3, m)  # Hs[a, j]: row a (u, v) of H
+    # P Hᵀ: columns pu (for u) and pv (for v): puv[a, i] = Σ_j P_ij H_aj
+    puv, t23 = ws[15:21].reshape(2, 3, m), ws[9:15].reshape(2, 3, m)
+    np.multiply(Pf[0][None], Hs[:, 0, None], out=puv)
+    puv += np.multiply(Pf[1][None], Hs[:, 1, None], out=t23)
+    puv += np.multiply(Pf[2][None], Hs[:, 2, None], out=t23)
+    pu, pv = puv[0], puv[1]
+    # S = H P Hᵀ + Rz   (paper eq. 1),  Rz = σ² I + (H B) Σ (H B)ᵀ;
+    # s00, s01, s11 = Hu·pu, Hu·pv, Hv·pv
+    ha = np.take(Hs, _S_ROWS_H, axis=0, out=ws[21:30].reshape(3, 3, m))
+    pb = np.take(puv, _S_ROWS_PHT, axis=0, out=ws[30:39].reshape(3, 3, m))
+    s3, t3 = ws[39:42], ws[42:45]
+    np.multiply(ha[:, 0], pb[:, 0], out=s3)
+    s3 += np.multiply(ha[:, 1], pb[:, 1], out=t3)
+    s3 += np.multiply(ha[:, 2], pb[:, 2], out=t3)
+    s00, s01, s11 = s3[0], s3[1], s3[2]
     if rz is None:
         s00 += var_px
         s11 += var_px
@@ -199,7 +211,8 @@ def kalman_gain(
     w0 = lin2(new(), tmp, i00, du, i01, dv)  # S⁻¹ Δ
     w1 = lin2(new(), tmp, i01, du, i11, dv)
     lin2(nis, tmp, du, w0, dv, w1)  # NIS = Δᵀ S⁻¹ Δ
-    sx = tuple(lin2(new(), tmp, pu[i], w0, pv[i], w1) for i in range(3))  # s = G Δ
+    sx = np.multiply(pu, w0, out=ws[45:48])  # s = G Δ
+    sx += np.multiply(pv, w1, out=t3)
     new.free(w0, w1)
     return Gain(
         pu=pu,
@@ -245,7 +258,7 @@ def apply_step(
     w: Work,
     g: Gain,
     y: tuple[NDArray[np.float64], ...],
-    P6: tuple[NDArray[np.float64], ...],
+    P6: tuple[NDArray[np.float64], ...] | NDArray[np.float64],
     ok: NDArray[np.bool_],
     guarded: NDArray[np.bool_],
     params: FilterParams,
@@ -291,9 +304,8 @@ def apply_step(
     # operations in the same order as row by row, in a fifth of the numpy calls.
     m = r.shape[0]
     ws = scratch("ekf-apply", 3 * 7 + 9 * 3 + 6, m)
-    PU, PV, GU, GV, EU, EV, T3 = (ws[3 * k : 3 * k + 3] for k in range(7))
-    np.stack(g.pu, out=PU)
-    np.stack(g.pv, out=PV)
+    GU, GV, EU, EV, T3 = (ws[3 * k : 3 * k + 3] for k in range(5))
+    PU, PV = g.pu, g.pv
     np.multiply(PU, g.i00, out=GU)
     GU += np.multiply(PV, g.i01, out=T3)
     np.multiply(PU, g.i01, out=GV)

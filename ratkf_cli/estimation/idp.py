@@ -85,7 +85,7 @@ class IdpKernel:
         assert R0c is not None and c0c is not None, "the inverse-depth block has anchors"
         y = (block.state[0], block.state[1], block.state[2])
         al, be, rho = y
-        P6 = tuple(block.cov[k] for k in range(6))
+        P6 = block.cov  # (6, m): its rows are the upper triangle
         R0 = [R0c[k] for k in range(9)]  # R0[k, j] = R0[3 k + j]
         zu, zv = block.z[0], block.z[1]
         yo = [out.state_xyz[k] for k in range(3)]
@@ -219,7 +219,7 @@ class IdpKernel:
             out.r_dims[...] = 1.0
         new.free(Nu, Nv)
         store, finite = apply_step(w, g, y, P6, ok, guarded, params, block.n_updates, out)
-        new.free(*g.pu, *g.pv, g.s00, g.s01, g.s11, g.i00, g.i01, g.i11, *g.sx)
+        new.free(g.i00, g.i01, g.i11)  # (pu, pv, S and sx: the gain's own scratch)
         # behind the current camera (D⁺ ≤ 0) or the anchor (ρ⁺ ≤ 0) after the update
         gz_o = lin2(new(), tmp, aR0[0], yo[0], aR0[1], yo[1])  # a·(R0 m⁺), less a·(R0 col 2)
         if axis_row:  # the first two terms of D⁺ are those of gz_o

@@ -127,7 +127,7 @@ class CartesianKernel:
         )
         new, tmp = w.new, w.tmp
         x = (block.state[0], block.state[1], block.state[2])
-        P6 = tuple(block.cov[k] for k in range(6))
+        P6 = block.cov  # (6, m): its rows are the upper triangle
         zu, zv = block.z[0], block.z[1]
         depth = out.depth_before
         var_px: NDArray[np.float64] | float = (
@@ -141,7 +141,8 @@ class CartesianKernel:
             if J is None or camera.cov is None
             else pose_noise(new, tmp, J, x, camera.pivot, camera.cov)
         )
-        g = kalman_gain(w, H, P6, rz, var_px, (zu, zv), (p.hu, p.hv), p.ok, out.nis)
+        Hb = H if J is None else J[:, 0:3]  # with a pose covariance: H's rows as one block
+        g = kalman_gain(w, Hb, P6, rz, var_px, (zu, zv), (p.hu, p.hv), p.ok, out.nis)
         guarded = w.newb()
         if self.rational:
             self._rational(w, p, g, (zu, zv), params, guarded, out)
