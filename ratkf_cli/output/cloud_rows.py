@@ -64,9 +64,11 @@ class CloudRows:
         return data
 
 
-def cloud_rows(table: LandmarkTable) -> CloudRows:
-    """The :class:`CloudRows` of ``table``'s finite rows (one ``eigvalsh`` per row)."""
-    keep = finite_landmark_mask(table)
+def cloud_rows(table: LandmarkTable, keep: NDArray[np.bool_] | None = None) -> CloudRows:
+    """The :class:`CloudRows` of ``table``'s finite rows (one ``eigvalsh`` per row);
+    ``keep``: their :func:`finite_landmark_mask` when the caller has it already."""
+    if keep is None:
+        keep = finite_landmark_mask(table)
     idx = np.flatnonzero(keep)
     sigma_max = np.zeros(len(table))
     if idx.size:  # the largest eigenvalue alone (no eigenvectors: a cheaper LAPACK call)

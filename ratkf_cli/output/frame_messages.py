@@ -351,20 +351,25 @@ class FrameMessages:
         self._count(topic["diagnostics"], dropped)
         pending.append((topic["diagnostics"], FRAME_DIAGNOSTICS, msg))
 
+        retired_keep = None
         if result.retired is not None and len(result.retired):
-            keep = finite_landmark_mask(result.retired)
-            msg, dropped = cdr.landmark_array_cdr(ts, stamp, world, method, result.retired, keep)
+            retired_keep = finite_landmark_mask(result.retired)
+            msg, dropped = cdr.landmark_array_cdr(
+                ts, stamp, world, method, result.retired, retired_keep
+            )
             self._count(topic["retired"], dropped)
             pending.append((topic["retired"], LANDMARKS, msg))
         cloud = None
         if result.cloud is not None and len(result.cloud):
-            cloud = cloud_rows(result.cloud)
+            same_rows = result.cloud is result.retired  # (every image but the last)
+            cloud = cloud_rows(result.cloud, retired_keep if same_rows else None)
             self._count(topic["cloud"], cloud.dropped)
             points = cloud.data(frame.pose.center_w)
             pending.append((topic["cloud"], CLOUD, cloud_cdr(stamp, world, points)))
         if result.retired is not None and len(result.retired):
             same = cloud is not None and result.cloud is result.retired
-            retired.append((method, cloud if same and cloud else cloud_rows(result.retired)))
+            rows = cloud if same and cloud else cloud_rows(result.retired, retired_keep)
+            retired.append((method, rows))
         if result.ellipsoids is not None:
             markers = self._ellipsoids_cdr(
                 stamp, world, method, result.ellipsoids, frame.pose, topic["ellipsoids"]
