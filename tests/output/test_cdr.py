@@ -135,11 +135,16 @@ def test_ellipsoid_markers(n: int, seed: int, frame: str, method: str, stamp: in
     seed=st.integers(0, 2**32 - 1),
     stamp=STAMPS,
     repeat_end=st.booleans(),
+    holes=st.booleans(),
 )
-def test_track_annotations(m: int, k: int, seed: int, stamp: int, repeat_end: bool) -> None:
+def test_track_annotations(
+    m: int, k: int, seed: int, stamp: int, repeat_end: bool, holes: bool
+) -> None:
     rng = np.random.default_rng(seed)
     tracks = random_tracks(rng, m, k)
     raw, tails, is_new = tracks.raw_px.copy(), tracks.tails_px.copy(), tracks.is_new.copy()
+    if holes:  # finite entries anywhere in a tail, not only at its end (other trackers)
+        tails[rng.random(tails.shape[:2]) < 0.3] = np.nan
     if m:
         raw[rng.integers(m)] = np.nan  # dropped
         tails[rng.integers(m), :, 0] = np.inf
