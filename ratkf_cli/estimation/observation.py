@@ -7,6 +7,8 @@ Notation (DESIGN.md, "The estimator"): camera rotation ``R`` (camera → world),
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -22,10 +24,16 @@ __all__ = [
 ]
 
 
+def _all_finite(a: NDArray[np.float64]) -> bool:
+    """Whether every value of a small array (a pose, ``K``) is finite: as Python floats,
+    a fraction of the cost of ``np.isfinite(a).all()`` on a few dozen values."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 def check_intrinsics(K: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return ``K`` as a ``(3, 3)`` float64 array; ValueError when it is not finite/3×3."""
     K_a = np.asarray(K, dtype=np.float64)
-    if K_a.shape != (3, 3) or not np.isfinite(K_a).all():
+    if K_a.shape != (3, 3) or not _all_finite(K_a):
         raise ValueError(f"K must be a finite (3, 3) matrix, got shape {K_a.shape!r}")
     return K_a
 
@@ -46,12 +54,12 @@ def check_pose(pose: CameraPose) -> CheckedPose:
             f"pose at {pose.stamp_ns} ns: rotation must be (3, 3), centre and pivot (3,), "
             f"got {R.shape!r}, {t.shape!r}, {pivot.shape!r}"
         )
-    if not (np.isfinite(R).all() and np.isfinite(t).all() and np.isfinite(pivot).all()):
+    if not (_all_finite(R) and _all_finite(t) and _all_finite(pivot)):
         raise ValueError(f"pose at {pose.stamp_ns} ns is not finite")
     cov: NDArray[np.float64] | None = None
     if pose.covariance is not None:
         cov = np.asarray(pose.covariance, dtype=np.float64)
-        if cov.shape != (6, 6) or not np.isfinite(cov).all():
+        if cov.shape != (6, 6) or not _all_finite(cov):
             raise ValueError(
                 f"pose at {pose.stamp_ns} ns: covariance must be a finite (6, 6) matrix, "
                 f"got shape {cov.shape!r}"
