@@ -140,10 +140,11 @@ Examples:
 )
 @click.option(
     "--misfit-weighting/--no-misfit-weighting",
-    default=True,
+    default=False,
     show_default=True,
     help="batch: weigh each sighting by its tracker misfit m (pixel variance times "
-    "max(1, m^2)). The filters do not (it costs their p90 error). Changes batch's estimates.",
+    "max(1, m^2)). Off: it costs batch's p90 error and the filters' (README, 'The offline "
+    "optimum'). Changes batch's estimates.",
 )
 @click.option("--camera-topic", default=None, help="Image topic (auto when there is one).")
 @click.option(
@@ -372,7 +373,7 @@ def build_run_config(
     residual_scaling: bool = True,
     drift_consider: bool = True,
     misfit_scaling: bool = True,
-    misfit_weighting: bool = True,
+    misfit_weighting: bool = False,
     camera_topic: str | None,
     pose_topic: str | None,
     pose_tf: str | None = None,

@@ -44,13 +44,13 @@ def test_tail_terms_widen_covariances_and_keep_estimates(tmp_path: Path) -> None
 def test_misfit_scaling_widens_covariances_of_ill_fitting_tracks_only(tmp_path: Path) -> None:
     """``--misfit-scaling`` (on by default) against ``--no-misfit-scaling``: the same
     estimates; each covariance scaled by μ ≥ 1, and μ > 1 for a few tracks only. And
-    ``--misfit-weighting`` (on) moves ``batch``'s estimates only."""
+    ``--misfit-weighting`` (off by default) moves ``batch``'s estimates only."""
     log = tmp_path / "sim.mcap"
     runner = CliRunner()
     sim_args = ["--seconds", "1.0", "--seed", "4", "--resolution", "320x240"]
     assert runner.invoke(main, ["simulate", str(log), *sim_args]).exit_code == 0
     maps = {}
-    runs = (("on", []), ("off", ["--no-misfit-scaling"]), ("unweighted", ["--no-misfit-weighting"]))
+    runs = (("on", []), ("off", ["--no-misfit-scaling"]), ("weighted", ["--misfit-weighting"]))
     for name, flags in runs:
         out = tmp_path / f"{name}.mcap"
         args = ["run", str(log), "-o", str(out), "--method", "rational", "--method", "batch"]
@@ -67,12 +67,12 @@ def test_misfit_scaling_widens_covariances_of_ill_fitting_tracks_only(tmp_path: 
         assert (mu >= 1.0 - 1e-12).all()
         assert 0 < np.mean(mu > 1.0 + 1e-9) < 0.3, method
     # --misfit-weighting: batch's estimates only (the filters do not weigh by the misfit)
-    unweighted = maps["unweighted"]
+    weighted = maps["weighted"]
     np.testing.assert_array_equal(
-        unweighted["rational"].final_map.positions_xyz,
+        weighted["rational"].final_map.positions_xyz,
         maps["on"]["rational"].final_map.positions_xyz,
     )
     moved = np.abs(
-        unweighted["batch"].final_map.positions_xyz - maps["on"]["batch"].final_map.positions_xyz
+        weighted["batch"].final_map.positions_xyz - maps["on"]["batch"].final_map.positions_xyz
     ).max(axis=1)
     assert 0 < np.mean(moved > 0) < 1
