@@ -44,14 +44,19 @@ def log_path(directory: Path, minutes: float, fps: float, width: int, height: in
 
 
 def make_log(path: Path, minutes: float, fps: float, width: int, height: int) -> float:
-    """Simulate the loop log (and its truth file) at ``path``; returns the seconds taken."""
-    from ratkf_cli.simulate import LoopScenario, SimulateConfig, simulate
+    """Simulate the loop log (and its truth file) at ``path``; returns the seconds taken.
 
-    scenario = LoopScenario(
-        seconds=60.0 * minutes, fps=fps, width=width, height=height, fx=480.0 * width / 640
-    )
+    In a fresh interpreter: a child forked from a process that simulated an hour of images
+    would report that process's peak RSS as its own (Linux carries ``ru_maxrss`` over
+    ``fork`` and ``exec``).
+    """
+    cmd = [sys.executable, "-m", "ratkf_cli", "simulate", str(path), "--scenario", "loop",
+           "--seconds", f"{60.0 * minutes:g}", "--fps", f"{fps:g}",
+           "--resolution", f"{width}x{height}", "--force"]  # fmt: skip
     t0 = time.perf_counter()
-    simulate(SimulateConfig(out=path, scenario=scenario, overwrite=True))
+    subprocess.run(
+        cmd, check=True, stdout=subprocess.DEVNULL, env=dict(os.environ, PYTHONPATH=str(ROOT))
+    )
     return time.perf_counter() - t0
 
 
