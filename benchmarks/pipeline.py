@@ -10,7 +10,7 @@ The bare loop is what anybody writing their own loop cannot avoid: the same read
 (``adapters.gray_from_image``) and the same KLT tracker (``FeatureTracker``, same
 settings); no pose synchronisation, no filter, no writing. Against it, ``ratkf run``
 (:func:`ratkf_cli.pipeline.run`, every output topic on, input topics copied, zstd chunks,
-the covariance tail terms on as ``ratkf run`` has them)
+every option at ``ratkf run``'s default)
 with 1, 2 and 4 methods taken from ``METHODS`` (rational first); the last lines give the
 one-method run's ratio to the bare loop and what each extra method adds, as a fraction of
 the one-method run. Each configuration is run
@@ -52,8 +52,10 @@ sys.path.insert(0, str(ROOT / "tests" / "output"))  # the rosbags reference buil
 
 import reference_messages as refmsgs  # noqa: E402
 
+from ratkf_cli.cli.run import JOB_OPTION_NAMES, build_run_config  # noqa: E402
+from ratkf_cli.cli.run import run as run_command  # noqa: E402
 from ratkf_cli.config import RunConfig  # noqa: E402
-from ratkf_cli.estimation import METHODS, FilterParams  # noqa: E402
+from ratkf_cli.estimation import METHODS  # noqa: E402
 from ratkf_cli.estimation.records import FrameCounts, LandmarkTable, UpdateBatch  # noqa: E402
 from ratkf_cli.geometry.pose import CameraPose  # noqa: E402
 from ratkf_cli.logio import adapters  # noqa: E402
@@ -86,23 +88,21 @@ def bare_loop(path: Path) -> tuple[int, float, float]:
     return images, time.perf_counter() - t0, time.process_time() - c0
 
 
+def run_config(path: Path, out: Path, methods: tuple[str, ...], init_depth: float) -> RunConfig:
+    """The configuration of ``ratkf run PATH -o OUT --init-depth D --method M...``: every
+    other option at the command's own default (the covariance tail terms on)."""
+    args = [str(path), "-o", str(out), "--force", "--init-depth", repr(init_depth)]
+    args += [f"--method={m}" for m in methods]
+    with run_command.make_context("run", args) as ctx:
+        options = {name: ctx.params[name] for name in JOB_OPTION_NAMES}
+    return build_run_config(path, out, force=True, **options)
+
+
 def ratkf_run(
     path: Path, out: Path, methods: tuple[str, ...], init_depth: float
 ) -> tuple[int, float, float]:
     """``(images, wall s, CPU s)`` of a whole ``ratkf run`` (every output, input copied)."""
-    config = RunConfig(
-        input_path=path,
-        output_path=out,
-        methods=methods,
-        # the covariance tail terms on, as `ratkf run` has them by default
-        filter=FilterParams(
-            init_depth_m=init_depth,
-            init_depth_sigma_m=init_depth / 2,
-            residual_scaling=True,
-            drift_consider=True,
-        ),
-        force=True,
-    )
+    config = run_config(path, out, methods, init_depth)
     t0, c0 = time.perf_counter(), time.process_time()
     summary = run(config)
     return summary.images_processed, time.perf_counter() - t0, time.process_time() - c0
