@@ -47,6 +47,27 @@ def test_pipeline_bare_loop_reads_every_image() -> None:
     assert bench.method_sets()[0] == ("rational",)
 
 
+def test_pipeline_times_ratkf_run_with_its_own_defaults(tmp_path: Path) -> None:
+    """pipeline.py's configuration is the command's: every flag it does not set at the
+    default ``ratkf run`` shows in ``--help``."""
+    from ratkf_cli.cli.run import run as run_command
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import pipeline as bench
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    log, out = ROOT / "sample_logs" / "corridor.mcap", tmp_path / "out.mcap"
+    config = bench.run_config(log, out, ("rational", "ekf"), 3.0)
+    defaults = {p.name: p.default for p in run_command.params}
+    assert config.methods == ("rational", "ekf")
+    assert (config.input_path, config.output_path) == (log, out)
+    assert config.filter.init_depth_m == 3.0
+    for flag in ("residual_scaling", "drift_consider", "misfit_scaling", "misfit_weighting"):
+        assert getattr(config.filter, flag) is defaults[flag], flag
+    assert config.filter.pixel_sigma_px == defaults["pixel_sigma"]
+
+
 def test_numpy_batched_reference_is_the_ekf_update() -> None:
     """The plain stacked-numpy reference of filters.py computes what the ekf core does."""
     import dataclasses
