@@ -1,5 +1,6 @@
-"""Output linear in the log's length, on a 40-second log (``ratkf simulate --scenario loop``,
-80 images and some 1,800 landmarks: over 4 map parts, most of them retired before the end).
+"""Output linear in the log's length, on a 2-minute log (``ratkf simulate --scenario loop``
+at 1 Hz, 120 images and some 3,800 landmarks: about 10 map parts, most of them retired
+before the end).
 
 The final map written after the last image (split into parts of one log time, retired
 landmarks gathered back from disk) equals, bit for bit, the map a run with
@@ -32,7 +33,7 @@ PART = 400
 @pytest.fixture(scope="module")
 def long_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     log = tmp_path_factory.mktemp("long") / "loop.mcap"
-    args = ["simulate", str(log), "--scenario", "loop", "--seconds", "40", "--fps", "2"]
+    args = ["simulate", str(log), "--scenario", "loop", "--seconds", "120", "--fps", "1"]
     result = CliRunner().invoke(main, [*args, "--resolution", "160x120"])
     assert result.exit_code == 0, result.output
     return log
@@ -170,7 +171,7 @@ def test_output_topics_hold_each_final_estimate_a_bounded_number_of_times(
     points = [np.frombuffer(bytes(m.data), dtype=CLOUD_DTYPE) for _, m in topics["cloud"]]
     cloud_ids = np.concatenate([p["id"] for p in points])
     assert sorted(cloud_ids.tolist()) == final.ids.astype(np.uint32).tolist()
-    # ellipsoids at most 5 times per second of log time (2 fps: every image), and at the
+    # ellipsoids at most 5 times per second of log time (1 fps: every image), and at the
     # last image; each message replaces the previous one
     stamps = [t for t, _ in topics["ellipsoids"]]
     assert stamps == [t for t, _ in topics["landmarks"]] and stamps[-1] == last
