@@ -99,7 +99,7 @@ class _Run:
         self.held_displays: list[MapSnapshot | None] = []  # for /ratkf/<m>/map_cloud
         self.ellipsoids_ns: int | None = None  # stamp of the latest ellipsoids
         # retired landmarks wait on disk next to the output for the final map
-        self.publications = [MethodPublication(config.output_path.parent) for _ in config.methods]
+        self.publications = [MethodPublication(config.output_path) for _ in config.methods]
         # decoding and tracking, one image ahead of the filters (see the module docstring)
         self.decoding = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-decoder")
         self.tracking = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ratkf-tracker")

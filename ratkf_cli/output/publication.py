@@ -22,6 +22,7 @@ per-image cost stay bounded by the landmarks being tracked.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ratkf_cli.errors import LogWriteError
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.landmark_spool import LandmarkSpool
 
@@ -82,17 +84,27 @@ class MapSnapshot:
 class MethodPublication:
     """One method's retired landmarks (spooled) and the map parts built from them."""
 
-    def __init__(self, directory: Path | None = None) -> None:
-        """Args: directory: where the spool's temporary file lives (see LandmarkSpool)."""
-        self.spool = LandmarkSpool(directory)
+    def __init__(self, output: Path) -> None:
+        """Args: output: the run's output file. The spool's temporary file lives in its
+        directory, on its disk, so a spool that cannot be written or read fails as a write
+        of ``output`` (:class:`~ratkf_cli.errors.LogWriteError`: a full disk is one error,
+        not a traceback)."""
+        self._output = output
+        with self._spool_errors("creating the retired landmarks' spool"):
+            self.spool = LandmarkSpool(output.parent)
 
     def close(self) -> None:
         """Delete the spool."""
         self.spool.close()
 
     def retire(self, retired: LandmarkTable) -> None:
-        """Keep the landmarks retired at this image for the maps to come."""
-        self.spool.append(retired)
+        """Keep the landmarks retired at this image for the maps to come.
+
+        Raises:
+            LogWriteError: the spool cannot be written (e.g. a full disk).
+        """
+        with self._spool_errors("retired landmarks' spool"):
+            self.spool.append(retired)
 
     def snapshot(self, active: LandmarkTable) -> MapSnapshot:
         """Every landmark so far, given the bank's current landmarks."""
@@ -101,19 +113,33 @@ class MethodPublication:
     def map_parts(self, snapshot: MapSnapshot, rows: int | None = None) -> Iterator[LandmarkTable]:
         """The snapshot's landmarks as tables of ``rows`` (default
         :data:`MAP_PART_LANDMARKS`) rows, the last one fewer, and at least one table (maybe
-        empty): retired ones in retirement order, then the active ones by id."""
+        empty): retired ones in retirement order, then the active ones by id.
+
+        Raises:
+            LogWriteError: the spool cannot be read.
+        """
         rows = MAP_PART_LANDMARKS if rows is None else rows
         pending: list[LandmarkTable] = []
         held = 0
         pieces = itertools.chain(self.spool.parts(snapshot.retired, rows), [snapshot.active])
-        for piece in pieces:
-            while len(piece):
-                take = min(rows - held, len(piece))
-                pending.append(_rows(piece, slice(0, take)))
-                piece = _rows(piece, slice(take, None))
-                held += take
-                if held == rows:
-                    yield concat_tables(pending)
-                    pending, held = [], 0
+        with self._spool_errors("reading the retired landmarks' spool"):
+            for piece in pieces:
+                while len(piece):
+                    take = min(rows - held, len(piece))
+                    pending.append(_rows(piece, slice(0, take)))
+                    piece = _rows(piece, slice(take, None))
+                    held += take
+                    if held == rows:
+                        yield concat_tables(pending)
+                        pending, held = [], 0
         if pending or snapshot.retired + len(snapshot.active) == 0:
             yield concat_tables(pending or [snapshot.active])
+
+    @contextlib.contextmanager
+    def _spool_errors(self, what: str) -> Iterator[None]:
+        """An ``OSError`` of the spool as a :class:`LogWriteError` of the output."""
+        try:
+            yield
+        except OSError as err:
+            reason = err.strerror or str(err)
+            raise LogWriteError(f"{self._output}: write failed ({what}): {reason}") from err

@@ -8,6 +8,7 @@ bits of a record read back as they were appended.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,10 +45,13 @@ class RecordSpool:
         return self._records
 
     def close(self) -> None:
-        """Delete the file; calling it again does nothing."""
+        """Delete the file; calling it again does nothing, and it never raises: a failed
+        flush of the file being deleted (a full disk) loses nothing, and the failure that
+        matters was raised by the write it followed."""
         file, self._file = self._file, None
         if file is not None:
-            file.close()
+            with contextlib.suppress(OSError):
+                file.close()
 
     def append(self, records: np.ndarray) -> None:
         """Append ``(n,)`` records of :attr:`dtype` at the end of the file.

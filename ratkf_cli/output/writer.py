@@ -305,11 +305,13 @@ class OutputWriter:
                 names, arrays of inconsistent lengths.
         """
         self._check_open()
+        what = f"image at {int(frame.stamp_ns)} ns"
         try:
-            encoded = self._messages.frame(frame)
+            with self._writing(what):  # the retired points' spool is on the output's disk
+                encoded = self._messages.frame(frame)
         except StampRangeError as err:
             raise LogWriteError(f"{self._path}: image at {frame.stamp_ns} ns: {err}") from err
-        self._write_all(encoded, int(frame.stamp_ns), f"image at {int(frame.stamp_ns)} ns")
+        self._write_all(encoded, int(frame.stamp_ns), what)
 
     def write_map(self, stamp_ns: int, world_frame: str, method: str, table: LandmarkTable) -> None:
         """Write one more ``/ratkf/<m>/map`` message at ``stamp_ns`` (a part of a map whose
@@ -354,7 +356,10 @@ class OutputWriter:
         self._check_open()
         stamp = int(stamp_ns)
         try:
-            message = self._messages.map_cloud(stamp, world_frame, method, active, camera_center_w)
+            with self._writing(f"map cloud at {stamp} ns"):  # reads the retired points' spool
+                message = self._messages.map_cloud(
+                    stamp, world_frame, method, active, camera_center_w
+                )
         except StampRangeError as err:
             raise LogWriteError(f"{self._path}: map cloud at {stamp} ns: {err}") from err
         self._write_all([message], stamp, f"map cloud at {stamp} ns")

@@ -9,10 +9,14 @@ import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from ratkf_cli.cli import main
+from ratkf_cli.errors import LogWriteError
+from ratkf_cli.estimation.records import STATUS_LOST, LandmarkTable
+from ratkf_cli.output.publication import MethodPublication
 
 
 def _run(*args: str) -> tuple[int, list[str]]:
@@ -62,6 +66,37 @@ def test_full_disk_leaves_no_output(sample_log: Path, tmp_path: Path) -> None:
         assert lines[0].startswith(f"Error: {out}: write failed")
         assert lines[0].endswith("No space left on device")
         assert list(small.iterdir()) == []
+
+
+def _lost_landmarks(n: int) -> LandmarkTable:
+    return LandmarkTable(
+        ids=np.arange(n, dtype=np.uint64),
+        positions_xyz=np.ones((n, 3)),
+        covariances=np.tile(np.eye(3), (n, 1, 1)),
+        status=np.full(n, STATUS_LOST, dtype=np.uint8),
+        sightings=np.full(n, 6, dtype=np.uint32),
+        updates=np.full(n, 5, dtype=np.uint32),
+        first_stamp_ns=np.zeros(n, dtype=np.int64),
+        first_uv=np.zeros((n, 2), dtype=np.float32),
+        last_r=np.ones(n),
+        nis=np.ones(n),
+    )
+
+
+def test_a_full_disk_under_the_retired_spool_is_the_outputs_write_error(tmp_path: Path) -> None:
+    """The retired landmarks' spool lives on the output's disk: filling it is a write
+    error of the output (one line, no traceback), and the spool then closes quietly."""
+    with _tmpfs(tmp_path / "tiny", "size=64k") as tiny:
+        out = tiny / "o.mcap"
+        publication = MethodPublication(out)
+        with pytest.raises(LogWriteError) as caught:
+            publication.retire(_lost_landmarks(5_000))  # ~700 kB
+        assert str(caught.value) == (
+            f"{out}: write failed (retired landmarks' spool): No space left on device"
+        )
+        publication.close()
+        publication.close()
+        assert list(tiny.iterdir()) == []
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root reads files whatever their mode")
