@@ -136,7 +136,7 @@ def pose_noise(
 def kalman_gain(
     w: Work,
     H: list[NDArray[np.float64]] | NDArray[np.float64],
-    P6: tuple[NDArray[np.float64], ...] | NDArray[np.float64],
+    P6: NDArray[np.float64],
     rz: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None,
     var_px: NDArray[np.float64] | float,
     z: tuple[NDArray[np.float64], NDArray[np.float64]],
@@ -146,7 +146,7 @@ def kalman_gain(
 ) -> Gain:
     """``P Hᵀ``, ``S``, ``S⁻¹``, ``Δ``, the NIS and the full step ``s = G Δ`` of one chunk.
 
-    ``H`` holds the six rows ``Hu0 Hu1 Hu2 Hv0 Hv1 Hv2``, ``P6`` the upper triangle of
+    ``H`` holds the six rows ``Hu0 Hu1 Hu2 Hv0 Hv1 Hv2``, ``P6`` the ``(6, m)`` upper triangle of
     ``P``, ``z`` the observed pixel rows ``u, v`` and ``h`` the predicted ones. ``ok`` is
     and-ed in place with ``S`` finite and positive definite; ``Gain.not_ok`` (a new bool
     row) receives its negation; ``nis`` receives ``Δᵀ S⁻¹ Δ`` (0 where not ``ok``).
@@ -159,10 +159,9 @@ def kalman_gain(
     m = tmp.shape[0]
     # (3, m) and (2, 3, m) blocks: the same element-wise products and sums in the same
     # order as row by row (lin3, lin2), in a third of the numpy calls
-    ws = scratch("ekf-gain", 60, m)
-    P = P6 if isinstance(P6, np.ndarray) else np.stack(P6, out=ws[48:54])
-    Pf = np.take(P, FULL, axis=0, out=ws[0:9]).reshape(3, 3, m)  # Pf[j]: P's column j
-    Hs = H if isinstance(H, np.ndarray) else np.stack(H, out=ws[54:60])
+    ws = scratch("ekf-gain", 54, m)
+    Pf = np.take(P6, FULL, axis=0, out=ws[0:9]).reshape(3, 3, m)  # Pf[j]: P's column j
+    Hs = H if isinstance(H, np.ndarray) else np.stack(H, out=ws[48:54])
     Hs = Hs.reshape(2, 3, m)  # Hs[a, j]: row a (u, v) of H
     # P Hᵀ: columns pu (for u) and pv (for v): puv[a, i] = Σ_j P_ij H_aj
     puv, t23 = ws[15:21].reshape(2, 3, m), ws[9:15].reshape(2, 3, m)
@@ -258,7 +257,7 @@ def apply_step(
     w: Work,
     g: Gain,
     y: tuple[NDArray[np.float64], ...],
-    P6: tuple[NDArray[np.float64], ...] | NDArray[np.float64],
+    P6: NDArray[np.float64],
     ok: NDArray[np.bool_],
     guarded: NDArray[np.bool_],
     params: FilterParams,
@@ -303,7 +302,7 @@ def apply_step(
     # is one (3, m) block (or (3, 3, m) for the products g_i·p_j): the same element-wise
     # operations in the same order as row by row, in a fifth of the numpy calls.
     m = r.shape[0]
-    ws = scratch("ekf-apply", 3 * 7 + 9 * 3 + 6, m)
+    ws = scratch("ekf-apply", 3 * 7 + 9 * 3, m)
     GU, GV, EU, EV, T3 = (ws[3 * k : 3 * k + 3] for k in range(5))
     PU, PV = g.pu, g.pv
     np.multiply(PU, g.i00, out=GU)
@@ -334,8 +333,7 @@ def apply_step(
     gp -= eg
     gp9.take(UPPER, axis=0, out=q6)
     q6 *= r
-    prior = P6 if isinstance(P6, np.ndarray) else np.stack(P6, out=ws[48:54])
-    np.subtract(prior, q6, out=q6)  # P − r (P − P_J)
+    np.subtract(P6, q6, out=q6)  # P − r (P − P_J)
 
     total = np.add(yo[0], yo[1], out=tmp)
     for arr in (yo[2], *Po):
