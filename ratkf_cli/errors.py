@@ -7,6 +7,8 @@ and keeps its traceback.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 __all__ = [
     "PLOT_INSTALL_HINT",
     "ConfigError",
@@ -15,6 +17,7 @@ __all__ = [
     "MissingInputError",
     "RatkfError",
     "SyncError",
+    "write_failed",
 ]
 
 
@@ -41,6 +44,12 @@ class MissingInputError(LogReadError):
 
 class LogWriteError(RatkfError):
     """The output log cannot be written (existing file, unwritable directory, full disk)."""
+
+
+def write_failed(path: Path, what: str, err: OSError) -> LogWriteError:
+    """The error of a failed write of the output ``path``:
+    ``PATH: write failed (WHAT): No space left on device``."""
+    return LogWriteError(f"{path}: write failed ({what}): {err.strerror or err}")
 
 
 class SyncError(RatkfError):

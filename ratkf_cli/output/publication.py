@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ratkf_cli.errors import LogWriteError
+from ratkf_cli.errors import write_failed
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.landmark_spool import LandmarkSpool
 
@@ -137,9 +137,8 @@ class MethodPublication:
 
     @contextlib.contextmanager
     def _spool_errors(self, what: str) -> Iterator[None]:
-        """An ``OSError`` of the spool as a :class:`LogWriteError` of the output."""
+        """An ``OSError`` of the spool as a write error of the output."""
         try:
             yield
         except OSError as err:
-            reason = err.strerror or str(err)
-            raise LogWriteError(f"{self._output}: write failed ({what}): {reason}") from err
+            raise write_failed(self._output, what, err) from err

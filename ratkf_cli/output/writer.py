@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from ratkf_cli import __version__
 from ratkf_cli.atomic import AtomicFile
-from ratkf_cli.errors import LogWriteError
+from ratkf_cli.errors import LogWriteError, write_failed
 from ratkf_cli.estimation.records import LandmarkTable
 from ratkf_cli.output.conventions import StampRangeError
 from ratkf_cli.output.frame_messages import (
@@ -439,7 +439,7 @@ class OutputWriter:
             if thread is not None and thread.error is err and thread.error_label:
                 what = thread.error_label  # raised by an earlier write, on the writer thread
             self._discard()
-            raise LogWriteError(f"{self._path}: write failed ({what}): {_reason(err)}") from err
+            raise write_failed(self._path, what, err) from err
 
     def _discard(self) -> OSError | None:
         """Close and delete the partial file; return the deletion error, if any."""
