@@ -300,7 +300,8 @@ def _truth(config: EvalConfig, run: RunOutput, s: Sightings) -> TruthPoints:
             max_dt_s=config.depth_max_dt_s,
             depth_topic=config.truth_depth_topic,
             interpolation=config.depth_interpolation,
-            edge=(config.edge_radius_px, config.edge_jump),
+            edge_radius_px=config.edge_radius_px,
+            edge_jump=config.edge_jump,
         )
     if kind == "depth":
         return depth_truth(

@@ -61,7 +61,8 @@ def tum_depth_truth(
     max_dt_s: float | None = None,
     depth_topic: str | None = None,
     interpolation: str = "nearest",
-    edge: tuple[int, float] = (EDGE_RADIUS_PX, EDGE_JUMP),
+    edge_radius_px: int = EDGE_RADIUS_PX,
+    edge_jump: float = EDGE_JUMP,
 ) -> TruthPoints:
     """Depth truth from a TUM folder (see the module docstring).
 
@@ -72,8 +73,8 @@ def tum_depth_truth(
         max_dt_s: largest gap to a depth image, s; ``None``: :data:`TUM_MAX_DT_S`.
         depth_topic: the depth topic; ``None``: the folder's ``/camera/depth/image``.
         interpolation: ``nearest`` or ``bilinear``.
-        edge: the depth-edge test's support half side, px, and relative jump
-            (:func:`~ratkf_cli.evaluation.truth.depth_truth`).
+        edge_radius_px: the depth-edge test's support half side, px (0: no test), and
+        edge_jump: its relative jump (:func:`~ratkf_cli.evaluation.truth.depth_truth`).
 
     Raises:
         TruthSourceError: no ``depth.txt``, no camera model, or no depth image near any
@@ -95,6 +96,6 @@ def tum_depth_truth(
         max_dt_ns=int(round(dt * 1e9)),
         interpolation=interpolation,
         camera=camera,
-        edge_radius_px=edge[0],
-        edge_jump=edge[1],
+        edge_radius_px=edge_radius_px,
+        edge_jump=edge_jump,
     )

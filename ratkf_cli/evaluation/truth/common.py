@@ -26,6 +26,7 @@ __all__ = [
     "Sightings",
     "TruthPoints",
     "depth_edges",
+    "edge_detail",
     "support_offsets",
     "truth_points",
 ]
@@ -64,6 +65,11 @@ def support_offsets(radius_px: int) -> NDArray[np.float64]:
     r = np.arange(-radius_px, radius_px + 1, dtype=np.float64)
     dv, du = np.meshgrid(r, r, indexing="ij")
     return np.column_stack([du.ravel(), dv.ravel()])
+
+
+def edge_detail(radius_px: int, jump: float) -> str:
+    """The depth-edge test's part of a truth's ``detail`` line ("" when it is off)."""
+    return f"; depth edges: ±{radius_px} px, jump > {jump:g}" if radius_px > 0 else ""
 
 
 def depth_edges(depth: NDArray[np.float64], jump: float) -> NDArray[np.bool_]:

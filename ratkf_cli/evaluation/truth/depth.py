@@ -29,6 +29,7 @@ from ratkf_cli.evaluation.truth.common import (
     Sightings,
     TruthPoints,
     depth_edges,
+    edge_detail,
     truth_points,
 )
 from ratkf_cli.geometry.camera import CameraModel
@@ -205,8 +206,7 @@ def depth_truth(
         f"depth truth {depth_topic} ({state.encoding or '?'}, {registered}, {interpolation} "
         f"pixel, max dt {max_dt_ns / 1e6:g} ms), placed with the run's camera pose"
     )
-    if edge_radius_px > 0:
-        detail += f"; depth edges: ±{edge_radius_px} px, jump > {edge_jump:g}"
+    detail += edge_detail(edge_radius_px, edge_jump)
     return truth_points("depth", path, "run", s, pts, depth, reason, detail)
 
 

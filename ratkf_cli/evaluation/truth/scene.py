@@ -21,6 +21,7 @@ from ratkf_cli.evaluation.truth.common import (
     Sightings,
     TruthPoints,
     depth_edges,
+    edge_detail,
     support_offsets,
     truth_points,
 )
@@ -89,8 +90,7 @@ def scene_truth(
         raise TruthSourceError(f"unknown truth camera pose {pose!r} (true or run)")
     where = "the true camera pose" if pose == "true" else "the run's camera pose"
     detail = f"scene truth {path.name}: ray cast of the first raw pixel, placed with {where}"
-    if edge_radius_px > 0:
-        detail += f"; depth edges: ±{edge_radius_px} px, jump > {edge_jump:g}"
+    detail += edge_detail(edge_radius_px, edge_jump)
     return truth_points("scene", path, pose, s, pts, depth, reason, detail)
 
 
